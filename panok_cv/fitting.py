@@ -1,0 +1,122 @@
+"""Least-squares refinement shared by the models: pose + intrinsics, priors, a robust option.
+
+Residuals are pixels (du wrapped across the seam); prior terms (theta - theta0) / sigma keep weakly
+observed parameters near their nominal values. The jacobian comes from the models' analytic ones.
+"""
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import scipy.optimize
+
+from .errors import CalibrationError, DegenerateGeometryError
+from .geometry import pano
+
+
+@dataclass
+class FitResult:
+    model: object
+    residuals: np.ndarray  # (N, 2) observed - projected
+    rms_px: float
+    cost: float
+    nfev: int
+    outliers: np.ndarray   # (N,) bool, points the robust loss down-weighted
+
+
+def spherical_pose(p_world, v_head):
+    """Closed-form pose of a central spherical camera: v ~ R p + t for unit bearings v (N, 3).
+
+    Solves [v]_x [R | t] (p, 1) = 0 linearly (12 unknowns, SVD, points normalised), projects onto SO(3)
+    and fixes the sign so that the points lie in front of their bearings. Returns rvec, tvec.
+    """
+    p = np.asarray(p_world, dtype=np.float64)
+    v = np.asarray(v_head, dtype=np.float64)
+    if len(p) < 6:
+        raise DegenerateGeometryError(f"pose: needs at least 6 points, got {len(p)}")
+    c = p.mean(axis=0)
+    s = np.sqrt(np.mean(np.sum((p - c) ** 2, axis=1)))
+    if not s > 0:
+        raise DegenerateGeometryError("pose: all control points are at one position")
+    X = np.hstack([(p - c) / s, np.ones((len(p), 1))])
+    A = np.zeros((3 * len(p), 12))
+    vx = np.zeros((len(p), 3, 3))
+    vx[:, 0, 1], vx[:, 0, 2], vx[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    vx -= vx.transpose(0, 2, 1)
+    A[:] = np.einsum("nij,nk->nijk", vx, X).reshape(3 * len(p), 12)
+    M = np.linalg.svd(A)[2][-1].reshape(3, 4)
+    U, S, Vt = np.linalg.svd(M[:, :3])
+    if np.linalg.det(U @ Vt) < 0:
+        M = -M
+        U, S, Vt = np.linalg.svd(M[:, :3])
+    R = U @ Vt
+    t_n = M[:, 3] / S.mean()
+    if np.sum(np.einsum("ij,ij->i", v, X[:, :3] @ R.T + t_n)) < 0:
+        # the other sign of M is the same plane of solutions rotated by pi: refit with -v
+        return spherical_pose(p, -v) if not np.allclose(v, 0) else (None, None)
+    t = s * t_n - R @ c
+    return cv2.Rodrigues(R)[0].ravel(), t
+
+
+def refine(model, p_world, q_obs, free=None, prior_sigma=None, prior_mean=None, robust=False,
+           noise_px=0.3, max_nfev=200, fix_pose=False):
+    """Refine pose and intrinsics of ``model`` to observed pixels. Returns a :class:`FitResult`.
+
+    free: (n,) bool mask of intrinsics to fit (default all). prior_sigma: (n,) 1-sigma of a Gaussian
+    prior on each intrinsic (inf = none) about prior_mean (default: the model's current values).
+    robust: Cauchy-like soft-L1 loss with scale 3 noise_px.
+    """
+    n = model.n_intrinsics
+    free = np.ones(n, bool) if free is None else np.asarray(free, bool)
+    sig = np.full(n, np.inf) if prior_sigma is None else np.asarray(prior_sigma, dtype=np.float64)
+    mean = model.intrinsics.copy() if prior_mean is None else np.asarray(prior_mean, dtype=np.float64)
+    has_prior = free & np.isfinite(sig)
+    idx_free = np.flatnonzero(free)
+    w = model.image_size[0]
+    npose = 0 if fix_pose else 6
+
+    def unpack(x):
+        intr = model.intrinsics.copy()
+        intr[idx_free] = x[npose:]
+        if fix_pose:
+            return model.rvec, model.tvec, intr
+        return x[:3], x[3:6], intr
+
+    def fun(x):
+        r, t, intr = unpack(x)
+        m = model.copy_with(r, t, intr)
+        q = m.project_world(p_world)
+        d = q - q_obs
+        d[:, 0] = pano.wrap_du(d[:, 0], w)
+        prior = (intr[has_prior] - mean[has_prior]) / sig[has_prior]
+        return np.concatenate([d.ravel(), prior])
+
+    def jac(x):
+        r, t, intr = unpack(x)
+        m = model.copy_with(r, t, intr)
+        _, J = m.project_world(p_world, jacobian=True)
+        J = J.reshape(-1, 6 + n)
+        cols = ([] if fix_pose else list(range(6))) + list(6 + idx_free)
+        Jp = np.zeros((int(has_prior.sum()), len(cols)))
+        Jp[np.arange(Jp.shape[0]), npose + np.searchsorted(idx_free, np.flatnonzero(has_prior))] = 1.0 / sig[has_prior]
+        return np.vstack([J[:, cols], Jp])
+
+    x0 = np.concatenate([[] if fix_pose else np.concatenate([model.rvec, model.tvec]), model.intrinsics[idx_free]])
+    if not np.all(np.isfinite(fun(x0))):
+        raise CalibrationError(f"{model.name}: the starting model cannot project every control point; "
+                               "check the control points' coordinates and the image size")
+    kw = dict(loss="soft_l1", f_scale=3.0 * noise_px) if robust else {}
+    try:
+        sol = scipy.optimize.least_squares(fun, x0, jac=jac, method="trf", x_scale="jac", max_nfev=max_nfev,
+                                           xtol=1e-12, ftol=1e-12, gtol=1e-12, **kw)
+    except (ValueError, np.linalg.LinAlgError) as e:
+        raise CalibrationError(f"{model.name}: the least-squares fit failed ({e})") from None
+    r, t, intr = unpack(sol.x)
+    fitted = model.copy_with(r, t, intr)
+    res = fitted.residuals(p_world, q_obs)
+    err = np.hypot(res[:, 0], res[:, 1])
+    rms = float(np.sqrt(np.mean(err ** 2)))
+    if not np.isfinite(rms) or (sol.status <= 0 and rms > 10 * max(noise_px, 0.1)):
+        raise CalibrationError(f"{model.name}: the fit did not converge (RMS {rms:.3g} px after {sol.nfev} "
+                               "evaluations); check the image size, the control points' ids and units", rms)
+    outliers = err > 5.0 * max(noise_px, 1e-6) * np.sqrt(2) if robust else np.zeros(len(err), bool)
+    return FitResult(fitted, res, rms, float(sol.cost), int(sol.nfev), outliers)

@@ -1,0 +1,220 @@
+"""The camera-model interface: a small NumPy core per model, one OpenCV-style layer for all.
+
+A model maps head-frame points to panorama pixels (``project_head``) and pixels to rays
+(``unproject_head``); the pose (``rvec``, ``tvec``: world -> head, as cv2.projectPoints) is shared. Every
+model declares ``name``, its intrinsic parameter names, and implements the same few methods; the
+OpenCV-compatible methods below only reshape and chain the pose in. Conventions: docs/conventions.md.
+"""
+import cv2
+import numpy as np
+
+from .._checks import as_points, as_vector, as_image_size, as_matrix
+from ..errors import InputError
+from ..geometry import pano, rotation
+
+_CHUNK = 1 << 16  # points per block in batch calls: memory stays constant in N
+
+
+class CameraModel:
+    """Base class. Subclasses set ``name``, ``central``, ``description`` and implement the core methods."""
+
+    name = None
+    central = True
+    description = ""
+    min_points = 6
+
+    def __init__(self, image_size, rvec=(0.0, 0.0, 0.0), tvec=(0.0, 0.0, 0.0), params=None):
+        self.image_size = as_image_size(image_size)
+        self.rvec = as_vector(rvec, 3, "rvec")
+        self.tvec = as_vector(tvec, 3, "tvec")
+        names = self.intrinsic_names()
+        values = np.zeros(len(names)) if params is None else np.asarray(
+            [params[n] for n in names] if isinstance(params, dict) else params, dtype=np.float64)
+        if values.shape != (len(names),):
+            raise InputError(f"{self.name}: expected {len(names)} intrinsic parameters, got {values.shape}")
+        self.intrinsics = values
+        self.info = {}        # fit report, stored with the model
+        self.control = None   # the control points it was fitted on: dict(ids, p_world, q)
+
+    # ---- what each model implements -------------------------------------------------------------
+    def intrinsic_names(self):
+        """Names of the intrinsic parameters, in jacobian column order."""
+        raise NotImplementedError
+
+    def project_head(self, p_head, jacobian=False):
+        """(N, 3) head-frame points -> q (N, 2); with jacobian also dq/dp (N, 2, 3), dq/dintrinsics (N, 2, n)."""
+        raise NotImplementedError
+
+    def unproject_head(self, q):
+        """(N, 2) pixels -> origins (N, 3), unit directions (N, 3), head frame."""
+        raise NotImplementedError
+
+    def in_domain(self, p_head):
+        """(N,) bool: points whose pixel unprojects to a ray pointing at them (all, for most models)."""
+        return np.all(np.isfinite(p_head), axis=-1)
+
+    def structure(self):
+        """Non-parameter data that defines the model (nodes, layout...): JSON-ready dict."""
+        return {}
+
+    @classmethod
+    def from_structure(cls, image_size, rvec, tvec, params, structure):
+        return cls(image_size, rvec, tvec, params)
+
+    def default_depth(self):
+        """Depth (m) used by undistortPoints / maps of non-central models when none is given."""
+        return None
+
+    # ---- common core --------------------------------------------------------------------------------
+    @property
+    def n_intrinsics(self):
+        return len(self.intrinsics)
+
+    @property
+    def parameters(self):
+        return dict(zip(self.intrinsic_names(), self.intrinsics.tolist()))
+
+    def copy_with(self, rvec=None, tvec=None, intrinsics=None):
+        m = self.__class__.from_structure(self.image_size, self.rvec if rvec is None else rvec,
+                                          self.tvec if tvec is None else tvec,
+                                          self.intrinsics if intrinsics is None else intrinsics, self.structure())
+        return m
+
+    def head_from_world(self, p_world, rvec=None, tvec=None):
+        R = cv2.Rodrigues(np.asarray(self.rvec if rvec is None else rvec, dtype=np.float64).reshape(3, 1))[0]
+        t = np.asarray(self.tvec if tvec is None else tvec, dtype=np.float64)
+        return p_world @ R.T + t
+
+    def project_world(self, p_world, rvec=None, tvec=None, jacobian=False):
+        """(N, 3) room points -> q (N, 2), and with jacobian dq/d[rvec, tvec, intrinsics] (N, 2, 6 + n).
+
+        ``jacobian`` may be True (all columns) or "pose" (the 6 pose columns only).
+        """
+        r = self.rvec if rvec is None else as_vector(rvec, 3, "rvec")
+        t = self.tvec if tvec is None else as_vector(tvec, 3, "tvec")
+        R, dR = rotation.rotation_and_jacobian(r)
+        p_head = p_world @ R.T + t
+        if not jacobian:
+            return self.project_head(p_head)
+        q, J_p, J_i = self.project_head(p_head, jacobian=True)
+        J_pose = np.einsum("nij,njk->nik", J_p, rotation.pose_jacobian(dR, p_world))
+        if jacobian == "pose":
+            return q, J_pose
+        return q, np.concatenate([J_pose, J_i], axis=2)
+
+    def unproject_world(self, q):
+        """Pixels -> rays in the room frame: origins (N, 3), unit directions (N, 3)."""
+        o, d = self.unproject_head(q)
+        R = cv2.Rodrigues(self.rvec.reshape(3, 1))[0]
+        return (o - self.tvec) @ R, d @ R
+
+    def residuals(self, p_world, q_observed):
+        """(N, 2) observed - projected, du wrapped across the seam."""
+        d = q_observed - self.project_world(p_world)
+        d[:, 0] = pano.wrap_du(d[:, 0], self.image_size[0])
+        return d
+
+    def point_at_depth(self, q, depth):
+        """Head-frame point of each pixel's ray at distance ``depth`` from the head centre."""
+        o, d = self.unproject_head(q)
+        if depth is None:
+            return d
+        b = np.einsum("ij,ij->i", o, d)
+        s = -b + np.sqrt(b * b - np.einsum("ij,ij->i", o, o) + depth * depth)
+        return o + s[:, None] * d
+
+    # ---- the OpenCV-compatible layer ----------------------------------------------------------------
+    def projectPoints(self, objectPoints, rvec=None, tvec=None, jacobian=True):
+        """cv2.projectPoints-style: -> (imagePoints (N,1,2) float64, jacobian (2N, 6 + n) or None).
+
+        rvec, tvec default to the calibrated pose. Rows of the jacobian alternate u, v per point as in
+        OpenCV; columns are rvec (3), tvec (3), then the intrinsics. jacobian: True, "pose" or False.
+        Points the model cannot project come back NaN.
+        """
+        p = as_points(objectPoints, 3, "objectPoints")
+        if not jacobian:
+            q = self._chunked(lambda a: self.project_world(a, rvec, tvec), p, 2)
+            return q.reshape(-1, 1, 2), None
+        q, J = self.project_world(p, rvec, tvec, jacobian=jacobian)
+        return q.reshape(-1, 1, 2), J.reshape(-1, J.shape[2])
+
+    def unprojectPoints(self, imagePoints):
+        """Pixels (N,2)/(N,1,2)/(1,N,2) -> (origins (N,3), directions (N,3) unit), head frame."""
+        q = as_points(imagePoints, 2, "imagePoints")
+        o, d = self.unproject_head(q)
+        return o, d
+
+    def undistortPoints(self, distorted, R=None, P=None, depth=None):
+        """Raw panorama pixels -> (N,1,2): the ideal central equirectangular pixels (P None) or the
+        pixels of the perspective view P (3x3), after rotating by R (3x3, None = identity).
+        Non-central models place each ray's point at ``depth`` m (default: their stitching sphere)."""
+        q = as_points(distorted, 2, "distorted")
+        X = self.point_at_depth(q, self._depth(depth))
+        if R is not None:
+            X = X @ as_matrix(R, (3, 3), "R").T
+        if P is None:
+            out = pano.pano_from_sphere(X, self.image_size)
+        else:
+            K = np.asarray(P, dtype=np.float64)
+            if K.shape == (3, 4):
+                K = K[:, :3]
+            K = as_matrix(K, (3, 3), "P")
+            with np.errstate(divide="ignore", invalid="ignore"):
+                h = X @ K.T
+                out = h[:, :2] / h[:, 2:3]
+            out[X[:, 2] <= 0] = np.nan
+        return out.reshape(-1, 1, 2)
+
+    def initUndistortRectifyMap(self, R, newCameraMatrix, size, m1type, depth=None):
+        """Maps for cv2.remap (use borderMode=cv2.BORDER_WRAP on panoramas).
+
+        newCameraMatrix None: the corrected equirectangular panorama of ``size`` (w, h); a 3x3 matrix: a
+        perspective view of ``size``. R rotates the output view (None = identity), as in OpenCV the output
+        ray d maps to R^T d in the head frame. m1type: cv2.CV_32FC1 (map1 = u, map2 = v) or cv2.CV_16SC2.
+        """
+        w, h = as_image_size(size, "size")
+        if m1type not in (cv2.CV_32FC1, cv2.CV_16SC2, cv2.CV_32FC2):
+            raise InputError(f"m1type: expected cv2.CV_32FC1, cv2.CV_32FC2 or cv2.CV_16SC2, got {m1type!r}")
+        Rm = np.eye(3) if R is None else as_matrix(R, (3, 3), "R")
+        Kinv = None if newCameraMatrix is None else np.linalg.inv(as_matrix(newCameraMatrix, (3, 3), "newCameraMatrix"))
+        D = self._depth(depth)
+        mapx = np.empty((h, w), np.float32)
+        mapy = np.empty((h, w), np.float32)
+        rows_per_block = max(1, _CHUNK // w)
+        us = np.arange(w, dtype=np.float64)
+        for r0 in range(0, h, rows_per_block):
+            r1 = min(h, r0 + rows_per_block)
+            uu, vv = np.meshgrid(us, np.arange(r0, r1, dtype=np.float64))
+            qo = np.column_stack([uu.ravel(), vv.ravel()])
+            if Kinv is None:
+                d = pano.sphere_from_pano(qo, (w, h), radius=1.0)
+            else:
+                d = np.column_stack([qo, np.ones(len(qo))]) @ Kinv.T
+                d /= np.linalg.norm(d, axis=1, keepdims=True)
+            d = d @ Rm  # R^T d, row-wise
+            q = self.project_head(d if D is None else D * d)
+            mapx[r0:r1] = q[:, 0].reshape(r1 - r0, w)
+            mapy[r0:r1] = q[:, 1].reshape(r1 - r0, w)
+        if m1type == cv2.CV_32FC1:
+            return mapx, mapy
+        if m1type == cv2.CV_32FC2:
+            return np.dstack([mapx, mapy]), None
+        return cv2.convertMaps(mapx, mapy, cv2.CV_16SC2)
+
+    # ---- helpers --------------------------------------------------------------------------------
+    def _depth(self, depth):
+        if self.central:
+            return None
+        return self.default_depth() if depth is None else float(depth)
+
+    @staticmethod
+    def _chunked(fn, p, width):
+        if len(p) <= _CHUNK:
+            return fn(p)
+        out = np.empty((len(p), width))
+        for s in range(0, len(p), _CHUNK):
+            out[s:s + _CHUNK] = fn(p[s:s + _CHUNK])
+        return out
+
+    def __repr__(self):
+        return f"<panok_cv {self.name} model {self.image_size[0]}x{self.image_size[1]}, {self.n_intrinsics} intrinsics>"

@@ -1,0 +1,70 @@
+"""``dlt``: the paper's conventional system, an 11-parameter DLT on the panorama's pixels.
+
+The DLT is a perspective camera: P ~ K [R | t] with K = [[fx, skew, cx], [0, fy, cy], [0, 0, 1]]; the
+pose is the DLT-derived EOP. On a 360-degree panorama it is a poor model (points behind its principal
+plane project through the mirror point; ``in_domain`` is z > 0), which is what the paper measures.
+"""
+import cv2
+import numpy as np
+
+from ..fitting import FitResult
+from ..photogrammetry import dlt_decompose, dlt_solve
+from .base import CameraModel
+from .registry import register
+
+
+@register
+class DLTModel(CameraModel):
+    name = "dlt"
+    central = True
+    description = "11-parameter DLT (perspective) on the panorama pixels: the paper's conventional system"
+
+    def intrinsic_names(self):
+        return ["fx", "fy", "skew", "cx", "cy"]
+
+    def K(self):
+        fx, fy, s, cx, cy = self.intrinsics
+        return np.array([[fx, s, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+    def project_head(self, p_head, jacobian=False):
+        fx, fy, s, cx, cy = self.intrinsics
+        p = np.asarray(p_head, dtype=np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = p[:, 0] / p[:, 2]
+            y = p[:, 1] / p[:, 2]
+        q = np.column_stack([fx * x + s * y + cx, fy * y + cy])
+        if not jacobian:
+            return q
+        n = len(p)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            iz = 1.0 / p[:, 2]
+        Jp = np.zeros((n, 2, 3))
+        Jp[:, 0, 0] = fx * iz
+        Jp[:, 0, 1] = s * iz
+        Jp[:, 0, 2] = -(fx * x + s * y) * iz
+        Jp[:, 1, 1] = fy * iz
+        Jp[:, 1, 2] = -fy * y * iz
+        Ji = np.zeros((n, 2, 5))
+        Ji[:, 0, 0], Ji[:, 0, 2], Ji[:, 0, 3] = x, y, 1.0
+        Ji[:, 1, 1], Ji[:, 1, 4] = y, 1.0
+        return q, Jp, Ji
+
+    def unproject_head(self, q):
+        q = np.asarray(q, dtype=np.float64)
+        d = np.column_stack([q, np.ones(len(q))]) @ np.linalg.inv(self.K()).T
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        return np.zeros_like(d), d
+
+    def in_domain(self, p_head):
+        return p_head[..., 2] > 0
+
+    @classmethod
+    def fit(cls, p_world, q, image_size, **_):
+        fit = dlt_solve(p_world, q, refine=True)
+        K, R, C = dlt_decompose(fit.L)
+        rvec = cv2.Rodrigues(R)[0].ravel()
+        model = cls(image_size, rvec, -R @ C, [K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]])
+        model.info["dlt_L"] = fit.L.tolist()
+        res = model.residuals(p_world, q)
+        rms = float(np.sqrt(np.mean(np.sum(res ** 2, axis=1))))
+        return FitResult(model, res, rms, 0.5 * float(np.sum(res ** 2)), 0, np.zeros(len(q), bool))

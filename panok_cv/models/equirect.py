@@ -1,0 +1,34 @@
+"""``equirect``: the ideal central equirectangular panorama plus a pose (mrcal LENSMODEL_LONLAT with
+fx = W/2pi, fy = H/pi, cx = W/2 - 1/2, cy = H/2 - 1/2; COLMAP EQUIRECTANGULAR). No intrinsics."""
+import numpy as np
+
+from ..fitting import refine, spherical_pose
+from ..geometry import pano
+from .base import CameraModel
+from .registry import register
+
+
+@register
+class EquirectModel(CameraModel):
+    name = "equirect"
+    central = True
+    description = "ideal central equirectangular panorama + pose (mrcal LONLAT, COLMAP EQUIRECTANGULAR)"
+
+    def intrinsic_names(self):
+        return []
+
+    def project_head(self, p_head, jacobian=False):
+        if not jacobian:
+            return pano.pano_from_head(p_head, self.image_size)
+        q, J = pano.pano_from_head(p_head, self.image_size, jacobian=True)
+        return q, J, np.zeros(q.shape[:-1] + (2, 0))
+
+    def unproject_head(self, q):
+        d = pano.sphere_from_pano(q, self.image_size, radius=1.0)
+        return np.zeros_like(d), d
+
+    @classmethod
+    def fit(cls, p_world, q, image_size, robust=False, noise_px=0.3, **_):
+        v = pano.sphere_from_pano(q, image_size, radius=1.0)
+        rvec, tvec = spherical_pose(p_world, v)
+        return refine(cls(image_size, rvec, tvec), p_world, q, robust=robust, noise_px=noise_px)
