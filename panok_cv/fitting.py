@@ -3,14 +3,27 @@
 Residuals are pixels (du wrapped across the seam); prior terms (theta - theta0) / sigma keep weakly
 observed parameters near their nominal values. The jacobian comes from the models' analytic ones.
 """
+import fnmatch
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 import scipy.optimize
 
-from .errors import CalibrationError, DegenerateGeometryError
+from .errors import CalibrationError, DegenerateGeometryError, InputError
 from .geometry import pano
+
+
+def free_mask(names, fix, where="--fix"):
+    """(n,) bool: the parameters not named by ``fix`` (names or shell patterns such as 'cam*.k1')."""
+    free = np.ones(len(names), bool)
+    for pattern in fix or ():
+        hit = np.array([fnmatch.fnmatchcase(n, pattern) for n in names], bool)
+        if not hit.any():
+            raise InputError(f"{where}: no parameter matches {pattern!r}; parameters are "
+                             f"{', '.join(names[:8])}{', ...' if len(names) > 8 else ''}")
+        free &= ~hit
+    return free
 
 
 @dataclass

@@ -134,6 +134,8 @@ def atomic_write_bytes(path, data):
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        mode = p.stat().st_mode & 0o777 if p.exists() else 0o666 & ~_umask()
+        os.chmod(tmp, mode)
         os.replace(tmp, p)
     except BaseException:
         try:
@@ -141,6 +143,12 @@ def atomic_write_bytes(path, data):
         except OSError:
             pass
         raise
+
+
+def _umask():
+    u = os.umask(0)
+    os.umask(u)
+    return u
 
 
 def atomic_write_text(path, text):

@@ -1,0 +1,227 @@
+"""The ``panok`` command line. Bad input: exit 2 with one line on stderr; a fit that does not converge:
+exit 3. Outputs are written atomically, so a failed run leaves no file and keeps an existing one."""
+import argparse
+import json
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .errors import PanokError, InputError, CalibrationError, PanokWarning, FileFormatError
+
+EXIT_BAD_INPUT = 2
+EXIT_NOT_CONVERGED = 3
+
+
+def _progress(msg):
+    print(f"panok: {msg}", file=sys.stderr, flush=True)
+
+
+def parse_size(text, name="--image-size"):
+    try:
+        w, h = (int(v) for v in str(text).lower().split("x"))
+        if w <= 0 or h <= 0:
+            raise ValueError
+    except ValueError:
+        raise InputError(f"{name}: expected WIDTHxHEIGHT such as 2048x1024, got {text!r}") from None
+    return w, h
+
+
+def _out_folder(path):
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise FileFormatError(f"{p}: cannot create the output folder ({e.strerror})") from None
+    return p
+
+
+# ---- commands ---------------------------------------------------------------------------------------
+def cmd_calibrate(a):
+    from .calibrate import calibrate, check_image_size
+    from .io import read_points_csv
+    from .model_io import save_model
+    size = check_image_size(parse_size(a.image_size))
+    t = read_points_csv(a.points, ("X", "Y", "Z", "u", "v"), what="control points")
+    clusters = a.clusters if a.clusters == "auto" else _int_arg(a.clusters, "--clusters")
+    fix = [f for f in (a.fix or "").split(",") if f]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", PanokWarning)
+        model, report = calibrate(t.array("X", "Y", "Z"), t.array("u", "v"), size, model=a.model, ids=t.ids,
+                                  clusters=clusters, head=a.head, seed=a.seed, robust=a.robust, fix=fix,
+                                  noise_px=a.noise, progress=_progress)
+    save_model(model, a.output)
+    print(format_calibration_summary(report))
+    for w in caught:
+        print(f"panok: warning: {w.message}", file=sys.stderr)
+    print(f"wrote {a.output}")
+    return 0
+
+
+def format_calibration_summary(report):
+    lines = [f"model: {report['model']} ({report['selection']}), {report['n_points']} control points, "
+             f"{report['n_parameters']} parameters, train RMS {report['train_rms_px']:.3f} px"]
+    cv = report.get("cross_validation") or {}
+    if cv:
+        lines.append(f"{'model':<14} {'held-out RMS px':>16}")
+        for n, r in sorted(cv.items(), key=lambda kv: kv[1]["heldout_rms_px"]):
+            mark = "  <- chosen" if n == report["model"] else ""
+            lines.append(f"{n:<14} {r['heldout_rms_px']:>16.3f}{mark}")
+        if "equirect" in cv and "kmeans-grid" in cv:
+            e, k = cv["equirect"]["heldout_rms_px"], cv["kmeans-grid"]["heldout_rms_px"]
+            lines.append(f"kmeans-grid vs equirect (held-out): {k:.3f} vs {e:.3f} px ({100 * (1 - k / e):+.1f} %)")
+    if report.get("outliers"):
+        lines.append("robust fit down-weighted: " + ", ".join(report["outliers"]))
+    return "\n".join(lines)
+
+
+def _int_arg(text, name):
+    try:
+        return int(text)
+    except ValueError:
+        raise InputError(f"{name}: expected an integer or 'auto', got {text!r}") from None
+
+
+def cmd_project(a):
+    from .io import read_points_csv, write_points_csv
+    from .model_io import load_model
+    m = load_model(a.model)
+    t = read_points_csv(a.objects, ("X", "Y", "Z"), what="object points")
+    q, _ = m.projectPoints(t.array("X", "Y", "Z"), jacobian=False)
+    write_points_csv(a.output, ["id", "u", "v"], t.ids, q.reshape(-1, 2))
+    print(f"wrote {a.output} ({len(t)} points, {int(np.sum(~np.all(np.isfinite(q.reshape(-1, 2)), axis=1)))} not projectable)")
+    return 0
+
+
+def cmd_unproject(a):
+    from .io import read_points_csv, write_points_csv
+    from .model_io import load_model
+    from .calibrate import check_pixels
+    m = load_model(a.model)
+    t = read_points_csv(a.pixels, ("u", "v"), allow_blank=("u", "v"), what="pixels")
+    q = t.array("u", "v")
+    ok = np.all(np.isfinite(q), axis=1)
+    blank_one = np.isfinite(q[:, 0]) != np.isfinite(q[:, 1])
+    if np.any(blank_one):
+        i = int(np.flatnonzero(blank_one)[0])
+        raise FileFormatError(f"{a.pixels}, line {t.lines[i]}: u and v must both be given or both be empty")
+    check_pixels(q[ok], m.image_size, [t.ids[i] for i in np.flatnonzero(ok)])
+    rays = np.full((len(q), 6), np.nan)
+    o, d = m.unproject_world(q[ok])
+    rays[ok] = np.hstack([o, d])
+    write_points_csv(a.output, ["id", "ox", "oy", "oz", "dx", "dy", "dz"], t.ids, rays)
+    print(f"wrote {a.output} ({len(t)} rays, room frame)")
+    return 0
+
+
+def cmd_evaluate(a):
+    from .evaluate import evaluate_file
+    summary = evaluate_file(a.model, a.check, a.output, progress=_progress)
+    print(f"{summary['n_points']} check points: RMS {summary['rms_px']:.3f} px, median {summary['median_px']:.3f} px, "
+          f"max {summary['max_px']:.3f} px (worst {summary['worst'][0]['id']})")
+    if a.output:
+        print(f"wrote {a.output}/evaluation.json and the plots")
+    return 0
+
+
+def cmd_dataset(a):
+    from .datasets import ladybug2_room, write_room
+    if a.name != "ladybug2-room":
+        raise InputError(f"dataset: expected 'ladybug2-room', got {a.name!r}")
+    room = ladybug2_room(seed=a.seed, noise_px=a.noise) if (a.seed is not None or a.noise != 0.3) else ladybug2_room()
+    folder = write_room(room, _out_folder(a.output))
+    print(f"wrote {folder}/control.csv ({len(room.control.ids)} control points), check.csv "
+          f"({len(room.check.ids)} check points), room.json")
+    return 0
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit 2), as every other bad input."""
+
+    def error(self, message):
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+def build_parser():
+    p = _Parser(prog="panok", description="Calibrate 360-degree multi-camera panoramic cameras "
+                                "(the K-Means non-uniform image coordinate system, DLT, a non-central rig model).")
+    p.add_argument("--version", action="version", version=f"panok {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    c = sub.add_parser("calibrate", help="fit a model to one panorama's control points",
+                       description="Fit a camera model to control points (CSV id,X,Y,Z,u,v). With --model auto "
+                       "(default) every registered model is k-fold cross-validated and the lowest held-out error wins.")
+    c.add_argument("points", help="control points CSV: id,X,Y,Z,u,v (room metres, panorama pixels)")
+    c.add_argument("--image-size", required=True, help="panorama size WIDTHxHEIGHT, e.g. 2048x1024 (2:1)")
+    c.add_argument("-o", "--output", required=True, help="model file to write (JSON)")
+    c.add_argument("--model", default="auto", help="a registered model name or 'auto' (default)")
+    c.add_argument("--clusters", default="11", help="K-Means clusters for kmeans-grid: an integer (default 11, "
+                   "the paper's) or 'auto' (silhouette)")
+    c.add_argument("--head", default="ladybug2", help="nominal head layout for the rig model: ladybug2 (default), "
+                   "ladybug5p, or a vendor ladybug.conf / layout .json file")
+    c.add_argument("--seed", type=int, default=0, help="seed for K-Means and the CV folds (default 0)")
+    c.add_argument("--robust", action="store_true", help="robust loss: survive gross errors, name them")
+    c.add_argument("--fix", default="", help="comma-separated parameter names held at their nominal values")
+    c.add_argument("--noise", type=float, default=0.3, help="expected measurement noise, px per axis (default 0.3)")
+    c.set_defaults(func=cmd_calibrate)
+
+    pr = sub.add_parser("project", help="project room points with a calibrated model",
+                        description="Write id,u,v for each row of OBJECT.csv (id,X,Y,Z); unprojectable points get empty u, v.")
+    pr.add_argument("model", help="model file (JSON)")
+    pr.add_argument("objects", help="object points CSV: id,X,Y,Z")
+    pr.add_argument("-o", "--output", required=True, help="pixels CSV to write: id,u,v")
+    pr.set_defaults(func=cmd_project)
+
+    u = sub.add_parser("unproject", help="pixels to rays in the room frame",
+                       description="Write id,ox,oy,oz,dx,dy,dz (origin, unit direction; room frame) for each pixel row.")
+    u.add_argument("model", help="model file (JSON)")
+    u.add_argument("pixels", help="pixels CSV: id,u,v (empty u, v give an empty row)")
+    u.add_argument("-o", "--output", required=True, help="rays CSV to write")
+    u.set_defaults(func=cmd_unproject)
+
+    e = sub.add_parser("evaluate", help="residuals on check points not used in the fit",
+                       description="RMS, median, max and per-point residuals of a model on check points "
+                       "(CSV id,X,Y,Z,u,v); with -o, evaluation.json, residual and uncertainty plots.")
+    e.add_argument("model", help="model file (JSON)")
+    e.add_argument("check", help="check points CSV: id,X,Y,Z,u,v")
+    e.add_argument("-o", "--output", help="folder for evaluation.json and PNG plots")
+    e.set_defaults(func=cmd_evaluate)
+
+    d = sub.add_parser("dataset", help="write the bundled calibration room as CSV",
+                       description="Write the bundled simulated Ladybug2 room (control.csv, check.csv, room.json).")
+    d.add_argument("name", help="ladybug2-room")
+    d.add_argument("-o", "--output", required=True, help="folder to write")
+    d.add_argument("--seed", type=int, default=None, help="simulate a new room with this seed (default: the bundled one)")
+    d.add_argument("--noise", type=float, default=0.3, help="measurement noise px per axis for a new room")
+    d.set_defaults(func=cmd_dataset)
+    return p
+
+
+def main(argv=None):
+    parser = build_parser()
+    try:
+        a = parser.parse_args(argv)
+    except SystemExit as e:
+        return int(e.code) if e.code is not None else 0
+    if not getattr(a, "func", None):
+        parser.print_help()
+        return EXIT_BAD_INPUT
+    try:
+        return a.func(a)
+    except CalibrationError as e:
+        print(f"panok: calibration failed: {e}", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
+    except (PanokError, ValueError) as e:
+        if not isinstance(e, PanokError):
+            raise
+        print(f"panok: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("panok: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,49 @@
+"""Check a calibrated model on points that were not used in the fit."""
+from pathlib import Path
+
+import numpy as np
+
+from .calibrate import check_pixels
+from .geometry import pano
+from .io import read_points_csv, atomic_write_text, json_text
+from .model_io import load_model
+
+
+def evaluate_points(model, p_world, q_obs, ids):
+    """Residual statistics of ``model`` on (N, 3) points observed at (N, 2) pixels."""
+    q = model.projectPoints(p_world, jacobian=False)[0].reshape(-1, 2)
+    d = q_obs - q
+    d[:, 0] = pano.wrap_du(d[:, 0], model.image_size[0])
+    err = np.hypot(d[:, 0], d[:, 1])
+    finite = np.isfinite(err)
+    e = err[finite]
+    order = np.argsort(-np.where(finite, err, np.inf))
+    return {
+        "model": model.name, "n_points": int(len(err)), "n_unprojectable": int((~finite).sum()),
+        "rms_px": float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan"),
+        "median_px": float(np.median(e)) if e.size else float("nan"),
+        "max_px": float(np.max(e)) if e.size else float("nan"),
+        "worst": [{"id": ids[i], "error_px": float(err[i]) if finite[i] else None} for i in order[:10]],
+        "points": [{"id": ids[i], "du": float(d[i, 0]), "dv": float(d[i, 1]), "error_px": float(err[i])}
+                   for i in range(len(err)) if finite[i]],
+    }, q, d
+
+
+def evaluate_file(model_path, check_path, out_dir=None, progress=None):
+    model = load_model(model_path)
+    t = read_points_csv(check_path, ("X", "Y", "Z", "u", "v"), what="check points")
+    q_obs = t.array("u", "v")
+    check_pixels(q_obs, model.image_size, t.ids)
+    summary, q, d = evaluate_points(model, t.array("X", "Y", "Z"), q_obs, t.ids)
+    if out_dir:
+        from . import plots
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        if progress:
+            progress("plotting residuals")
+        ok = np.all(np.isfinite(d), axis=1)
+        plots.residual_plot(q_obs[ok], d[ok], model.image_size, out / "residuals.png",
+                            f"{model.name}: check-point residuals (RMS {summary['rms_px']:.2f} px)")
+        summary["files"] = ["residuals.png"]
+        atomic_write_text(out / "evaluation.json", json_text(summary))
+    return summary

@@ -1,0 +1,51 @@
+"""Figures (matplotlib, Agg backend: no display needed). Each function writes one PNG atomically."""
+import io
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .io import atomic_write_bytes  # noqa: E402
+
+
+def save(fig, path):
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight", metadata={"Software": None})
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def pano_axes(image_size, title):
+    fig, ax = plt.subplots(figsize=(10, 5.4))
+    w, h = image_size
+    ax.set_xlim(-0.5, w - 0.5)
+    ax.set_ylim(h - 0.5, -0.5)
+    ax.set_aspect("equal")
+    ax.set_xlabel("u (px)")
+    ax.set_ylabel("v (px)")
+    ax.set_title(title)
+    return fig, ax
+
+
+def residual_plot(q, residuals, image_size, path, title, scale=None):
+    """Residual vectors (N, 2) at pixels q (N, 2), coloured by length."""
+    fig, ax = pano_axes(image_size, title)
+    err = np.hypot(residuals[:, 0], residuals[:, 1])
+    scale = scale or max(np.percentile(err, 90), 1e-9) / 40.0
+    quiv = ax.quiver(q[:, 0], q[:, 1], residuals[:, 0], -residuals[:, 1], err, angles="xy", scale_units="xy",
+                     scale=scale, cmap="viridis", width=0.002)
+    fig.colorbar(quiv, ax=ax, label="error (px)", shrink=0.7)
+    ax.text(0.01, 0.01, f"arrows x{1 / scale:.0f}", transform=ax.transAxes, fontsize=8)
+    save(fig, path)
+
+
+def scalar_map(values, image_size, path, title, label, points=None):
+    fig, ax = pano_axes(image_size, title)
+    w, h = image_size
+    im = ax.imshow(values, extent=(-0.5, w - 0.5, h - 0.5, -0.5), cmap="magma", interpolation="bilinear")
+    fig.colorbar(im, ax=ax, label=label, shrink=0.7)
+    if points is not None:
+        ax.plot(points[:, 0], points[:, 1], "c.", ms=3)
+    save(fig, path)

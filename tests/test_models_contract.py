@@ -1,0 +1,135 @@
+"""One contract test sweeping every registered model (docs/style.md): round trips over the whole sphere
+incl. seam and poles, jacobians against central differences, batch == single point, shapes and dtypes,
+save/load."""
+import numpy as np
+import pytest
+
+import panok_cv as pk
+from panok_cv.geometry import wrapped_pixel_error
+from conftest import random_directions, seam_and_pole_directions
+
+
+@pytest.fixture(scope="module")
+def room():
+    return pk.datasets.simulate_room(7, n_check=50)
+
+
+@pytest.fixture(scope="module")
+def fitted(room):
+    out = {}
+    for name in pk.model_names():
+        m, _ = pk.calibrate(room.control.p_world, room.control.q, room.image_size, model=name, ids=room.control.ids)
+        out[name] = m
+    return out
+
+
+ALL = pk.model_names()
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_registry_declares_names(name, fitted):
+    cls = pk.model_class(name)
+    assert cls.name == name and cls.description
+    m = fitted[name]
+    assert len(m.intrinsic_names()) == m.n_intrinsics == len(set(m.intrinsic_names()))
+    assert list(m.parameters) == m.intrinsic_names()
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_round_trip_over_sphere(name, fitted, rng):
+    m = fitted[name]
+    v = np.vstack([random_directions(rng, 3000), seam_and_pole_directions()])
+    for depth in (0.8, 2.5, 20.0):
+        p = v * depth
+        dom = m.in_domain(p)
+        q = m.project_head(p)
+        ok = dom & np.all(np.isfinite(q), axis=1)
+        assert ok.mean() > (0.45 if name == "dlt" else 0.97), (name, ok.mean())
+        o, d = m.unproject_head(q[ok])
+        np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-12)
+        rel = p[ok] - o
+        along = np.einsum("ij,ij->i", rel, d)
+        assert np.all(along > 0), name
+        off_ray = np.linalg.norm(rel - along[:, None] * d, axis=1)
+        assert np.max(off_ray / depth) < 1e-9, (name, depth, np.max(off_ray / depth))
+        # and the ray's point reprojects to the same pixel
+        q2 = m.project_head(o + along[:, None] * d)
+        # relative: the DLT sends points near its principal plane to pixels of 1e9
+        err = wrapped_pixel_error(q2, q[ok], m.image_size[0]) / np.maximum(1.0, np.abs(q[ok]).max(axis=1) / 1e4)
+        assert np.max(err) < 1e-7
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_jacobian_against_central_differences(name, fitted, room):
+    m = fitted[name]
+    p = room.check.p_world[:25]
+    _, J = m.projectPoints(p)
+    assert J.shape == (2 * len(p), 6 + m.n_intrinsics)
+    x0 = np.concatenate([m.rvec, m.tvec, m.intrinsics])
+    num = np.zeros_like(J)
+    for k in range(len(x0)):
+        h = 1e-6 * max(1.0, abs(x0[k]))
+        xp, xm = x0.copy(), x0.copy()
+        xp[k] += h
+        xm[k] -= h
+        qp = m.copy_with(xp[:3], xp[3:6], xp[6:]).project_world(p)
+        qm = m.copy_with(xm[:3], xm[3:6], xm[6:]).project_world(p)
+        d = qp - qm
+        d[:, 0] = pk.geometry.wrap_du(d[:, 0], m.image_size[0])
+        num[:, k] = (d / (2 * h)).ravel()
+    scale = np.maximum(1.0, np.abs(num))
+    assert np.max(np.abs(J - num) / scale) < 1e-4, name
+    # pose-only jacobian equals the first 6 columns
+    _, Jp = m.projectPoints(p, jacobian="pose")
+    np.testing.assert_allclose(Jp, J[:, :6], rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_batch_equals_single_and_shapes(name, fitted, room):
+    m = fitted[name]
+    p = room.check.p_world[:20]
+    batch, _ = m.projectPoints(p, jacobian=False)
+    assert batch.shape == (20, 1, 2) and batch.dtype == np.float64
+    for i in (0, 7, 19):
+        single, _ = m.projectPoints(p[i:i + 1], jacobian=False)
+        np.testing.assert_allclose(single[0], batch[i], atol=1e-9)
+    for variant in (p.reshape(-1, 1, 3), p.reshape(1, -1, 3), p.astype(np.float32)):
+        out, _ = m.projectPoints(variant, jacobian=False)
+        tol = 1e-9 if variant.dtype == np.float64 else 1e-2
+        np.testing.assert_allclose(out, m.projectPoints(variant.astype(np.float64).reshape(-1, 3), jacobian=False)[0], atol=tol)
+    # module-level function: OpenCV argument order
+    out, J = pk.projectPoints(p, m.rvec, m.tvec, m)
+    np.testing.assert_allclose(out, batch)
+    with pytest.raises(ValueError):
+        m.projectPoints(p[:, :2])
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_save_load_reproduces(name, fitted, room, tmp_path):
+    m = fitted[name]
+    path = tmp_path / "m.json"
+    pk.save_model(m, path)
+    m2 = pk.load_model(path)
+    assert m2.name == name and m2.image_size == m.image_size
+    np.testing.assert_allclose(m2.projectPoints(room.check.p_world, jacobian=False)[0],
+                               m.projectPoints(room.check.p_world, jacobian=False)[0], rtol=0, atol=1e-12)
+    # byte-identical on a second write
+    pk.save_model(m2, tmp_path / "m2.json")
+    assert (tmp_path / "m2.json").read_bytes() == path.read_bytes()
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_undistort_points_ideal_and_perspective(name, fitted, room):
+    m = fitted[name]
+    q = m.projectPoints(room.check.p_world, jacobian=False)[0]
+    ideal = m.undistortPoints(q)
+    assert ideal.shape == q.shape
+    depth = None if m.central else m.default_depth()
+    X = m.point_at_depth(q.reshape(-1, 2), depth)
+    np.testing.assert_allclose(ideal.reshape(-1, 2), pk.geometry.pano_from_sphere(X, m.image_size), atol=1e-9)
+    K = np.array([[500.0, 0, 400], [0, 500, 300], [0, 0, 1]])
+    persp = m.undistortPoints(q, None, K, depth=depth).reshape(-1, 2)
+    front = X[:, 2] > 0
+    h = X[front] @ K.T
+    np.testing.assert_allclose(persp[front], h[:, :2] / h[:, 2:], atol=1e-8)
+    assert np.all(np.isnan(persp[~front]))
