@@ -14,6 +14,9 @@ from .errors import CalibrationError, DegenerateGeometryError, InputError
 from .geometry import pano
 
 
+MIN_NOISE_PX = 0.01  # floor of the noise used to weight residuals (noise-free data still has rounding)
+
+
 def free_mask(names, fix, where="--fix"):
     """(n,) bool: the parameters not named by ``fix`` (names or shell patterns such as 'cam*.k1')."""
     free = np.ones(len(names), bool)
@@ -71,18 +74,20 @@ def spherical_pose(p_world, v_head):
 
 
 def refine(model, p_world, q_obs, free=None, prior_sigma=None, prior_mean=None, robust=False,
-           noise_px=0.3, max_nfev=200, fix_pose=False):
+           noise_px=0.3, max_nfev=200, fix_pose=False, bounds=None):
     """Refine pose and intrinsics of ``model`` to observed pixels. Returns a :class:`FitResult`.
 
     free: (n,) bool mask of intrinsics to fit (default all). prior_sigma: (n,) 1-sigma of a Gaussian
     prior on each intrinsic (inf = none) about prior_mean (default: the model's current values).
-    robust: Cauchy-like soft-L1 loss with scale 3 noise_px.
+    Residuals are weighted by 1/noise_px (MAP with the priors). robust: soft-L1 loss at 3 noise_px. bounds: (lower, upper) (n,) on the intrinsics.
     """
     n = model.n_intrinsics
     free = np.ones(n, bool) if free is None else np.asarray(free, bool)
     sig = np.full(n, np.inf) if prior_sigma is None else np.asarray(prior_sigma, dtype=np.float64)
     mean = model.intrinsics.copy() if prior_mean is None else np.asarray(prior_mean, dtype=np.float64)
     has_prior = free & np.isfinite(sig)
+    # MAP: pixel residuals in units of the measurement noise, priors in units of their sigma
+    pixel_weight = 1.0 / max(float(noise_px), MIN_NOISE_PX)
     idx_free = np.flatnonzero(free)
     w = model.image_size[0]
     npose = 0 if fix_pose else 6
@@ -101,7 +106,7 @@ def refine(model, p_world, q_obs, free=None, prior_sigma=None, prior_mean=None, 
         d = q - q_obs
         d[:, 0] = pano.wrap_du(d[:, 0], w)
         prior = (intr[has_prior] - mean[has_prior]) / sig[has_prior]
-        return np.concatenate([d.ravel(), prior])
+        return np.concatenate([pixel_weight * d.ravel(), prior])
 
     def jac(x):
         r, t, intr = unpack(x)
@@ -111,13 +116,18 @@ def refine(model, p_world, q_obs, free=None, prior_sigma=None, prior_mean=None, 
         cols = ([] if fix_pose else list(range(6))) + list(6 + idx_free)
         Jp = np.zeros((int(has_prior.sum()), len(cols)))
         Jp[np.arange(Jp.shape[0]), npose + np.searchsorted(idx_free, np.flatnonzero(has_prior))] = 1.0 / sig[has_prior]
-        return np.vstack([J[:, cols], Jp])
+        return np.vstack([pixel_weight * J[:, cols], Jp])
 
     x0 = np.concatenate([[] if fix_pose else np.concatenate([model.rvec, model.tvec]), model.intrinsics[idx_free]])
     if not np.all(np.isfinite(fun(x0))):
         raise CalibrationError(f"{model.name}: the starting model cannot project every control point; "
                                "check the control points' coordinates and the image size")
-    kw = dict(loss="soft_l1", f_scale=3.0 * noise_px) if robust else {}
+    kw = dict(loss="soft_l1", f_scale=3.0) if robust else {}  # 3 sigma, residuals are in sigma units
+    if bounds is not None:
+        lo = np.concatenate([np.full(npose, -np.inf), np.asarray(bounds[0], float)[idx_free]])
+        hi = np.concatenate([np.full(npose, np.inf), np.asarray(bounds[1], float)[idx_free]])
+        x0 = np.clip(x0, lo, hi)
+        kw["bounds"] = (lo, hi)
     try:
         sol = scipy.optimize.least_squares(fun, x0, jac=jac, method="trf", x_scale="jac", max_nfev=max_nfev,
                                            xtol=1e-12, ftol=1e-12, gtol=1e-12, **kw)

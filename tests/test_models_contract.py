@@ -44,7 +44,8 @@ def test_round_trip_over_sphere(name, fitted, rng):
         dom = m.in_domain(p)
         q = m.project_head(p)
         ok = dom & np.all(np.isfinite(q), axis=1)
-        assert ok.mean() > (0.45 if name == "dlt" else 0.97), (name, ok.mean())
+        # a DLT sees half the sphere; a non-central rig loses near points in seam gaps (8 % at 0.8 m)
+        assert ok.mean() > {"dlt": 0.45, "ladybug-rig": 0.85}.get(name, 0.97), (name, ok.mean())
         o, d = m.unproject_head(q[ok])
         np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-12)
         rel = p[ok] - o

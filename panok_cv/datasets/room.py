@@ -2,7 +2,8 @@
 
 Room frame: X east, Y north, Z up, metres, origin on the floor. The room is 8.0 x 6.4 x 3.0 m. Control
 points sit in 11 depth layers, as in the paper's room: four walls, the ceiling, the floor and five
-posts at 1.2-2.8 m from the head. 92 control points (the paper's count); check points on the same
+posts at 1.2-2.8 m from the head; the ceiling targets lie within 1.8 m of the zenith, so that the top
+camera sees its own. 92 control points (the paper's count); check points on the same
 surfaces plus free-standing targets at other depths, never used in a fit. The head stands near the
 room centre at 1.45 m with a random heading and a small tilt. Targets are not occluded by the posts.
 """
@@ -65,9 +66,12 @@ def _candidates(kind, param, n, rng, head_pos):
         p[:, 2] = rng.uniform(0.3, 2.7, n)
         return p
     if kind == "plane-z":
-        p = np.column_stack([rng.uniform(ROOM_MIN[0] + 0.3, ROOM_MAX[0] - 0.3, n),
-                             rng.uniform(ROOM_MIN[1] + 0.3, ROOM_MAX[1] - 0.3, n), np.full(n, param)])
-        return p
+        if param == ROOM_MAX[2]:
+            # ceiling targets around the zenith, where the top camera sees them (it needs its own points)
+            r, a = 1.8 * np.sqrt(rng.uniform(0, 1, n)), rng.uniform(0, 2 * np.pi, n)
+            return np.column_stack([head_pos[0] + r * np.cos(a), head_pos[1] + r * np.sin(a), np.full(n, param)])
+        return np.column_stack([rng.uniform(ROOM_MIN[0] + 0.3, ROOM_MAX[0] - 0.3, n),
+                                rng.uniform(ROOM_MIN[1] + 0.3, ROOM_MAX[1] - 0.3, n), np.full(n, param)])
     if kind == "post":
         dist, az = param
         a = np.deg2rad(az)

@@ -1,0 +1,359 @@
+"""``ladybug-rig``: the non-central stitched-rig model. It models why a Ladybug panorama is not central.
+
+Each panorama direction belongs to one camera i (the seams: the camera whose optical axis is nearest
+to the direction from its centre to the stitching-sphere point). A room point p (head frame) seen by
+camera i reaches the panorama as the stitcher put it there:
+
+    d  = A_i^T (p - c_i)                     camera frame of the nominal layout A_i, centre c_i
+    theta' = theta (1 + k0_i + k1_i theta^2) the lens mismatch between the true lens and the stitcher's
+    w  = exp(r_i) A_i d'(theta', psi)        and the rotation mismatch r_i (Rodrigues)
+    S  = b_i + s w,  |S| = R                 the stitcher casts the ray from its nominal centre b_i
+                                             (= s c_i,nominal) onto the stitching sphere of radius R
+    q  = pano(S)                             its longitude/latitude in the panorama
+
+Parameters: per camera r_i (3, rad), the centre's deviation (x, y, z)_i (m) from s times its nominal
+position, k0_i, k1_i; the head scale s (``centre_scale``); the stitching sphere as its inverse
+radius ``inv_stitch_radius`` = 1/R (1/m: the parallax is linear in it, and it stays well-behaved for a
+far sphere); the pose.
+The nominal layout (``--head``) gives A_i and the prior means; Gaussian priors are weak (1 deg, 5 cm,
+1 %, 0.02; s free, 1/R within 0.1/m) so that one panorama's 92 points suffice and a Ladybug5+ room converges from
+the Ladybug2 prior. The model does not need the lenses' focal lengths: only the mismatch is fitted.
+Derivatives are analytic (chain of the steps above).
+"""
+import warnings
+
+import cv2
+import numpy as np
+
+from ..errors import PanokWarning
+from ..fitting import refine, free_mask
+from ..geometry import pano
+from ..heads import load_head, HeadLayout
+from .base import CameraModel
+from .equirect import EquirectModel
+from .registry import register
+
+PER_CAMERA = ("rx", "ry", "rz", "x", "y", "z", "k0", "k1")
+# Priors (1-sigma) about the nominal layout. Camera centres are c_i = s c_i,nominal + (x, y, z)_i: one free
+# head scale s (heads differ mostly in size: Ladybug2/3 ring 4.2 cm, Ladybug5+ 6.1 cm) and small
+# per-camera deviations. Rotation and lens mismatches are those of a factory calibration's residuals.
+PRIOR_SIGMA = {"rx": np.deg2rad(0.5), "ry": np.deg2rad(0.5), "rz": np.deg2rad(0.5),
+               "x": 0.015, "y": 0.015, "z": 0.015, "k0": 0.01, "k1": 0.02}
+GLOBAL = ("centre_scale", "inv_stitch_radius")
+MIN_POINTS_PER_CAMERA = 4
+# 1/R is nearly interchangeable with the lens scale k0 (for a side camera the stitch term is a radial
+# scaling); a weak prior (0.1/m about the nominal 1/R) keeps it from wandering without fixing it.
+INV_RADIUS_SIGMA = 0.1
+
+
+def _unit_sphere_hit(b, w, rho):
+    """Direction U (unit) of the point where the ray b + s w (unit w) meets the sphere of radius 1/rho.
+
+    U = rho b + t w with t = -rho (b.w) + sqrt(1 - rho^2 (|b|^2 - (b.w)^2)); exact at rho = 0 (U = w).
+    Returns U and dU/dw (N,3,3), dU/db (N,3,3), dU/drho (N,3).
+    """
+    beta = np.einsum("ij,ij->i", b, w)
+    bb = np.einsum("ij,ij->i", b, b)
+    Q = np.sqrt(1.0 - rho * rho * (bb - beta * beta))
+    t = -rho * beta + Q
+    U = rho * b + t[:, None] * w
+    dt_dbeta = -rho + rho * rho * beta / Q
+    dt_db = -rho * w + (rho * rho / Q)[:, None] * (beta[:, None] * w - b)
+    dt_drho = -beta + (-rho * bb + rho * beta * beta) / Q
+    eye = np.eye(3)
+    dU_dw = t[:, None, None] * eye + w[:, :, None] * (dt_dbeta[:, None] * b)[:, None, :]
+    dU_db = rho * eye + w[:, :, None] * dt_db[:, None, :]
+    dU_drho = b + w * dt_drho[:, None]
+    return U, dU_dw, dU_db, dU_drho
+
+
+def _lens(d, k0, k1, jacobian=False):
+    """Remap the angle from the camera axis: theta' = theta (1 + k0 + k1 theta^2), azimuth kept.
+
+    d (N,3) any length -> d' (N,3) unit; with jacobian dd'/dd (N,3,3) and dd'/d[k0,k1] (N,3,2).
+    """
+    rho = np.hypot(d[:, 0], d[:, 1])
+    r2 = rho * rho + d[:, 2] ** 2
+    theta = np.arctan2(rho, d[:, 2])
+    tp = theta * (1.0 + k0 + k1 * theta * theta)
+    safe = np.where(rho > 0, rho, 1.0)
+    e = np.where(rho[:, None] > 0, d[:, :2] / safe[:, None], np.array([1.0, 0.0]))
+    st, ct = np.sin(tp), np.cos(tp)
+    dp = np.column_stack([st[:, None] * e, ct])
+    if not jacobian:
+        return dp
+    dtp_dt = 1.0 + k0 + 3.0 * k1 * theta * theta
+    # d theta / d d: (z/r^2) e on x,y and -rho/r^2 on z
+    dth = np.column_stack([(d[:, 2] / r2)[:, None] * e, -rho / r2])
+    dtp = dtp_dt[:, None] * dth                                   # (N,3)
+    J = np.zeros((len(d), 3, 3))
+    J[:, :2, :] = (ct[:, None, None] * e[:, :, None]) * dtp[:, None, :]
+    de = (np.eye(2) - e[:, :, None] * e[:, None, :]) / safe[:, None, None]   # (N,2,2)
+    J[:, :2, :2] += st[:, None, None] * de
+    J[:, 2, :] = -st[:, None] * dtp
+    dk = np.zeros((len(d), 3, 2))
+    for j, dtp_dk in enumerate((theta, theta ** 3)):
+        dk[:, :2, j] = (ct * dtp_dk)[:, None] * e
+        dk[:, 2, j] = -st * dtp_dk
+    return dp, J, dk
+
+
+def _inverse_lens_angle(tp, k0, k1):
+    th = tp / (1.0 + k0)
+    for _ in range(40):
+        f = th * (1.0 + k0 + k1 * th * th) - tp
+        th = th - f / (1.0 + k0 + 3.0 * k1 * th * th)
+    return th
+
+
+@register
+class LadybugRigModel(CameraModel):
+    name = "ladybug-rig"
+    central = False
+    description = "non-central stitched rig: per-camera centre, rotation and lens mismatch, stitching sphere"
+
+    def __init__(self, image_size, rvec=(0, 0, 0), tvec=(0, 0, 0), params=None, layout=None):
+        self.layout = load_head("ladybug2") if layout is None else layout
+        self.frames = np.array([np.asarray(c.head_from_camera, float) for c in self.layout.cameras])
+        self.nominal_centres = np.array([np.asarray(c.centre, float) for c in self.layout.cameras])
+        self.owner_hint = None
+        super().__init__(image_size, rvec, tvec, params if params is not None else self.nominal_parameters())
+
+    # ---- parameters ---------------------------------------------------------------------------
+    def intrinsic_names(self):
+        return [f"{c.name}.{p}" for c in self.layout.cameras for p in PER_CAMERA] + list(GLOBAL)
+
+    def nominal_parameters(self):
+        return np.array([0.0] * (8 * len(self.layout.cameras)) + [1.0, 1.0 / self.layout.stitch_radius_m])
+
+    def prior_sigma(self):
+        return np.array([PRIOR_SIGMA[p] for _ in self.layout.cameras for p in PER_CAMERA] + [np.inf, INV_RADIUS_SIGMA])
+
+    def parameter_bounds(self):
+        """(lower, upper) of each intrinsic: 0 <= 1/R <= 1/(2 m) (0: a sphere at infinity), 0.2 <= s <= 5."""
+        n = self.n_intrinsics
+        lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
+        lo[-2], hi[-2] = 0.2, 5.0
+        lo[-1], hi[-1] = 0.0, 0.5
+        return lo, hi
+
+    def structure(self):
+        return {"layout": self.layout.to_dict()}
+
+    @classmethod
+    def from_structure(cls, image_size, rvec, tvec, params, structure):
+        layout = HeadLayout.from_dict(structure["layout"]) if structure and "layout" in structure else None
+        return cls(image_size, rvec, tvec, params, layout)
+
+    def copy_with(self, rvec=None, tvec=None, intrinsics=None):
+        m = super().copy_with(rvec, tvec, intrinsics)
+        m.owner_hint = self.owner_hint
+        return m
+
+    def _unpack(self):
+        n = len(self.layout.cameras)
+        t = self.intrinsics[:-2].reshape(n, 8)
+        C = self.intrinsics[-2] * self.nominal_centres + t[:, 3:6]
+        return t[:, 0:3], C, t[:, 6], t[:, 7], self.stitch_radius
+
+    def stitch_origins(self):
+        """Where the stitcher casts each camera's rays from: its nominal centres, s c_i,nominal (m)."""
+        return self.intrinsics[-2] * self.nominal_centres
+
+    def default_depth(self):
+        """The stitching sphere (capped at 1 km for a sphere at infinity)."""
+        return min(self.stitch_radius, 1000.0)
+
+    @property
+    def stitch_radius(self):
+        """Radius R (m) of the stitching sphere: 1 / inv_stitch_radius (inf for 0)."""
+        rho = float(self.intrinsics[-1])
+        return 1.0 / rho if rho > 0 else float("inf")
+
+    # ---- seams ------------------------------------------------------------------------------------
+    def owner(self, v_head):
+        """Camera index owning each panorama direction (N,3): nearest axis seen from the stitch origin."""
+        rho = float(self.intrinsics[-1])
+        B = self.stitch_origins()
+        S = v_head / np.linalg.norm(v_head, axis=1, keepdims=True)  # the sphere point, in units of R
+        best, score = np.zeros(len(S), int), np.full(len(S), -np.inf)
+        for i in range(len(B)):
+            d = S - rho * B[i]
+            sc = (d @ self.frames[i][:, 2]) / np.linalg.norm(d, axis=1)
+            better = sc > score
+            best[better], score[better] = i, sc[better]
+        return best
+
+    # ---- core ---------------------------------------------------------------------------------------
+    def _through_camera(self, p, i, jacobian=False):
+        rot, C, K0, K1, _ = self._unpack()
+        rho = float(self.intrinsics[-1])
+        A = self.frames[i]
+        E, dE = (cv2.Rodrigues(rot[i].reshape(3, 1))[0], None) if not jacobian else self._rod(rot[i])
+        d = (p - C[i]) @ A
+        B = self.stitch_origins()[i]
+        if not jacobian:
+            w = _lens(d, K0[i], K1[i]) @ (E @ A).T
+            S, *_ = _unit_sphere_hit(np.broadcast_to(B, p.shape), w, rho)
+            return pano.pano_from_head(S, self.image_size), S
+        dp, Jl, Jk = _lens(d, K0[i], K1[i], jacobian=True)
+        EA = E @ A
+        w = dp @ EA.T
+        S, dS_dw, dS_db, dS_drho = _unit_sphere_hit(np.broadcast_to(B, p.shape).copy(), w, rho)
+        q, JP = pano.pano_from_head(S, self.image_size, jacobian=True)
+        JPw = JP @ dS_dw                                     # dq/dw (N,2,3)
+        dw_dd = EA @ Jl @ A.T                                 # dw/dp (N,3,3)  (dd/dp = A^T)
+        J_p = JPw @ dw_dd
+        J_c = -J_p                                            # dq/d(ray centre)
+        J_b = JP @ dS_db                                      # dq/d(stitch origin)
+        dw_dr = np.stack([dp @ (dE[:, :, k] @ A).T for k in range(3)], axis=2)   # dw/dr (N,3,3)
+        J_r = JPw @ dw_dr
+        J_k = JPw @ (EA @ Jk)
+        J_R = np.einsum("nij,nj->ni", JP, dS_drho)            # d/d(1/R)
+        return q, S, J_p, J_r, J_c, J_b, J_k, J_R
+
+    @staticmethod
+    def _rod(r):
+        E, J = cv2.Rodrigues(np.asarray(r, float).reshape(3, 1))
+        return E, J.reshape(3, 3, 3).transpose(1, 2, 0)
+
+    def _owners_for(self, p, with_consistency=False):
+        """Self-consistent camera per point: the candidate whose panorama direction it owns.
+
+        A point that no candidate owns (a stitching gap) or that two own (seen twice at a seam) falls
+        back to the camera it is nearest the axis of, and is flagged not consistent.
+        """
+        if self.owner_hint is not None and len(self.owner_hint) == len(p) and not with_consistency:
+            return self.owner_hint
+        n_cam = len(self.frames)
+        _, C, _, _, _ = self._unpack()
+        cos = np.stack([np.einsum("ij,j->i", p - C[i], self.frames[i][:, 2]) / np.linalg.norm(p - C[i], axis=1)
+                        for i in range(n_cam)], axis=1)
+        order = np.argsort(-cos, axis=1)
+        chosen = order[:, 0].copy()
+        settled = np.zeros(len(p), bool)
+        n_owning = np.zeros(len(p), int)
+        for rank in range(min(3, n_cam)):
+            cand = order[:, rank]
+            for i in range(n_cam):
+                m = (cand == i) & ~settled
+                if not m.any():
+                    continue
+                _, S = self._through_camera(p[m], i)
+                ok = self.owner(S) == i
+                idx = np.flatnonzero(m)[ok]
+                chosen[idx] = i
+                settled[idx] = True
+        if not with_consistency:
+            return chosen
+        for rank in range(min(3, n_cam)):
+            cand = order[:, rank]
+            for i in range(n_cam):
+                m = cand == i
+                if m.any():
+                    n_owning[m] += self.owner(self._through_camera(p[m], i)[1]) == i
+        return chosen, n_owning == 1
+
+    def project_head(self, p_head, jacobian=False):
+        p = np.asarray(p_head, dtype=np.float64)
+        own = self._owners_for(p)
+        n, n_cam = len(p), len(self.frames)
+        q = np.full((n, 2), np.nan)
+        if jacobian:
+            J_p = np.full((n, 2, 3), np.nan)
+            J_i = np.zeros((n, 2, self.n_intrinsics))
+        for i in range(n_cam):
+            m = own == i
+            if not m.any():
+                continue
+            if not jacobian:
+                q[m] = self._through_camera(p[m], i)[0]
+                continue
+            qi, _, jp, jr, jc, jb, jk, jR = self._through_camera(p[m], i, jacobian=True)
+            q[m], J_p[m] = qi, jp
+            base = 8 * i
+            J_i[m, :, base:base + 3] = jr
+            J_i[m, :, base + 3:base + 6] = jc
+            J_i[m, :, base + 6:base + 8] = jk
+            J_i[m, :, -2] = (jc + jb) @ self.nominal_centres[i]
+            J_i[m, :, -1] = jR
+        if jacobian:
+            return q, J_p, J_i
+        return q
+
+    def unproject_head(self, q):
+        rot, C, K0, K1, R = self._unpack()
+        v = pano.sphere_from_pano(np.asarray(q, dtype=np.float64), self.image_size, radius=1.0)
+        rho = float(self.intrinsics[-1])
+        B = self.stitch_origins()
+        own = self.owner(v)
+        origins = C[own]
+        dirs = np.empty_like(v)
+        for i in range(len(self.frames)):
+            m = own == i
+            if not m.any():
+                continue
+            E = cv2.Rodrigues(rot[i].reshape(3, 1))[0]
+            A = self.frames[i]
+            w = v[m] - rho * B[i]   # direction from the stitch origin to the sphere point (R v), times rho
+            dp = w @ (E @ A)  # (E A)^T w, row-wise
+            radial = np.hypot(dp[:, 0], dp[:, 1])
+            tp = np.arctan2(radial, dp[:, 2])
+            th = _inverse_lens_angle(tp, K0[i], K1[i])
+            e = np.where(radial[:, None] > 0, dp[:, :2] / np.where(radial > 0, radial, 1.0)[:, None], np.array([1.0, 0.0]))
+            d = np.column_stack([np.sin(th)[:, None] * e, np.cos(th)])
+            dirs[m] = d @ A.T
+        return origins, dirs
+
+    def in_domain(self, p_head):
+        """Points away from the camera centres that exactly one camera's panorama region holds (near
+        points at seams can fall in a stitching gap or appear twice)."""
+        _, C, _, _, _ = self._unpack()
+        p = np.asarray(p_head, dtype=np.float64)
+        r = np.linalg.norm(p, axis=-1)
+        _, consistent = self._owners_for(p, with_consistency=True)
+        return (r > 2.0 * np.max(np.linalg.norm(C, axis=1))) & consistent
+
+    # ---- fit --------------------------------------------------------------------------------------
+    @classmethod
+    def fit(cls, p_world, q, image_size, head="ladybug2", robust=False, noise_px=0.3, fix=(), **_):
+        layout = load_head(head)
+        base = EquirectModel.fit(p_world, q, image_size, robust=robust, noise_px=noise_px).model
+        model = cls(image_size, base.rvec, base.tvec, None, layout)
+        names = model.intrinsic_names()
+        free = free_mask(names, fix)
+        depth = np.linalg.norm(base.head_from_world(p_world), axis=1)
+        warn = []
+        spread = np.std(1.0 / depth) / np.mean(1.0 / depth)
+        if spread < 0.05:
+            msg = (f"ladybug-rig: the control points are all at about one depth ({np.median(depth):.2f} m, "
+                   f"1/depth spread {100 * spread:.1f} %): the camera offsets and the stitching radius cannot "
+                   "be told apart from rotations; they are held at their nominal values")
+            warnings.warn(msg, PanokWarning, stacklevel=3)
+            warn.append(msg)
+            free &= ~np.array([n.endswith((".x", ".y", ".z")) or n == "stitch_radius" for n in names])
+        # seams from the observations, then once more from the fitted model
+        v_obs = pano.sphere_from_pano(q, image_size, radius=1.0)
+        model.owner_hint = model.owner(v_obs)
+        counts = np.bincount(model.owner_hint, minlength=len(layout.cameras))
+        for cam, n in zip(layout.cameras, counts):
+            if n < MIN_POINTS_PER_CAMERA:
+                msg = (f"ladybug-rig: {cam.name} sees only {n} control point(s); its parameters rest on the prior "
+                       f"(expect errors of pixels in its part of the panorama): add targets in its view")
+                warnings.warn(msg, PanokWarning, stacklevel=3)
+                warn.append(msg)
+        sigma, mean = model.prior_sigma(), model.nominal_parameters()
+        bounds = model.parameter_bounds()
+        # continuation: a well-conditioned first fit (residuals weighted as 1 px noise, the priors firm),
+        # the seams re-read from it, then the MAP fit at the real noise
+        fit = refine(model, p_world, q, free=free, prior_sigma=sigma, prior_mean=mean, robust=robust,
+                     noise_px=max(noise_px, 1.0), bounds=bounds)
+        m = fit.model
+        m.owner_hint = m.owner(v_obs)
+        fit = refine(m, p_world, q, free=free, prior_sigma=sigma, prior_mean=mean, robust=robust, noise_px=noise_px,
+                     bounds=bounds)
+        fit.model.owner_hint = None
+        fit.model.info["warnings"] = warn
+        fit.residuals = fit.model.residuals(p_world, q)
+        fit.rms_px = float(np.sqrt(np.mean(np.sum(fit.residuals ** 2, axis=1))))
+        return fit
