@@ -3,20 +3,21 @@
 Nodes: the K-Means cluster centres of the control points' SVD-normalised elliptic coordinates
 (method.md steps 3, 5-7), placed on the sphere at the mean direction of their members (with the mean
 depth kept for the grid figures). At node j the model stores
-  - a_j = (du, dv): a correction of panorama position, pixels;
+  - t_j = (tx, ty, tz): a correction of the viewing direction (radians, a small 3-vector added to the
+    unit bearing; unlike a pixel correction it stays regular at the poles, where u degenerates);
   - o_j = (ox, oy, oz): an offset of the ray origin from the head centre, metres: the depth-dependent
     part (a point at depth d is displaced by about |o_perp| / d), which the paper's residuals, grouped
     by depth, show and which no 2-D grid can hold.
 Between nodes both are interpolated with normalised Gaussian weights on the sphere,
-    W_j(v) = exp(v . n_j / s^2) / sum_k exp(v . n_k / s^2),  a(v) = sum W_j a_j,  o(v) = sum W_j o_j,
+    W_j(v) = exp(v . n_j / s^2) / (sum_k exp(v . n_k / s^2) + exp(cos(2 s) / s^2)),  t(v) = sum W_j t_j,  o(v) = sum W_j o_j,
 which is smooth everywhere, seam and poles included. The model is a generalized camera: direction v
-has the ray o(v) + t v and the pixel q = pano(v) + a(v). Projection solves v = normalize(p - o(v)) by
-fixed-point iteration; unprojection solves pano(v) + a(v) = q. Both are exact inverses of each other.
+has the ray o(v) + l v and the pixel q = pano(v + t(v)). Projection solves v = normalize(p - o(v)) by
+fixed-point iteration; unprojection solves v + t(v) || sphere_from_pano(q). They invert each other.
 """
 import numpy as np
 
 from ..errors import InputError
-from ..fitting import refine
+from ..fitting import refine, free_mask
 from ..geometry import pano, elliptic_from_sphere
 from ..kmeans import kmeans_segmentation, choose_k
 from ..photogrammetry import principal_frame
@@ -24,11 +25,12 @@ from .base import CameraModel
 from .equirect import EquirectModel
 from .registry import register
 
-PER_NODE = ("du", "dv", "ox", "oy", "oz")
+PER_NODE = ("tx", "ty", "tz", "ox", "oy", "oz")
 # Weak Gaussian priors about zero: a few px of correction, ray offsets of the size of a head (cm).
-# Measured on simulated rooms (seeds 2024, 1-4): these beat 1/10 px and 2/10 cm; see docs/kmeans-grid.md.
-PRIOR_SIGMA = {"du": 3.0, "dv": 3.0, "ox": 0.05, "oy": 0.05, "oz": 0.05}  # px, px, m, m, m
-KERNEL_WIDTH_FACTOR = 1.3  # kernel width s = factor x median angle to the nearest node
+# Chosen by held-out error on simulated rooms (seeds 2024, 1-4) among 0.003-0.03 rad, 1-5 cm, widths 0.5-1.8.
+PRIOR_SIGMA = {"tx": 0.01, "ty": 0.01, "tz": 0.01, "ox": 0.02, "oy": 0.02, "oz": 0.02}  # rad (0.01 ~ 3 px), m
+KERNEL_WIDTH_FACTOR = 1.0  # kernel width s = factor x median angle to the nearest node
+BACKGROUND_WIDTHS = 2.0    # the correction fades beyond this many kernel widths from every node
 
 
 def elliptic_features(p_head, focal_half_distance):
@@ -72,18 +74,22 @@ class KMeansGridModel(CameraModel):
 
     # ---- interpolation --------------------------------------------------------------------------
     def _values(self):
-        t = self.intrinsics.reshape(-1, 5)
-        return t[:, 0:2], t[:, 2:5]
+        t = self.intrinsics.reshape(-1, 6)
+        return t[:, 0:3], t[:, 3:6]
 
     def weights(self, v):
-        """(N, 3) directions -> normalised node weights W (N, k)."""
-        e = (v @ self.nodes.T) / self.kernel_width ** 2
-        e -= e.max(axis=1, keepdims=True)
-        g = np.exp(e)
-        return g / g.sum(axis=1, keepdims=True)
+        """(N, 3) directions -> node weights W (N, k): Gaussian, normalised together with a constant
+        background weight, so that far (beyond ~2 s) from every node the correction fades to zero
+        instead of extrapolating the nearest node's."""
+        s2 = self.kernel_width ** 2
+        e = (v @ self.nodes.T) / s2
+        e_bg = np.cos(BACKGROUND_WIDTHS * self.kernel_width) / s2
+        top = np.maximum(e.max(axis=1, keepdims=True), e_bg)
+        g = np.exp(e - top)
+        return g / (g.sum(axis=1, keepdims=True) + np.exp(e_bg - top))
 
     def _field(self, v, derivative=False):
-        A, O = self._values()
+        A, O = self._values()  # direction corrections (k, 3), ray origins (k, 3)
         W = self.weights(v)
         a, o = W @ A, W @ O
         if not derivative:
@@ -95,7 +101,7 @@ class KMeansGridModel(CameraModel):
         return W, a, o, a_v, o_v
 
     def correction(self, v):
-        """Pixel correction a(v) (N, 2) and ray origin o(v) (N, 3) at head directions v."""
+        """Direction correction t(v) (N, 3) and ray origin o(v) (N, 3) at head directions v."""
         _, a, o = self._field(v)
         return a, o
 
@@ -116,30 +122,33 @@ class KMeansGridModel(CameraModel):
         p = np.asarray(p_head, dtype=np.float64)
         v = self._direction(p)
         if not jacobian:
-            _, a, _ = self._field(v)
-            return pano.pano_from_head(v, self.image_size) + a
-        W, a, o, a_v, o_v = self._field(v, derivative=True)
-        q0, J_P = pano.pano_from_head(v, self.image_size, jacobian=True)
+            _, t, _ = self._field(v)
+            return pano.pano_from_head(v + t, self.image_size)
+        W, t, o, t_v, o_v = self._field(v, derivative=True)
+        q, J_P = pano.pano_from_head(v + t, self.image_size, jacobian=True)
         g = p - o
         gn = np.linalg.norm(g, axis=1)
         N = (np.eye(3) - v[:, :, None] * v[:, None, :]) / gn[:, None, None]
         Minv = np.linalg.inv(np.eye(3) + N @ o_v)
         MN = Minv @ N
-        Jv = J_P + a_v                                  # dq/dv (N, 2, 3)
+        Jv = J_P @ (np.eye(3) + t_v)                    # dq/dv (N, 2, 3)
         J_p = Jv @ MN                                   # dq/dp
         k = len(self.nodes)
-        J_i = np.zeros((len(p), 2, k, 5))
-        J_i[:, 0, :, 0] = W
-        J_i[:, 1, :, 1] = W
-        J_i[:, :, :, 2:5] = -np.einsum("ncd,nde,nj->ncje", Jv, MN, W)
-        return q0 + a, J_p, J_i.reshape(len(p), 2, 5 * k)
+        J_i = np.zeros((len(p), 2, k, 6))
+        J_i[:, :, :, 0:3] = np.einsum("ncd,nj->ncjd", J_P, W)
+        J_i[:, :, :, 3:6] = -np.einsum("ncd,nde,nj->ncje", Jv, MN, W)
+        return q, J_p, J_i.reshape(len(p), 2, 6 * k)
 
     def unproject_head(self, q):
         q = np.asarray(q, dtype=np.float64)
-        v = pano.sphere_from_pano(q, self.image_size, radius=1.0)
+        d = pano.sphere_from_pano(q, self.image_size, radius=1.0)
+        v = d
         for _ in range(60):
-            _, a, _ = self._field(v)
-            v_new = pano.sphere_from_pano(q - a, self.image_size, radius=1.0)
+            _, t, _ = self._field(v)
+            # v + t must be parallel to d: v = lam d - t with |v| = 1
+            dt = np.einsum("ij,ij->i", d, t)
+            lam = dt + np.sqrt(dt * dt - np.einsum("ij,ij->i", t, t) + 1.0)
+            v_new = lam[:, None] * d - t
             step = np.max(np.abs(v_new - v)) if len(v) else 0.0
             v = v_new
             if step < 1e-15:
@@ -150,7 +159,7 @@ class KMeansGridModel(CameraModel):
     # ---- fit --------------------------------------------------------------------------------------
     @classmethod
     def fit(cls, p_world, q, image_size, clusters=11, distance="euclidean", seed=0, robust=False,
-            noise_px=0.3, replicates=10, **_):
+            noise_px=0.3, replicates=10, fix=(), **_):
         """The paper's pipeline as a model fit: equirect pose, elliptic coordinates, K-Means, grid fit."""
         base = EquirectModel.fit(p_world, q, image_size, robust=robust, noise_px=noise_px).model
         p_head = base.head_from_world(p_world)
@@ -161,10 +170,11 @@ class KMeansGridModel(CameraModel):
             k, _ = choose_k(feats, seed=seed, distance=distance)
         else:
             k = int(clusters)
-        max_k = len(p_world) // 5
+        max_k = len(p_world) // 3
         if k > max_k:
-            raise InputError(f"clusters: {k} clusters need at least {5 * k} control points "
-                             f"(5 parameters a node), got {len(p_world)}; use at most {max(max_k, 1)}")
+            raise InputError(f"clusters: {k} clusters need at least {3 * k} control points "
+                             f"(6 parameters a node, 2 observations a point), got {len(p_world)}; "
+                             f"use at most {max(max_k, 1)}")
         seg = kmeans_segmentation(feats, k, distance, replicates=replicates, seed=seed)
         v = p_head / depth[:, None]
         nodes, node_depth = [], []
@@ -180,8 +190,15 @@ class KMeansGridModel(CameraModel):
         width = float(np.clip(KERNEL_WIDTH_FACTOR * np.median(nn), 0.1, 1.0))
         segmentation = {"k": k, "distance": distance, "sse": seg.sse, "replicate_sse": list(seg.replicate_sse),
                         "labels": seg.labels.tolist(), "focal_half_distance_m": f}
-        model = cls(image_size, base.rvec, base.tvec, np.zeros(5 * k), nodes, width, node_depth,
+        model = cls(image_size, base.rvec, base.tvec, np.zeros(6 * k), nodes, width, node_depth,
                     float(np.median(depth)), segmentation)
         sigma = np.tile([PRIOR_SIGMA[p] for p in PER_NODE], k)
-        return refine(model, p_world, q, prior_sigma=sigma, prior_mean=np.zeros(5 * k), robust=robust,
-                      noise_px=noise_px)
+        free = free_mask(model.intrinsic_names(), fix)
+        # The grid cannot hold everything (it is smooth, the truth is per camera), so its residuals stay
+        # above the measurement noise. Weighting them by the noise would let the data overrule the priors
+        # and overfit: weight them by the residual level the grid reaches instead (one re-fit).
+        fit = refine(model, p_world, q, free=free, prior_sigma=sigma, prior_mean=np.zeros(6 * k), robust=robust,
+                     noise_px=max(noise_px, 1.0))
+        level = max(noise_px, fit.rms_px / np.sqrt(2.0))
+        return refine(fit.model, p_world, q, free=free, prior_sigma=sigma, prior_mean=np.zeros(6 * k),
+                      robust=robust, noise_px=level)
