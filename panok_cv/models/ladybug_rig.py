@@ -25,7 +25,7 @@ import warnings
 import cv2
 import numpy as np
 
-from ..errors import PanokWarning
+from ..errors import PanokWarning, CalibrationError
 from ..fitting import refine, free_mask
 from ..geometry import pano
 from ..heads import load_head, HeadLayout
@@ -41,6 +41,7 @@ PRIOR_SIGMA = {"rx": np.deg2rad(0.5), "ry": np.deg2rad(0.5), "rz": np.deg2rad(0.
                "x": 0.015, "y": 0.015, "z": 0.015, "k0": 0.01, "k1": 0.02}
 GLOBAL = ("centre_scale", "inv_stitch_radius")
 MIN_POINTS_PER_CAMERA = 4
+HEAD_SCALE_STARTS = (0.6, 1.0, 1.5, 2.2)
 # 1/R is nearly interchangeable with the lens scale k0 (for a side camera the stitch term is a radial
 # scaling); a weak prior (0.1/m about the nominal 1/R) keeps it from wandering without fixing it.
 INV_RADIUS_SIGMA = 0.1
@@ -254,6 +255,24 @@ class LadybugRigModel(CameraModel):
                     n_owning[m] += self.owner(self._through_camera(p[m], i)[1]) == i
         return chosen, n_owning == 1
 
+    def best_owners(self, p_head, q_obs, candidates=2):
+        """For fitting: each control point's camera among the ``candidates`` whose axes are nearest its
+        observed direction, the one that predicts its observed pixel best. Near a seam the owner from
+        the observed direction alone depends on the very parameters being fitted."""
+        v = pano.sphere_from_pano(q_obs, self.image_size, radius=1.0)
+        B, rho = self.stitch_origins(), float(self.intrinsics[-1])
+        score = np.stack([((v - rho * B[i]) @ self.frames[i][:, 2]) / np.linalg.norm(v - rho * B[i], axis=1)
+                          for i in range(len(self.frames))], axis=1)
+        order = np.argsort(-score, axis=1)[:, :candidates]
+        err = np.full(order.shape, np.inf)
+        for rank in range(order.shape[1]):
+            for i in range(len(self.frames)):
+                m = order[:, rank] == i
+                if m.any():
+                    qi = self._through_camera(p_head[m], i)[0]
+                    err[m, rank] = pano.wrapped_pixel_error(qi, q_obs[m], self.image_size[0])
+        return order[np.arange(len(order)), np.argmin(err, axis=1)]
+
     def project_head(self, p_head, jacobian=False):
         p = np.asarray(p_head, dtype=np.float64)
         own = self._owners_for(p)
@@ -344,12 +363,29 @@ class LadybugRigModel(CameraModel):
                 warn.append(msg)
         sigma, mean = model.prior_sigma(), model.nominal_parameters()
         bounds = model.parameter_bounds()
-        # continuation: a well-conditioned first fit (residuals weighted as 1 px noise, the priors firm),
-        # the seams re-read from it, then the MAP fit at the real noise
-        fit = refine(model, p_world, q, free=free, prior_sigma=sigma, prior_mean=mean, robust=robust,
+        # a global step: the head's size is the one thing far from the prior (4 to 8 cm rings); try a few
+        # scales with only the pose, s and 1/R free, and start from the best
+        coarse = np.array([n in GLOBAL for n in names]) & free
+        best = None
+        for s0 in HEAD_SCALE_STARTS:
+            start = model.copy_with(intrinsics=np.where(np.array(names) == "centre_scale", s0, model.intrinsics))
+            try:
+                trial = refine(start, p_world, q, free=coarse, prior_sigma=sigma, prior_mean=mean,
+                               noise_px=max(noise_px, 1.0), bounds=bounds, max_nfev=30)
+            except CalibrationError:
+                continue
+            if best is None or trial.cost < best.cost:
+                best = trial
+        if best is not None:
+            model = best.model
+            model.owner_hint = model.owner(v_obs)
+        # continuation: a well-conditioned, robust first fit (residuals weighted as 1 px noise, soft-L1 so
+        # that a seam point given the wrong camera cannot drag it), each control point's camera re-chosen
+        # from it by residual, then the MAP fit at the real noise
+        fit = refine(model, p_world, q, free=free, prior_sigma=sigma, prior_mean=mean, robust=True,
                      noise_px=max(noise_px, 1.0), bounds=bounds)
         m = fit.model
-        m.owner_hint = m.owner(v_obs)
+        m.owner_hint = m.best_owners(m.head_from_world(p_world), q)
         fit = refine(m, p_world, q, free=free, prior_sigma=sigma, prior_mean=mean, robust=robust, noise_px=noise_px,
                      bounds=bounds)
         fit.model.owner_hint = None
