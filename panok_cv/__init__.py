@@ -10,4 +10,4 @@ from .models import MODELS, model_class, model_names, CameraModel
 from .model_io import load_model, save_model, FORMAT_VERSION
 from .calibrate import calibrate
 from .api import projectPoints, undistortPoints, initUndistortRectifyMap
-from . import datasets, geometry, photogrammetry, heads
+from . import datasets, geometry, photogrammetry, heads, io

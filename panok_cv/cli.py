@@ -144,6 +144,33 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
 
+def cmd_demo(a):
+    import time
+    from .datasets import ladybug2_room, simulate_room
+    from .pipeline import run_paper_pipeline
+    from .report import write_report
+    from .rig_accuracy import rig_accuracy_table, rig_accuracy_markdown
+    t0 = time.perf_counter()
+    out = _out_folder(a.output)
+    if a.seed is None:
+        _progress("loading the bundled Ladybug2 room")
+        room = ladybug2_room()
+    else:
+        _progress(f"simulating a Ladybug2 room, seed {a.seed}")
+        room = simulate_room(a.seed, n_check=a.check_points)
+    res = run_paper_pipeline(room, clusters=11, progress=_progress)
+    extra = []
+    if not a.quick:
+        extra.append(rig_accuracy_markdown(rig_accuracy_table(progress=_progress)))
+    files = write_report(res, out, progress=_progress, extra_sections=extra)
+    m = res.models
+    print(f"wrote {out / 'report.md'} and {len(files) - 1} figures in {time.perf_counter() - t0:.1f} s")
+    if m:
+        print("held-out RMS (px): " + ", ".join(f"{n} {v['heldout_rms_px']:.3f}" for n, v in
+                                                 sorted(m.items(), key=lambda kv: kv[1]["heldout_rms_px"])))
+    return 0
+
+
 def build_parser():
     p = _Parser(prog="panok", description="Calibrate 360-degree multi-camera panoramic cameras "
                                 "(the K-Means non-uniform image coordinate system, DLT, a non-central rig model).")
@@ -196,6 +223,15 @@ def build_parser():
     d.add_argument("--seed", type=int, default=None, help="simulate a new room with this seed (default: the bundled one)")
     d.add_argument("--noise", type=float, default=0.3, help="measurement noise px per axis for a new room")
     d.set_defaults(func=cmd_dataset)
+    dm = sub.add_parser("demo", help="the whole paper pipeline on the bundled room, report with tables and figures",
+                        description="Run the paper's method (elliptic coordinates, SVD, K-Means non-uniform grid, "
+                        "DLT with IOP/EOP, both systems) and every registered model on the bundled Ladybug2 room; "
+                        "write DIR/report.md with Tables 1-6 and PNG figures.")
+    dm.add_argument("-o", "--output", default="panok-demo", help="output folder (default ./panok-demo)")
+    dm.add_argument("--seed", type=int, default=None, help="simulate a room with this seed instead of the bundled one")
+    dm.add_argument("--check-points", type=int, default=400, help="check points of a simulated room (with --seed)")
+    dm.add_argument("--quick", action="store_true", help="skip the rig-accuracy table over other simulated rooms")
+    dm.set_defaults(func=cmd_demo)
     return p
 
 

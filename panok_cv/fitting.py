@@ -14,6 +14,7 @@ from .errors import CalibrationError, DegenerateGeometryError, InputError
 from .geometry import pano
 
 
+OUTLIER_SIGMAS = 5.0  # a robust fit names points whose residual exceeds this many (Euclidean) noise sigmas
 MIN_NOISE_PX = 0.01  # floor of the noise used to weight residuals (noise-free data still has rounding)
 
 
@@ -79,7 +80,7 @@ def refine(model, p_world, q_obs, free=None, prior_sigma=None, prior_mean=None, 
 
     free: (n,) bool mask of intrinsics to fit (default all). prior_sigma: (n,) 1-sigma of a Gaussian
     prior on each intrinsic (inf = none) about prior_mean (default: the model's current values).
-    Residuals are weighted by 1/noise_px (MAP with the priors). robust: soft-L1 loss at 3 noise_px. bounds: (lower, upper) (n,) on the intrinsics.
+    Residuals are weighted by 1/noise_px (MAP with the priors). robust: Cauchy loss at 3 noise_px. bounds: (lower, upper) (n,) on the intrinsics.
     """
     n = model.n_intrinsics
     free = np.ones(n, bool) if free is None else np.asarray(free, bool)
@@ -122,7 +123,7 @@ def refine(model, p_world, q_obs, free=None, prior_sigma=None, prior_mean=None, 
     if not np.all(np.isfinite(fun(x0))):
         raise CalibrationError(f"{model.name}: the starting model cannot project every control point; "
                                "check the control points' coordinates and the image size")
-    kw = dict(loss="soft_l1", f_scale=3.0) if robust else {}  # 3 sigma, residuals are in sigma units
+    kw = dict(loss="cauchy", f_scale=3.0) if robust else {}  # 3 sigma, residuals are in sigma units
     if bounds is not None:
         lo = np.concatenate([np.full(npose, -np.inf), np.asarray(bounds[0], float)[idx_free]])
         hi = np.concatenate([np.full(npose, np.inf), np.asarray(bounds[1], float)[idx_free]])
@@ -141,5 +142,5 @@ def refine(model, p_world, q_obs, free=None, prior_sigma=None, prior_mean=None, 
     if not np.isfinite(rms) or (sol.status <= 0 and rms > 10 * max(noise_px, 0.1)):
         raise CalibrationError(f"{model.name}: the fit did not converge (RMS {rms:.3g} px after {sol.nfev} "
                                "evaluations); check the image size, the control points' ids and units", rms)
-    outliers = err > 5.0 * max(noise_px, 1e-6) * np.sqrt(2) if robust else np.zeros(len(err), bool)
+    outliers = err > OUTLIER_SIGMAS * max(noise_px, 1e-6) * np.sqrt(2) if robust else np.zeros(len(err), bool)
     return FitResult(fitted, res, rms, float(sol.cost), int(sol.nfev), outliers)

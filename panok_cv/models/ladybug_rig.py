@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 
 from ..errors import PanokWarning, CalibrationError
-from ..fitting import refine, free_mask
+from ..fitting import refine, free_mask, OUTLIER_SIGMAS
 from ..geometry import pano
 from ..heads import load_head, HeadLayout
 from .base import CameraModel
@@ -350,7 +350,7 @@ class LadybugRigModel(CameraModel):
                    "be told apart from rotations; they are held at their nominal values")
             warnings.warn(msg, PanokWarning, stacklevel=3)
             warn.append(msg)
-            free &= ~np.array([n.endswith((".x", ".y", ".z")) or n == "stitch_radius" for n in names])
+            free &= ~np.array([n.endswith((".x", ".y", ".z")) or n == "inv_stitch_radius" for n in names])
         # seams from the observations, then once more from the fitted model
         v_obs = pano.sphere_from_pano(q, image_size, radius=1.0)
         model.owner_hint = model.owner(v_obs)
@@ -364,13 +364,13 @@ class LadybugRigModel(CameraModel):
         sigma, mean = model.prior_sigma(), model.nominal_parameters()
         bounds = model.parameter_bounds()
         # a global step: the head's size is the one thing far from the prior (4 to 8 cm rings); try a few
-        # scales with only the pose, s and 1/R free, and start from the best
+        # scales with only the pose, s and 1/R free (robust: gross errors must not pick it), start from the best
         coarse = np.array([n in GLOBAL for n in names]) & free
         best = None
         for s0 in HEAD_SCALE_STARTS:
             start = model.copy_with(intrinsics=np.where(np.array(names) == "centre_scale", s0, model.intrinsics))
             try:
-                trial = refine(start, p_world, q, free=coarse, prior_sigma=sigma, prior_mean=mean,
+                trial = refine(start, p_world, q, free=coarse, prior_sigma=sigma, prior_mean=mean, robust=True,
                                noise_px=max(noise_px, 1.0), bounds=bounds, max_nfev=30)
             except CalibrationError:
                 continue
@@ -379,7 +379,7 @@ class LadybugRigModel(CameraModel):
         if best is not None:
             model = best.model
             model.owner_hint = model.owner(v_obs)
-        # continuation: a well-conditioned, robust first fit (residuals weighted as 1 px noise, soft-L1 so
+        # continuation: a well-conditioned, robust first fit (residuals weighted as 1 px noise, Cauchy so
         # that a seam point given the wrong camera cannot drag it), each control point's camera re-chosen
         # from it by residual, then the MAP fit at the real noise
         fit = refine(model, p_world, q, free=free, prior_sigma=sigma, prior_mean=mean, robust=True,
@@ -391,5 +391,8 @@ class LadybugRigModel(CameraModel):
         fit.model.owner_hint = None
         fit.model.info["warnings"] = warn
         fit.residuals = fit.model.residuals(p_world, q)
-        fit.rms_px = float(np.sqrt(np.mean(np.sum(fit.residuals ** 2, axis=1))))
+        err = np.hypot(fit.residuals[:, 0], fit.residuals[:, 1])
+        fit.rms_px = float(np.sqrt(np.mean(err ** 2)))
+        if robust:
+            fit.outliers = err > OUTLIER_SIGMAS * max(noise_px, 1e-6) * np.sqrt(2)
         return fit

@@ -1,0 +1,244 @@
+"""Bad input and failure (issue 9): clear errors, nothing lost, fuzzed."""
+import json
+import os
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st, HealthCheck
+
+import panok_cv as pk
+from panok_cv.cli import main
+from panok_cv.io import read_points_csv
+from panok_cv.model_io import model_from_dict
+
+HEADER = "id,X,Y,Z,u,v\n"
+
+
+@pytest.fixture(scope="module")
+def room():
+    return pk.datasets.ladybug2_room()
+
+
+@pytest.fixture(scope="module")
+def good_csv(tmp_path_factory, room):
+    d = tmp_path_factory.mktemp("good")
+    pk.io.write_points_csv(d / "control.csv", ["id", "X", "Y", "Z", "u", "v"], room.control.ids,
+                           np.column_stack([room.control.p_world, room.control.q]))
+    return d / "control.csv"
+
+
+@pytest.fixture(scope="module")
+def good_model(tmp_path_factory, good_csv):
+    d = tmp_path_factory.mktemp("model")
+    assert main(["calibrate", str(good_csv), "--image-size", "2048x1024", "-o", str(d / "m.json"),
+                 "--model", "equirect"]) == 0
+    return d / "m.json"
+
+
+def _rows(room, n=None, edit=None):
+    lines = [HEADER]
+    for i, (pid, p, q) in enumerate(zip(room.control.ids, room.control.p_world, room.control.q)):
+        if n is not None and i >= n:
+            break
+        fields = [pid, *(repr(float(x)) for x in p), *(repr(float(x)) for x in q)]
+        if edit:
+            fields = edit(i, fields)
+        lines.append(",".join(fields) + "\n")
+    return "".join(lines)
+
+
+def _case_files(tmp, room, good_model):
+    """name -> (argv builder, expected words in the message)."""
+    cases = {}
+
+    def write(name, data):
+        p = tmp / name
+        (p.write_bytes if isinstance(data, bytes) else p.write_text)(data)
+        return p
+
+    def calib(path, *extra, size="2048x1024"):
+        return ["calibrate", str(path), "--image-size", size, "-o", str(tmp / "out.json"), *extra]
+
+    cases["missing file"] = (calib(tmp / "nope.csv"), ["nope.csv", "no such file"])
+    cases["empty file"] = (calib(write("empty.csv", "")), ["empty"])
+    cases["binary file"] = (calib(write("bin.csv", b"id,X\x00\x01\x02")), ["binary"])
+    cases["non-UTF-8"] = (calib(write("latin.csv", HEADER.encode() + b"C1,1,2,3,4,5\xe9\n")), ["UTF-8"])
+    cases["missing columns"] = (calib(write("cols.csv", "id,X,Y,u,v\nC1,1,2,3,4\n")), ["missing column", "Z"])
+    cases["non-numeric"] = (calib(write("nonnum.csv", _rows(room, edit=lambda i, f: f if i != 3 else f[:2] + ["abc"] + f[3:]))),
+                            ["line 5", "column Y", "abc"])
+    cases["NaN"] = (calib(write("nan.csv", _rows(room, edit=lambda i, f: f if i != 2 else f[:4] + ["nan"] + f[5:]))),
+                    ["line 4", "column u", "finite"])
+    cases["inf"] = (calib(write("inf.csv", _rows(room, edit=lambda i, f: f if i != 2 else f[:1] + ["inf"] + f[2:]))),
+                    ["column X", "finite"])
+    cases["blank coordinate"] = (calib(write("blank.csv", _rows(room, edit=lambda i, f: f if i != 1 else f[:3] + [""] + f[4:]))),
+                                 ["line 3", "column Z"])
+    cases["duplicate ids"] = (calib(write("dup.csv", _rows(room, edit=lambda i, f: ["C001"] + f[1:] if i == 5 else f))),
+                              ["duplicate id", "C001"])
+    cases["too few points"] = (calib(write("few.csv", _rows(room, n=5)), "--model", "dlt"), ["at least 6"])
+    flat = _rows(room, edit=lambda i, f: f[:3] + ["1.5"] + f[4:])
+    cases["coplanar"] = (calib(write("flat.csv", flat), "--model", "dlt"), ["coplanar"])
+    cases["malformed size"] = (calib(write("ok1.csv", _rows(room)), size="2048by1024"), ["--image-size", "WIDTHxHEIGHT"])
+    cases["not 2:1"] = (calib(write("ok2.csv", _rows(room)), size="2048x1000"), ["2:1"])
+    cases["pixel outside"] = (calib(write("out.csv", _rows(room, edit=lambda i, f: f if i != 7 else f[:4] + ["5000"] + f[5:]))),
+                              ["C008", "outside"])
+    cases["unknown model"] = (calib(write("ok3.csv", _rows(room)), "--model", "fisheye9"), ["fisheye9", "expected one of"])
+    cases["too many clusters"] = (calib(write("ok4.csv", _rows(room, n=30)), "--model", "kmeans-grid", "--clusters", "25"),
+                                  ["clusters", "25"])
+    good = json.loads(Path(good_model).read_text())
+    cases["corrupt model"] = (["project", str(write("corrupt.json", "{not json")), str(write("obj.csv", _rows(room))),
+                               "-o", str(tmp / "px.csv")], ["corrupt"])
+    cases["truncated model"] = (["project", str(write("trunc.json", Path(good_model).read_text()[:200])),
+                                 str(tmp / "obj.csv"), "-o", str(tmp / "px.csv")], ["truncated"])
+    newer = dict(good, format_version=99)
+    cases["newer format"] = (["project", str(write("newer.json", json.dumps(newer))), str(tmp / "obj.csv"),
+                              "-o", str(tmp / "px.csv")], ["format_version 99", "newer"])
+    cases["unwritable output"] = (["calibrate", str(tmp / "ok1.csv"), "--image-size", "2048x1024", "-o",
+                                   str(tmp / "no" / "such" / "dir" / "m.json"), "--model", "equirect"], ["does not exist"])
+    cases["project NaN object"] = (["project", str(good_model), str(tmp / "nan.csv"), "-o", str(tmp / "px.csv")],
+                                   ["column u", "finite"])
+    return cases
+
+
+CASE_NAMES = ["missing file", "empty file", "binary file", "non-UTF-8", "missing columns", "non-numeric", "NaN", "inf",
+              "blank coordinate", "duplicate ids", "too few points", "coplanar", "malformed size", "not 2:1",
+              "pixel outside", "unknown model", "too many clusters", "corrupt model", "truncated model", "newer format",
+              "unwritable output"]
+
+
+@pytest.fixture(scope="module")
+def cases(tmp_path_factory, room, good_model):
+    tmp = tmp_path_factory.mktemp("bad")
+    return tmp, _case_files(tmp, room, good_model)
+
+
+@pytest.mark.parametrize("name", CASE_NAMES)
+def test_cli_bad_input(name, cases):
+    tmp, table = cases
+    argv, words = table[name]
+    for f in ("out.json", "px.csv"):
+        (tmp / f).unlink(missing_ok=True)
+    r = subprocess.run([sys.executable, "-m", "panok_cv.cli", *argv], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and not ln.startswith("panok: cross-validating")
+             and not ln.startswith("panok: fitting")]
+    assert len(lines) == 1, r.stderr
+    assert "Traceback" not in r.stderr
+    for w in words:
+        assert w.lower() in lines[0].lower(), (w, lines[0])
+    assert not (tmp / "out.json").exists() and not (tmp / "px.csv").exists()
+    assert not [p for p in tmp.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_existing_output_survives_a_failed_run(tmp_path, good_csv):
+    out = tmp_path / "m.json"
+    out.write_text("precious")
+    bad = tmp_path / "bad.csv"
+    bad.write_text("id,X,Y,Z,u,v\nC1,1,2,3,4,x\n")
+    assert main(["calibrate", str(bad), "--image-size", "2048x1024", "-o", str(out)]) == 2
+    assert out.read_text() == "precious"
+
+
+def test_api_errors_are_value_errors(room, tmp_path):
+    p, q = room.control.p_world, room.control.q
+    with pytest.raises(pk.InputError, match="2:1"):
+        pk.calibrate(p, q, (2048, 1000))
+    with pytest.raises(pk.UnknownModelError):
+        pk.calibrate(p, q, (2048, 1024), model="nope")
+    with pytest.raises(pk.DegenerateGeometryError, match="coplanar"):
+        pk.calibrate(np.column_stack([p[:, :2], np.ones(len(p))]), q, (2048, 1024), model="dlt")
+    with pytest.raises(pk.InputError, match="outside"):
+        pk.calibrate(p, q + [0, 2000], (2048, 1024))
+    with pytest.raises(pk.InputError, match="not finite"):
+        pk.calibrate(np.where(np.arange(len(p))[:, None] == 3, np.nan, p), q, (2048, 1024))
+    with pytest.raises(pk.InputError, match="clusters"):
+        pk.calibrate(p[:20], q[:20], (2048, 1024), model="kmeans-grid", clusters=15)
+    m = pk.model_class("equirect")((2048, 1024))
+    with pytest.raises(pk.ShapeError, match=r"objectPoints"):
+        m.projectPoints(np.zeros((4, 2)))
+    with pytest.raises(pk.ShapeError, match="dtype"):
+        m.projectPoints(np.array([["a", "b", "c"]]))
+    for err in (pk.InputError, pk.ShapeError, pk.FileFormatError, pk.ModelFileError, pk.UnknownModelError,
+                pk.DegenerateGeometryError):
+        assert issubclass(err, ValueError) and issubclass(err, pk.PanokError)
+    assert issubclass(pk.CalibrationError, RuntimeError)
+    # batch calls return NaN for points a model cannot project, never raise
+    q_nan, _ = m.projectPoints(np.array([[0.0, 0, 0], [0, 0, 1]]), jacobian=False)
+    assert np.all(np.isnan(q_nan[0])) and np.all(np.isfinite(q_nan[1]))
+
+
+def test_non_convergence_is_exit_3(room, tmp_path, monkeypatch):
+    import panok_cv.models.equirect as eq
+    real = eq.refine
+    monkeypatch.setattr(eq, "refine", lambda *a, **k: real(*a, **{**k, "max_nfev": 1}))
+    rng = np.random.default_rng(0)
+    scrambled = rng.permutation(room.control.q)
+    with pytest.raises(pk.CalibrationError) as e:
+        pk.calibrate(room.control.p_world, scrambled, (2048, 1024), model="equirect")
+    assert np.isfinite(e.value.rms_px) and "check" in str(e.value)
+    csv = tmp_path / "s.csv"
+    pk.io.write_points_csv(csv, ["id", "X", "Y", "Z", "u", "v"], room.control.ids,
+                           np.column_stack([room.control.p_world, scrambled]))
+    assert main(["calibrate", str(csv), "--image-size", "2048x1024", "-o", str(tmp_path / "m.json"),
+                 "--model", "equirect"]) == 3
+    assert not (tmp_path / "m.json").exists()
+
+
+def test_robust_survives_gross_errors_and_names_them(room):
+    rng = np.random.default_rng(7)
+    q = room.control.q.copy()
+    bad = rng.choice(len(q), 9, replace=False)
+    direction = rng.normal(size=(9, 2))
+    q[bad] += direction / np.linalg.norm(direction, axis=1, keepdims=True) * rng.uniform(5, 50, (9, 1))
+    q[:, 0] = np.mod(q[:, 0] + 0.5, 2048) - 0.5
+    q[:, 1] = np.clip(q[:, 1], 0, 1023)
+    ids = room.control.ids
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", pk.PanokWarning)
+        m, rep = pk.calibrate(room.control.p_world, q, (2048, 1024), model="ladybug-rig", ids=ids, robust=True)
+    named = set(rep["outliers"])
+    assert {ids[i] for i in bad} <= named and len(named) <= 12
+    e = pk.geometry.wrapped_pixel_error(m.project_world(room.check.p_world), room.check.q_true, 2048)
+    assert np.sqrt(np.mean(e ** 2)) < 0.6
+    with pytest.warns(pk.PanokWarning, match="far above the expected noise") as rec:
+        pk.calibrate(room.control.p_world, q, (2048, 1024), model="ladybug-rig", ids=ids)
+    worst = str(rec[0].message)
+    assert any(ids[i] in worst for i in bad)
+
+
+def test_same_input_and_seed_give_identical_model_files(tmp_path, good_csv):
+    for k in (1, 2):
+        assert main(["calibrate", str(good_csv), "--image-size", "2048x1024", "-o", str(tmp_path / f"m{k}.json"),
+                     "--seed", "5"]) == 0
+    assert (tmp_path / "m1.json").read_bytes() == (tmp_path / "m2.json").read_bytes()
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.one_of(st.binary(max_size=300), st.text(max_size=300),
+                 st.lists(st.lists(st.sampled_from(["id", "X", "Y", "Z", "u", "v", "1", "-2.5", "nan", "", "x", "#",
+                                                    "1e308", "1e999", "\"", "C1"]), max_size=8), max_size=6)
+                 .map(lambda rows: "\n".join(",".join(r) for r in rows))))
+def test_fuzz_csv_reader(tmp_path_factory, data):
+    p = tmp_path_factory.mktemp("fz") / "f.csv"
+    (p.write_bytes if isinstance(data, bytes) else p.write_text)(data)
+    try:
+        t = read_points_csv(p, ("X", "Y", "Z", "u", "v"))
+    except pk.FileFormatError:
+        return
+    arr = t.array("X", "Y", "Z", "u", "v")
+    assert np.all(np.isfinite(arr)) and len(set(t.ids)) == len(t.ids)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.recursive(st.one_of(st.none(), st.booleans(), st.integers(), st.floats(allow_nan=False), st.text(max_size=10)),
+                    lambda kids: st.one_of(st.lists(kids, max_size=4), st.dictionaries(st.sampled_from(
+                        ["format_version", "model", "image_size", "parameters", "rvec", "tvec", "structure",
+                         "control_points", "x"]), kids, max_size=6)), max_leaves=20))
+def test_fuzz_model_loader(obj):
+    try:
+        model_from_dict(obj)
+    except pk.ModelFileError:
+        pass

@@ -1,0 +1,45 @@
+import numpy as np
+import pytest
+
+from panok_cv.kmeans import kmeans_segmentation, correlation_distance, choose_k, segmentation_sse
+from panok_cv.errors import InputError
+
+
+@pytest.fixture
+def blobs(rng):
+    centres = rng.normal(0, 5, (6, 3))
+    return np.vstack([c + rng.normal(0, 0.5, (30, 3)) for c in centres])
+
+
+def test_lowest_sse_kept_and_reproducible(blobs):
+    a = kmeans_segmentation(blobs, 6, replicates=8, seed=3)
+    assert a.sse == pytest.approx(min(a.replicate_sse))
+    assert a.sse == pytest.approx(segmentation_sse(blobs, a.labels, a.centres, "euclidean"))
+    b = kmeans_segmentation(blobs, 6, replicates=8, seed=3)
+    np.testing.assert_array_equal(a.labels, b.labels)
+    assert len(set(a.replicate_sse)) >= 1
+
+
+def test_correlation_sse_is_eq6_computed_directly(blobs):
+    seg = kmeans_segmentation(blobs, 4, distance="correlation", replicates=5, seed=1)
+    xs = blobs - blobs.mean(axis=1, keepdims=True)
+    xs /= np.linalg.norm(xs, axis=1, keepdims=True)
+    direct = 0.0
+    for x, lab in zip(xs, seg.labels):
+        c = seg.centres[lab]
+        r = np.corrcoef(x, c)[0, 1]   # Pearson correlation, eq. 6
+        direct += (1.0 - r) ** 2
+    assert seg.sse == pytest.approx(direct, rel=1e-9)
+    assert correlation_distance(np.array([[1.0, 2, 3]]), np.array([2.0, 4, 6]))[0] == pytest.approx(0.0, abs=1e-15)
+
+
+def test_choose_k_finds_separated_blobs(blobs):
+    k, scores = choose_k(blobs, candidates=range(3, 10))
+    assert k == 6 and scores[6] == max(scores.values())
+
+
+def test_bad_k():
+    with pytest.raises(InputError, match="at least"):
+        kmeans_segmentation(np.zeros((3, 3)), 5)
+    with pytest.raises(InputError, match="distance"):
+        kmeans_segmentation(np.zeros((10, 3)), 2, distance="manhattan")
