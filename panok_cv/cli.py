@@ -171,6 +171,22 @@ def cmd_demo(a):
     return 0
 
 
+def cmd_export(a):
+    from .model_io import load_model
+    m = load_model(a.model)
+    if a.target == "colmap":
+        from panok_adapters.colmap import write_reconstruction  # adapters load lazily, only here
+        written = write_reconstruction(m, a.output, text=a.text)
+        print("wrote " + ", ".join(written))
+    else:
+        from panok_adapters.mrcal import write_cameramodel
+        if Path(a.output).is_dir():
+            raise InputError(f"-o: expected a .cameramodel file path, got the folder {a.output}")
+        note = write_cameramodel(m, a.output)
+        print(f"wrote {a.output} ({note})")
+    return 0
+
+
 def build_parser():
     p = _Parser(prog="panok", description="Calibrate 360-degree multi-camera panoramic cameras "
                                 "(the K-Means non-uniform image coordinate system, DLT, a non-central rig model).")
@@ -223,6 +239,17 @@ def build_parser():
     d.add_argument("--seed", type=int, default=None, help="simulate a new room with this seed (default: the bundled one)")
     d.add_argument("--noise", type=float, default=0.3, help="measurement noise px per axis for a new room")
     d.set_defaults(func=cmd_dataset)
+    ex = sub.add_parser("export", help="export a calibration to COLMAP or mrcal",
+                        description="colmap: a COLMAP reconstruction (pycolmap; binary, or text with --text) with "
+                        "the panorama's EQUIRECTANGULAR camera, rig, frame, image and the control points; for a "
+                        "ladybug-rig model also the six-camera rig (DIR/rig) and DIR/rig_config.json. mrcal: a "
+                        "LENSMODEL_LONLAT .cameramodel (exact for equirect, the best central approximation otherwise).")
+    ex.add_argument("target", choices=["colmap", "mrcal"], help="colmap or mrcal")
+    ex.add_argument("model", help="model file (JSON)")
+    ex.add_argument("-o", "--output", required=True, help="folder (colmap) or FILE.cameramodel (mrcal)")
+    ex.add_argument("--text", action="store_true", help="colmap: write the text format instead of binary")
+    ex.set_defaults(func=cmd_export)
+
     dm = sub.add_parser("demo", help="the whole paper pipeline on the bundled room, report with tables and figures",
                         description="Run the paper's method (elliptic coordinates, SVD, K-Means non-uniform grid, "
                         "DLT with IOP/EOP, both systems) and every registered model on the bundled Ladybug2 room; "

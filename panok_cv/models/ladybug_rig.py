@@ -255,6 +255,29 @@ class LadybugRigModel(CameraModel):
                     n_owning[m] += self.owner(self._through_camera(p[m], i)[1]) == i
         return chosen, n_owning == 1
 
+    # ---- the raw cameras (for exports) ------------------------------------------------------------
+    def head_from_sensor(self, i):
+        """Rotation (3,3) and centre (3,) of camera i as the fitted model places it in the head frame.
+
+        The stitcher casts the ray A_i d_n for a raw pixel's nominal direction d_n, and the model says that
+        ray is exp(r_i) A_i L(.) of the true one: so the true camera is exp(r_i)^T A_i (lens mismatch aside)."""
+        rot, C, _, _, _ = self._unpack()
+        return cv2.Rodrigues(rot[i].reshape(3, 1))[0].T @ self.frames[i], C[i]
+
+    def raw_from_head(self, p_head, i):
+        """Raw pixels (N, 2) of head-frame points in camera i: the fitted geometry and lens mismatch, then
+        the layout's nominal lens (the one the stitcher inverts), r = f (theta + k1 theta^3)."""
+        rot, C, K0, K1, _ = self._unpack()
+        A = self.frames[i]
+        E = cv2.Rodrigues(rot[i].reshape(3, 1))[0]
+        dp = _lens((np.asarray(p_head, float) - C[i]) @ A, K0[i], K1[i])
+        dn = dp @ (A.T @ E @ A).T
+        cam = self.layout.cameras[i]
+        theta = np.arctan2(np.hypot(dn[:, 0], dn[:, 1]), dn[:, 2])
+        psi = np.arctan2(dn[:, 1], dn[:, 0])
+        r = cam.focal_px * (theta + cam.k1 * theta ** 3)
+        return np.column_stack([cam.principal_point[0] + r * np.cos(psi), cam.principal_point[1] + r * np.sin(psi)])
+
     def best_owners(self, p_head, q_obs, candidates=2):
         """For fitting: each control point's camera among the ``candidates`` whose axes are nearest its
         observed direction, the one that predicts its observed pixel best. Near a seam the owner from
