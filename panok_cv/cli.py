@@ -187,6 +187,20 @@ def cmd_export(a):
     return 0
 
 
+def cmd_remap(a):
+    from .model_io import load_model
+    from .remap import remap_files
+    m = load_model(a.model)
+    out = _out_folder(a.output)
+    size = parse_size(a.size, "--size") if a.size else None
+    written, failed = remap_files(m, a.images, out, view=a.view, progress=_progress, size=size, yaw=a.yaw,
+                                  pitch=a.pitch, fov=a.fov, depth=a.depth)
+    for path, why in failed:
+        print(f"panok: skipped {path}: {why}", file=sys.stderr)
+    print(f"wrote {len(written)} image(s) to {out}; {len(failed)} of {len(a.images)} input(s) failed")
+    return 0 if not failed else 1
+
+
 def build_parser():
     p = _Parser(prog="panok", description="Calibrate 360-degree multi-camera panoramic cameras "
                                 "(the K-Means non-uniform image coordinate system, DLT, a non-central rig model).")
@@ -239,6 +253,23 @@ def build_parser():
     d.add_argument("--seed", type=int, default=None, help="simulate a new room with this seed (default: the bundled one)")
     d.add_argument("--noise", type=float, default=0.3, help="measurement noise px per axis for a new room")
     d.set_defaults(func=cmd_dataset)
+    rm = sub.add_parser("remap", help="apply a calibration to panorama images",
+                        description="Write corrected equirectangular panoramas, perspective views in any direction, "
+                        "or cube maps of each IMAGE into DIR (same names; _front, _right, ... for cube faces). Maps "
+                        "are computed once per view. Exit 0 if every image was done, 1 if some could not be read.")
+    rm.add_argument("model", help="model file (JSON)")
+    rm.add_argument("images", nargs="+", help="panorama image files")
+    rm.add_argument("-o", "--output", required=True, help="output folder")
+    rm.add_argument("--view", default="equirect", choices=["equirect", "perspective", "cube"], help="default equirect")
+    rm.add_argument("--yaw", type=float, default=0.0, help="view direction, degrees right of the panorama centre")
+    rm.add_argument("--pitch", type=float, default=0.0, help="view direction, degrees up")
+    rm.add_argument("--fov", type=float, default=90.0, help="perspective: horizontal field of view, degrees")
+    rm.add_argument("--size", default=None, help="output WIDTHxHEIGHT (default: the panorama's, 1280x960 "
+                    "perspective, 1024x1024 cube faces)")
+    rm.add_argument("--depth", type=float, default=None, help="non-central models: depth (m) the correction is "
+                    "made for (default: the model's, e.g. its stitching sphere)")
+    rm.set_defaults(func=cmd_remap)
+
     ex = sub.add_parser("export", help="export a calibration to COLMAP or mrcal",
                         description="colmap: a COLMAP reconstruction (pycolmap; binary, or text with --text) with "
                         "the panorama's EQUIRECTANGULAR camera, rig, frame, image and the control points; for a "

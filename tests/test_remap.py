@@ -1,0 +1,136 @@
+"""Maps from initUndistortRectifyMap, applied with cv2.remap to a synthetic panorama with drawn targets,
+put each target where the model projects it; `panok remap` writes the views and reports bad images."""
+import warnings
+
+import cv2
+import numpy as np
+import pytest
+
+import panok_cv as pk
+from panok_cv.cli import main
+from panok_cv.remap import view_rotation, perspective_matrix, view_maps
+
+DEPTH = 3.0
+
+
+@pytest.fixture(scope="module")
+def models():
+    room = pk.datasets.ladybug2_room()
+    out = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", pk.PanokWarning)
+        for name in ("equirect", "ladybug-rig"):
+            out[name] = pk.calibrate(room.control.p_world, room.control.q, room.image_size, model=name)[0]
+    return out
+
+
+def _targets(rng, n=60):
+    v = rng.normal(size=(n, 3))
+    v[:, 1] *= 0.5  # mostly away from the poles
+    return DEPTH * v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def _draw(size, q, sigma=1.5):
+    w, h = size
+    img = np.zeros((h, w), np.float32)
+    r = int(4 * sigma) + 1
+    for u, v in q:
+        us, vs = np.arange(int(u) - r, int(u) + r + 2), np.arange(int(v) - r, int(v) + r + 2)
+        uu, vv = np.meshgrid(us, vs)
+        blob = np.exp(-((uu - u) ** 2 + (vv - v) ** 2) / (2 * sigma ** 2)).astype(np.float32)
+        ok = (vv >= 0) & (vv < h)
+        img[vv[ok], np.mod(uu[ok], w)] += blob[ok]
+    return img
+
+
+def _centroid(img, q, r=6):
+    h, w = img.shape
+    u0, v0 = int(round(q[0])), int(round(q[1]))
+    us, vs = np.arange(u0 - r, u0 + r + 1), np.arange(v0 - r, v0 + r + 1)
+    uu, vv = np.meshgrid(us, vs)
+    patch = img[np.clip(vv, 0, h - 1), np.mod(uu, w)]
+    patch = np.clip(patch - 0.02, 0, None)
+    return np.array([np.sum(patch * uu), np.sum(patch * vv)]) / np.sum(patch)
+
+
+def _away_from_seams(m, p_head, radius=0.03):
+    """Targets whose neighbourhood (+-radius rad) one camera owns: across a rig seam the corrected image
+    jumps by the parallax between two cameras (physical), so a blob on a seam is cut."""
+    if m.name != "ladybug-rig":
+        return np.ones(len(p_head), bool)
+    own = m._owners_for(p_head)
+    ok = np.ones(len(p_head), bool)
+    r = np.linalg.norm(p_head, axis=1, keepdims=True)
+    for axis in np.eye(3):
+        for sgn in (-1, 1):
+            moved = p_head + sgn * radius * r * np.cross(p_head / r, axis)
+            ok &= m._owners_for(moved) == own
+    return ok
+
+
+def _isolated(q, min_dist=14.0):
+    d = np.linalg.norm(q[:, None] - q[None], axis=2) + np.eye(len(q)) * 1e9
+    return d.min(axis=1) > min_dist
+
+
+@pytest.mark.parametrize("name", ["equirect", "ladybug-rig"])
+def test_corrected_panorama_puts_targets_where_the_model_says(name, models, rng):
+    m = models[name]
+    p_head = _targets(rng)
+    raw = m.project_head(p_head)
+    ideal = pk.geometry.pano_from_sphere(p_head, m.image_size)
+    ok = _isolated(raw) & (np.abs(ideal[:, 1] - 511.5) < 400) & m.in_domain(p_head) & _away_from_seams(m, p_head)
+    img = _draw(m.image_size, raw[ok])
+    map1, map2 = m.initUndistortRectifyMap(None, None, m.image_size, cv2.CV_32FC1, depth=DEPTH)
+    out = cv2.remap(img, map1, map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    found = np.array([_centroid(out, q) for q in ideal[ok]])
+    err = pk.geometry.wrapped_pixel_error(found, ideal[ok], m.image_size[0])
+    assert ok.sum() > 20 and np.max(err) < 0.5, np.max(err)
+    # the CV_16SC2 maps agree
+    m16a, m16b = m.initUndistortRectifyMap(None, None, m.image_size, cv2.CV_16SC2, depth=DEPTH)
+    out16 = cv2.remap(img, m16a, m16b, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    found16 = np.array([_centroid(out16, q) for q in ideal[ok]])
+    assert np.max(pk.geometry.wrapped_pixel_error(found16, ideal[ok], m.image_size[0])) < 0.5
+
+
+@pytest.mark.parametrize("name", ["equirect", "ladybug-rig"])
+def test_perspective_view_puts_targets_where_the_model_says(name, models, rng):
+    m = models[name]
+    size = (800, 800)
+    K = perspective_matrix(size, 100.0)
+    R = view_rotation(130.0, 20.0)
+    p_head = _targets(rng, 400)
+    cam = p_head @ R.T
+    front = cam[:, 2] > 0
+    expected = (cam[front] @ K.T)[:, :2] / cam[front][:, 2:3]
+    inside = np.all((expected > 15) & (expected < 785), axis=1)
+    p_vis, expected = p_head[front][inside], expected[inside]
+    raw = m.project_head(p_vis)
+    ok = _isolated(raw) & _isolated(expected) & m.in_domain(p_vis) & _away_from_seams(m, p_vis)
+    img = _draw(m.image_size, raw[ok])
+    map1, map2 = m.initUndistortRectifyMap(R, K, size, cv2.CV_32FC1, depth=DEPTH)
+    out = cv2.remap(img, map1, map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    found = np.array([_centroid(out, q) for q in expected[ok]])
+    err = np.hypot(*(found - expected[ok]).T)
+    assert ok.sum() >= 8 and np.max(err) < 0.5, np.max(err)
+    # undistortPoints agrees with the maps
+    np.testing.assert_allclose(m.undistortPoints(raw[ok], R, K, depth=DEPTH).reshape(-1, 2), expected[ok], atol=1e-6)
+
+
+def test_remap_command_skips_unreadable_images(tmp_path, models):
+    m = models["equirect"]
+    pk.save_model(m, tmp_path / "m.json")
+    pano = (np.random.default_rng(1).uniform(0, 255, (1024, 2048, 3))).astype(np.uint8)
+    cv2.imwrite(str(tmp_path / "a.png"), pano)
+    cv2.imwrite(str(tmp_path / "b.png"), pano[:, :, ::-1])
+    (tmp_path / "broken.png").write_bytes(b"not an image")
+    out = tmp_path / "out"
+    code = main(["remap", str(tmp_path / "m.json"), str(tmp_path / "a.png"), str(tmp_path / "broken.png"),
+                 str(tmp_path / "b.png"), "-o", str(out), "--view", "cube", "--size", "256x256"])
+    assert code == 1
+    names = sorted(p.name for p in out.iterdir())
+    assert len(names) == 12 and "a_front.png" in names and "b_down.png" in names
+    assert not any(n.startswith("broken") for n in names)
+    assert main(["remap", str(tmp_path / "m.json"), str(tmp_path / "a.png"), "-o", str(tmp_path / "eq")]) == 0
+    assert cv2.imread(str(tmp_path / "eq" / "a.png")).shape == (1024, 2048, 3)
+    assert len(view_maps(m, "cube", size=(64, 64))) == 6
