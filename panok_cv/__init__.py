@@ -10,4 +10,5 @@ from .models import MODELS, model_class, model_names, CameraModel
 from .model_io import load_model, save_model, FORMAT_VERSION
 from .calibrate import calibrate
 from .api import projectPoints, undistortPoints, initUndistortRectifyMap
+from .uncertainty import projection_uncertainty
 from . import datasets, geometry, photogrammetry, heads, io

@@ -130,6 +130,8 @@ def calibrate(object_points, image_points, image_size=(2048, 1024), model="auto"
               "outliers": [ids[i] for i in np.flatnonzero(fit.outliers)], "seed": seed, "robust": robust,
               "noise_px": noise_px}
     m.info = {**m.info, **{k: v for k, v in report.items()}}
+    if fit.covariance is not None:
+        m.info["covariance"] = fit.covariance
     m.control = {"ids": ids, "p_world": p, "q": q}
     report["residuals"] = fit.residuals
     report["seconds"] = {n: r["seconds"] for n, r in table.items()}

@@ -45,5 +45,17 @@ def evaluate_file(model_path, check_path, out_dir=None, progress=None):
         plots.residual_plot(q_obs[ok], d[ok], model.image_size, out / "residuals.png",
                             f"{model.name}: check-point residuals (RMS {summary['rms_px']:.2f} px)")
         summary["files"] = ["residuals.png"]
+        if (model.info or {}).get("covariance"):
+            from .uncertainty import uncertainty_map, projection_uncertainty
+            sigma_map, _ = uncertainty_map(model)
+            plots.scalar_map(sigma_map, model.image_size, out / "uncertainty.png",
+                             f"{model.name}: 1-sigma projection uncertainty (px) from the fit", "sigma (px)",
+                             points=model.control["q"] if model.control else None)
+            sig, _ = projection_uncertainty(model, t.array("X", "Y", "Z"))
+            summary["uncertainty_px"] = {"median": float(np.median(sig)), "max": float(np.max(sig)),
+                                         "noise_estimate_px": model.info["covariance"]["noise_px"]}
+            for row, s_i in zip(summary["points"], sig[np.isfinite(q[:, 0])]):
+                row["sigma_px"] = float(s_i)
+            summary["files"].append("uncertainty.png")
         atomic_write_text(out / "evaluation.json", json_text(summary))
     return summary

@@ -38,6 +38,7 @@ class FitResult:
     cost: float
     nfev: int
     outliers: np.ndarray   # (N,) bool, points the robust loss down-weighted
+    covariance: dict = None  # see parameter_covariance
 
 
 def spherical_pose(p_world, v_head):
@@ -72,6 +73,38 @@ def spherical_pose(p_world, v_head):
         return spherical_pose(p, -v) if not np.allclose(v, 0) else (None, None)
     t = s * t_n - R @ c
     return cv2.Rodrigues(R)[0].ravel(), t
+
+
+def parameter_covariance(model, p_world, q_obs, free=None, prior_sigma=None, fix_pose=False):
+    """Covariance of the fitted pose and free intrinsics under the measurement noise, as mrcal computes it.
+
+    With J the jacobian of the noise-weighted residuals and the prior rows, A = J^T J and J_d its data
+    rows, the estimate moves with the input noise as Cov = A^-1 (J_d^T J_d) A^-1 sigma^2, sigma^2 the
+    noise (px^2 per axis) estimated from the residuals: |r|^2 / (2N - trace of the hat matrix).
+    Returns {"names", "matrix", "noise_px"} (names: rvec/tvec components, then the free intrinsics).
+    """
+    n = model.n_intrinsics
+    free = np.ones(n, bool) if free is None else np.asarray(free, bool)
+    sig = np.full(n, np.inf) if prior_sigma is None else np.asarray(prior_sigma, dtype=np.float64)
+    _, J = model.project_world(p_world, jacobian=True)
+    J = J.reshape(-1, 6 + n)
+    cols = ([] if fix_pose else list(range(6))) + list(6 + np.flatnonzero(free))
+    Jd = J[:, cols]
+    has = free & np.isfinite(sig)
+    Jp = np.zeros((int(has.sum()), len(cols)))
+    off = 0 if fix_pose else 6
+    Jp[np.arange(Jp.shape[0]), off + np.searchsorted(np.flatnonzero(free), np.flatnonzero(has))] = 1.0 / sig[has]
+    r = model.residuals(p_world, q_obs).ravel()
+    ok = np.isfinite(r) & np.all(np.isfinite(Jd), axis=1)
+    Jd, r = Jd[ok], r[ok]
+    A = Jd.T @ Jd + Jp.T @ Jp
+    Ainv = np.linalg.pinv(A)
+    dof = max(len(r) - float(np.trace(Jd @ Ainv @ Jd.T)), 1.0)
+    noise2 = float(r @ r) / dof
+    cov = Ainv @ (Jd.T @ Jd) @ Ainv * noise2
+    names = ([] if fix_pose else ["rvec.x", "rvec.y", "rvec.z", "tvec.x", "tvec.y", "tvec.z"]) + \
+        [model.intrinsic_names()[i] for i in np.flatnonzero(free)]
+    return {"names": names, "matrix": cov.tolist(), "noise_px": float(np.sqrt(noise2))}
 
 
 def refine(model, p_world, q_obs, free=None, prior_sigma=None, prior_mean=None, robust=False,
@@ -143,4 +176,5 @@ def refine(model, p_world, q_obs, free=None, prior_sigma=None, prior_mean=None, 
         raise CalibrationError(f"{model.name}: the fit did not converge (RMS {rms:.3g} px after {sol.nfev} "
                                "evaluations); check the image size, the control points' ids and units", rms)
     outliers = err > OUTLIER_SIGMAS * max(noise_px, 1e-6) * np.sqrt(2) if robust else np.zeros(len(err), bool)
-    return FitResult(fitted, res, rms, float(sol.cost), int(sol.nfev), outliers)
+    cov = parameter_covariance(fitted, p_world, q_obs, free, sig, fix_pose)
+    return FitResult(fitted, res, rms, float(sol.cost), int(sol.nfev), outliers, cov)

@@ -7,7 +7,7 @@ plane project through the mirror point; ``in_domain`` is z > 0), which is what t
 import cv2
 import numpy as np
 
-from ..fitting import FitResult
+from ..fitting import FitResult, parameter_covariance
 from ..photogrammetry import dlt_decompose, dlt_solve
 from .base import CameraModel
 from .registry import register
@@ -67,4 +67,5 @@ class DLTModel(CameraModel):
         model.info["dlt_L"] = fit.L.tolist()
         res = model.residuals(p_world, q)
         rms = float(np.sqrt(np.mean(np.sum(res ** 2, axis=1))))
-        return FitResult(model, res, rms, 0.5 * float(np.sum(res ** 2)), 0, np.zeros(len(q), bool))
+        return FitResult(model, res, rms, 0.5 * float(np.sum(res ** 2)), 0, np.zeros(len(q), bool),
+                         parameter_covariance(model, p_world, q))
