@@ -201,6 +201,24 @@ def cmd_remap(a):
     return 0 if not failed else 1
 
 
+def cmd_compare(a):
+    from .calibrate import check_image_size, check_pixels
+    from .io import read_points_csv
+    from panok_adapters.mrcal.compare import compare, write_compare, mrcal_uncertainty_note  # lazily, here only
+    size = check_image_size(parse_size(a.image_size))
+    t = read_points_csv(a.points, ("X", "Y", "Z", "u", "v"), what="control points")
+    p, q = t.array("X", "Y", "Z"), t.array("u", "v")
+    check_pixels(q, size, t.ids)
+    out = _out_folder(a.output)
+    rows = compare(p, q, size, folds=a.folds, seed=a.seed, progress=_progress, head=a.head)
+    write_compare(rows, out, size, note=mrcal_uncertainty_note(p, q, size), seed=a.seed, folds=a.folds)
+    for r in sorted(rows, key=lambda r: r["heldout_rms_px"]):
+        print(f"{r['model']:<40} {r['n_parameters']:>5} params  train {r['train_rms_px']:8.3f}  "
+              f"held-out {r['heldout_rms_px']:8.3f} px  {r['fit_seconds']:.3f} s")
+    print(f"wrote {out / 'compare.md'}, compare.csv, compare.png")
+    return 0
+
+
 def build_parser():
     p = _Parser(prog="panok", description="Calibrate 360-degree multi-camera panoramic cameras "
                                 "(the K-Means non-uniform image coordinate system, DLT, a non-central rig model).")
@@ -280,6 +298,18 @@ def build_parser():
     ex.add_argument("-o", "--output", required=True, help="folder (colmap) or FILE.cameramodel (mrcal)")
     ex.add_argument("--text", action="store_true", help="colmap: write the text format instead of binary")
     ex.set_defaults(func=cmd_export)
+
+    co = sub.add_parser("compare", help="cross-validated comparison of panok's models and mrcal baselines",
+                        description="k-fold cross-validation on the same splits for every registered panok model "
+                        "and every mrcal baseline (mrcal LONLAT; mrcal splined, one per camera region); writes "
+                        "DIR/compare.md, DIR/compare.csv and DIR/compare.png.")
+    co.add_argument("points", help="control points CSV: id,X,Y,Z,u,v")
+    co.add_argument("--image-size", required=True, help="panorama size WIDTHxHEIGHT, e.g. 2048x1024")
+    co.add_argument("-o", "--output", default="panok-compare", help="output folder (default ./panok-compare)")
+    co.add_argument("--folds", type=int, default=5, help="number of folds (default 5)")
+    co.add_argument("--seed", type=int, default=0, help="seed of the splits (default 0)")
+    co.add_argument("--head", default="ladybug2", help="nominal head for the rig model and mrcal's regions")
+    co.set_defaults(func=cmd_compare)
 
     dm = sub.add_parser("demo", help="the whole paper pipeline on the bundled room, report with tables and figures",
                         description="Run the paper's method (elliptic coordinates, SVD, K-Means non-uniform grid, "

@@ -138,3 +138,23 @@ def test_mrcal_lonlat_round_trip(tmp_path, room, equirect_exact):
     assert np.max(pk.geometry.wrapped_pixel_error(q, q_panok, 2048)) < 1e-6
     back = from_cameramodel(path)
     assert np.max(pk.geometry.wrapped_pixel_error(back.project_world(room.check.p_world), q_panok, 2048)) < 1e-6
+
+
+def test_compare_lists_panok_and_mrcal_rows_reproducibly(tmp_path):
+    pytest.importorskip("mrcal")
+    room = pk.datasets.simulate_room(51, n_check=10)
+    csv_path = tmp_path / "c.csv"
+    pk.io.write_points_csv(csv_path, ["id", "X", "Y", "Z", "u", "v"], room.control.ids,
+                           np.column_stack([room.control.p_world, room.control.q]))
+    for out in ("a", "b"):
+        assert main(["compare", str(csv_path), "--image-size", "2048x1024", "-o", str(tmp_path / out),
+                     "--folds", "3", "--seed", "4"]) == 0
+    import csv
+    rows = list(csv.DictReader((tmp_path / "a" / "compare.csv").open()))
+    names = [r["model"] for r in rows]
+    assert set(pk.model_names()) <= set(names)
+    assert any(n.startswith("mrcal LONLAT") for n in names) and any(n.startswith("mrcal splined") for n in names)
+    assert all(np.isfinite(float(r["heldout_rms_px"])) for r in rows)
+    strip = lambda text: [ln.rsplit(",", 1)[0] for ln in text.splitlines()]  # fit times differ run to run
+    assert strip((tmp_path / "a" / "compare.csv").read_text()) == strip((tmp_path / "b" / "compare.csv").read_text())
+    assert (tmp_path / "a" / "compare.png").exists() and "mrcal" in (tmp_path / "a" / "compare.md").read_text()
