@@ -61,7 +61,7 @@ def spherical_pose(p_world, v_head):
     vx[:, 0, 1], vx[:, 0, 2], vx[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
     vx -= vx.transpose(0, 2, 1)
     A[:] = np.einsum("nij,nk->nijk", vx, X).reshape(3 * len(p), 12)
-    M = np.linalg.svd(A)[2][-1].reshape(3, 4)
+    M = np.linalg.svd(A, full_matrices=False)[2][-1].reshape(3, 4)
     U, S, Vt = np.linalg.svd(M[:, :3])
     if np.linalg.det(U @ Vt) < 0:
         M = -M

@@ -226,34 +226,41 @@ class LadybugRigModel(CameraModel):
         """
         if self.owner_hint is not None and len(self.owner_hint) == len(p) and not with_consistency:
             return self.owner_hint
+        chosen, _, consistent = self._project_by_owner(p, count_owners=with_consistency)
+        if not with_consistency:
+            return chosen
+        return chosen, consistent
+
+    def _project_by_owner(self, p, count_owners=False):
+        """(owner (N,), pixels (N, 2), consistent (N,) or None): each point through the candidate cameras in
+        order of axis angle until one owns the result (most settle with the first). count_owners: try
+        every candidate, to flag points that none or several own (gaps and duplicates at seams)."""
         n_cam = len(self.frames)
         _, C, _, _, _ = self._unpack()
         cos = np.stack([np.einsum("ij,j->i", p - C[i], self.frames[i][:, 2]) / np.linalg.norm(p - C[i], axis=1)
                         for i in range(n_cam)], axis=1)
         order = np.argsort(-cos, axis=1)
         chosen = order[:, 0].copy()
-        settled = np.zeros(len(p), bool)
+        q = np.full((len(p), 2), np.nan)
         n_owning = np.zeros(len(p), int)
+        first_ok = np.zeros(len(p), bool)
         for rank in range(min(3, n_cam)):
             cand = order[:, rank]
             for i in range(n_cam):
-                m = (cand == i) & ~settled
+                m = (cand == i) if count_owners else (cand == i) & ~first_ok
                 if not m.any():
                     continue
-                _, S = self._through_camera(p[m], i)
-                ok = self.owner(S) == i
-                idx = np.flatnonzero(m)[ok]
-                chosen[idx] = i
-                settled[idx] = True
-        if not with_consistency:
-            return chosen
-        for rank in range(min(3, n_cam)):
-            cand = order[:, rank]
-            for i in range(n_cam):
-                m = cand == i
-                if m.any():
-                    n_owning[m] += self.owner(self._through_camera(p[m], i)[1]) == i
-        return chosen, n_owning == 1
+                qi, S = self._through_camera(p[m], i)
+                owns = self.owner(S) == i
+                idx = np.flatnonzero(m)
+                take = idx[owns & ~first_ok[idx]]
+                chosen[take] = i
+                q[take] = qi[owns & ~first_ok[idx]]
+                n_owning[idx[owns]] += 1
+                first_ok[take] = True
+                if rank == 0:
+                    q[idx[~owns]] = qi[~owns]  # fallback: nearest axis
+        return chosen, q, (n_owning == 1) if count_owners else None
 
     # ---- the raw cameras (for exports) ------------------------------------------------------------
     def head_from_sensor(self, i):
@@ -298,6 +305,8 @@ class LadybugRigModel(CameraModel):
 
     def project_head(self, p_head, jacobian=False):
         p = np.asarray(p_head, dtype=np.float64)
+        if not jacobian and (self.owner_hint is None or len(self.owner_hint) != len(p)):
+            return self._project_by_owner(p)[1]
         own = self._owners_for(p)
         n, n_cam = len(p), len(self.frames)
         q = np.full((n, 2), np.nan)

@@ -98,7 +98,7 @@ def _linear_dlt(p_world, xy):
     A[0::2, 8:12] = -x[:, 0:1] * Xh
     A[1::2, 4:8] = Xh
     A[1::2, 8:12] = -x[:, 1:2] * Xh
-    Pn = np.linalg.svd(A)[2][-1].reshape(3, 4)
+    Pn = np.linalg.svd(A, full_matrices=False)[2][-1].reshape(3, 4)
     P = np.linalg.solve(T2, Pn @ T3)
     if abs(P[2, 3]) < 1e-12 * np.abs(P).max():
         raise np.linalg.LinAlgError("P[2,3] = 0: the 11-parameter form cannot represent this camera")

@@ -1,0 +1,248 @@
+"""panok_cv benchmarks: ratios against the libraries a user would otherwise call, in one process run.
+
+Run: .venv/bin/python benchmarks/run.py [--quick]   (writes benchmarks/RESULTS.md)
+
+Every timing is the median of repeats, the candidates interleaved (A B C A B C ...) so that load on the
+machine falls on all of them alike. Not part of the test suite.
+"""
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+import panok_cv as pk
+from panok_cv.errors import PanokWarning
+
+warnings.simplefilter("ignore", PanokWarning)
+HERE = Path(__file__).resolve().parent
+
+
+def median_times(candidates, repeats):
+    """{name: median seconds} of zero-argument callables, interleaved."""
+    times = {n: [] for n in candidates}
+    for _ in range(repeats):
+        for n, fn in candidates.items():
+            t0 = time.perf_counter()
+            fn()
+            times[n].append(time.perf_counter() - t0)
+    return {n: float(np.median(v)) for n, v in times.items()}
+
+
+def room_points(n, rng, room):
+    """n room points spread over the bundled room's directions and depths (check points, jittered)."""
+    idx = rng.integers(0, len(room.check.p_world), n)
+    return room.check.p_world[idx] + rng.normal(0, 0.05, (n, 3))
+
+
+def bench_projection(models, room, sizes, repeats, rng):
+    import mrcal
+    import pycolmap
+    W, H = room.image_size
+    rows = []
+    fish_K = np.array([[462.0, 0, 383.5], [0, 462.0, 511.5], [0, 0, 1]])
+    fish_D = np.array([0.01, -0.002, 0.0005, 0.0])
+    eq_cam = pycolmap.Camera(model="EQUIRECTANGULAR", width=W, height=H, params=[W, H])
+    fish_cam = pycolmap.Camera(model="OPENCV_FISHEYE", width=768, height=1024, params=[462, 462, 383.5, 511.5, 0.01, -0.002, 0.0005, 0])
+    lonlat = np.array([W / (2 * np.pi), H / np.pi, W / 2 - 0.5, H / 2 - 0.5])
+    for n in sizes:
+        p = room_points(n, rng, room)
+        m0 = models["equirect"]
+        R = cv2.Rodrigues(m0.rvec.reshape(3, 1))[0]
+        p_cam = p @ R.T + m0.tvec
+        front = p_cam[p_cam[:, 2] > 0.2]
+        cands = {
+            "cv2.fisheye.projectPoints": lambda: cv2.fisheye.projectPoints(p.reshape(-1, 1, 3), m0.rvec, m0.tvec, fish_K, fish_D),
+            "cv2.omnidir.projectPoints": lambda: cv2.omnidir.projectPoints(p.reshape(-1, 1, 3), m0.rvec.reshape(3, 1), m0.tvec.reshape(3, 1), fish_K, 1.0, fish_D),
+            "pycolmap EQUIRECTANGULAR img_from_cam": lambda: eq_cam.img_from_cam(p_cam),
+            "pycolmap OPENCV_FISHEYE img_from_cam": lambda: fish_cam.img_from_cam(front),
+            "mrcal.project LONLAT": lambda: mrcal.project(p_cam, "LENSMODEL_LONLAT", lonlat),
+        }
+        for name, m in models.items():
+            cands[f"panok {name}"] = (lambda m=m: m.projectPoints(p, jacobian=False))
+            cands[f"panok {name} jacobian=pose"] = (lambda m=m: m.projectPoints(p, jacobian="pose"))
+            if n <= 100_000:
+                cands[f"panok {name} full jacobian"] = (lambda m=m: m.projectPoints(p, jacobian=True))
+        t = median_times(cands, repeats if n < 1e6 else max(2, repeats // 3))
+        base = t["cv2.fisheye.projectPoints"]
+        for k, v in t.items():
+            per = v / (len(front) if "OPENCV_FISHEYE img" in k else n) * 1e9
+            rows.append({"what": "project", "n": n, "name": k, "ns_per_point": per, "ratio_to_cv2_fisheye": v / base})
+    return rows
+
+
+def bench_unprojection(models, room, sizes, repeats, rng):
+    import mrcal
+    import pycolmap
+    W, H = room.image_size
+    rows = []
+    fish_K = np.array([[462.0, 0, 383.5], [0, 462.0, 511.5], [0, 0, 1]])
+    fish_D = np.array([0.01, -0.002, 0.0005, 0.0])
+    eq_cam = pycolmap.Camera(model="EQUIRECTANGULAR", width=W, height=H, params=[W, H])
+    lonlat = np.array([W / (2 * np.pi), H / np.pi, W / 2 - 0.5, H / 2 - 0.5])
+    for n in sizes:
+        q = np.column_stack([rng.uniform(0, W - 1, n), rng.uniform(40, H - 41, n)])
+        qf = np.column_stack([rng.uniform(0, 767, n), rng.uniform(0, 1023, n)]).reshape(-1, 1, 2)
+        cands = {"cv2.fisheye.undistortPoints": lambda: cv2.fisheye.undistortPoints(qf, fish_K, fish_D),
+                 "pycolmap EQUIRECTANGULAR cam_ray_from_img": lambda: eq_cam.cam_ray_from_img(q + 0.5),
+                 "mrcal.unproject LONLAT": lambda: mrcal.unproject(q, "LENSMODEL_LONLAT", lonlat)}
+        for name, m in models.items():
+            cands[f"panok {name} unprojectPoints"] = (lambda m=m: m.unprojectPoints(q))
+        t = median_times(cands, repeats if n < 1e6 else max(2, repeats // 3))
+        base = t["cv2.fisheye.undistortPoints"]
+        for k, v in t.items():
+            rows.append({"what": "unproject", "n": n, "name": k, "ns_per_point": v / n * 1e9, "ratio_to_cv2_fisheye": v / base})
+    return rows
+
+
+def bench_maps(models, room, repeats):
+    W, H = room.image_size
+    K_f = np.array([[462.0, 0, 383.5], [0, 462.0, 511.5], [0, 0, 1]])
+    D_f = np.array([0.01, -0.002, 0.0005, 0.0])
+    K_out = np.array([[400.0, 0, 511.5], [0, 400.0, 511.5], [0, 0, 1]])
+    rows = []
+    cands = {"cv2.fisheye.initUndistortRectifyMap 1024x1024":
+             lambda: cv2.fisheye.initUndistortRectifyMap(K_f, D_f, np.eye(3), K_out, (1024, 1024), cv2.CV_32FC1)}
+    for name, m in models.items():
+        if name == "dlt":
+            continue
+        cands[f"panok {name} corrected pano {W}x{H}"] = (lambda m=m: m.initUndistortRectifyMap(None, None, (W, H), cv2.CV_32FC1))
+        cands[f"panok {name} perspective 1024x1024"] = (lambda m=m: m.initUndistortRectifyMap(None, K_out, (1024, 1024), cv2.CV_32FC1))
+    t = median_times(cands, repeats)
+    base = t["cv2.fisheye.initUndistortRectifyMap 1024x1024"] / (1024 * 1024)
+    for k, v in t.items():
+        px = W * H if "corrected" in k else 1024 * 1024
+        rows.append({"what": "map", "n": px, "name": k, "ns_per_point": v / px * 1e9, "ratio_to_cv2_fisheye": v / px / base})
+    m1, m2 = models["ladybug-rig"].initUndistortRectifyMap(None, None, (W, H), cv2.CV_32FC1)
+    img = np.random.default_rng(0).integers(0, 255, (H, W, 3), np.uint8)
+    t = median_times({"cv2.remap 2048x1024 RGB": lambda: cv2.remap(img, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)}, repeats)
+    rows.append({"what": "map", "n": W * H, "name": "cv2.remap with the maps", "ns_per_point": t["cv2.remap 2048x1024 RGB"] / (W * H) * 1e9,
+                 "ratio_to_cv2_fisheye": float("nan")})
+    return rows
+
+
+def bench_calibrate(repeats, sizes):
+    from panok_cv.datasets import simulate_room
+    from panok_cv.kmeans import kmeans_segmentation
+    from panok_cv.photogrammetry import dlt_solve
+    rows = []
+    room = pk.datasets.ladybug2_room()
+    p, q = room.control.p_world, room.control.q
+    cands = {f"calibrate {n} (92 points)": (lambda n=n: pk.calibrate(p, q, room.image_size, model=n)) for n in pk.model_names()}
+    cands["calibrate auto (5-fold CV over all models, 92 points)"] = lambda: pk.calibrate(p, q, room.image_size)
+    for k, v in median_times(cands, repeats).items():
+        rows.append({"what": "calibrate", "n": 92, "name": k, "seconds": v})
+    for n in sizes:
+        big = simulate_room(7, n_check=n)
+        P, Q = big.check.p_world, big.check.q
+        feats = np.random.default_rng(0).normal(size=(n, 3))
+        cands = {f"K-Means k=11 ({n} points)": lambda: kmeans_segmentation(feats, 11, replicates=3),
+                 f"DLT ({n} points)": lambda: dlt_solve(P, Q),
+                 f"calibrate equirect ({n} points)": lambda: pk.calibrate(P, Q, big.image_size, model="equirect"),
+                 f"calibrate ladybug-rig ({n} points)": lambda: pk.calibrate(P, Q, big.image_size, model="ladybug-rig")}
+        for k, v in median_times(cands, max(1, repeats // 2)).items():
+            rows.append({"what": "calibrate", "n": n, "name": k, "seconds": v})
+    return rows
+
+
+PEAK_CHILD = """
+import sys, tracemalloc, numpy as np, warnings
+import panok_cv as pk
+warnings.simplefilter('ignore')
+room = pk.datasets.ladybug2_room()
+m = pk.calibrate(room.control.p_world, room.control.q, room.image_size, model=sys.argv[1])[0]
+n = int(sys.argv[2])
+p = np.random.default_rng(0).normal(size=(n, 3)) * 3.0
+tracemalloc.start()   # numpy reports its buffers to tracemalloc
+q, _ = m.projectPoints(p, jacobian=False)
+_, peak = tracemalloc.get_traced_memory()
+print(peak)
+"""
+
+
+def bench_memory(n=10_000_000):
+    rows = []
+    for name in pk.model_names():
+        out = subprocess.run([sys.executable, "-c", PEAK_CHILD, name, str(n)], capture_output=True, text=True)
+        try:
+            extra = int(out.stdout.strip().splitlines()[-1])
+        except (ValueError, IndexError):
+            extra = -1
+        io_bytes = n * 2 * 8  # the (N,1,2) output (the input was allocated before tracing)
+        rows.append({"what": "memory", "n": n, "name": f"panok {name} projectPoints", "bytes_beyond_io": extra - io_bytes,
+                     "bytes_io": io_bytes})
+    return rows
+
+
+def machine():
+    import mrcal
+    import pycolmap
+    import scipy
+    import sklearn
+    try:
+        from threadpoolctl import threadpool_info
+        blas = ", ".join(f"{i['internal_api']} {i.get('version')} ({i.get('architecture')})" for i in threadpool_info())
+    except Exception:
+        blas = "unknown"
+    return {"python": platform.python_version(), "machine": platform.machine(), "processor": platform.processor() or "?",
+            "cores": os.cpu_count(), "numpy": np.__version__, "scipy": scipy.__version__, "opencv": cv2.__version__,
+            "pycolmap": pycolmap.__version__, "mrcal": getattr(mrcal, "__version__", "2.5"), "scikit-learn": sklearn.__version__,
+            "blas": blas, "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE", "")}
+
+
+def markdown(info, rows):
+    lines = ["# panok_cv benchmark results", "", "Written by `benchmarks/run.py` in one process run; medians of "
+             "interleaved repeats.", "", "Machine and libraries: " + ", ".join(f"{k} {v}" for k, v in info.items()), ""]
+    for what, title, cols in (("project", "Projection (ns per point; ratio to cv2.fisheye.projectPoints at the same N)",
+                               ["n", "name", "ns_per_point", "ratio_to_cv2_fisheye"]),
+                              ("unproject", "Unprojection (ns per point; ratio to cv2.fisheye.undistortPoints)",
+                               ["n", "name", "ns_per_point", "ratio_to_cv2_fisheye"]),
+                              ("map", "Maps (ns per output pixel; ratio to cv2.fisheye.initUndistortRectifyMap per pixel)",
+                               ["n", "name", "ns_per_point", "ratio_to_cv2_fisheye"]),
+                              ("calibrate", "Calibration (seconds)", ["n", "name", "seconds"]),
+                              ("memory", "Peak memory beyond the output, projectPoints of N points (bytes; tracemalloc)",
+                               ["n", "name", "bytes_beyond_io", "bytes_io"])):
+        sel = [r for r in rows if r["what"] == what]
+        if not sel:
+            continue
+        lines += [f"## {title}", "", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+        for r in sel:
+            lines.append("| " + " | ".join(f"{r[c]:.4g}" if isinstance(r[c], float) else str(r[c]) for c in cols) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="small sizes and few repeats (a smoke run)")
+    ap.add_argument("-o", "--output", default=str(HERE / "RESULTS.md"))
+    a = ap.parse_args()
+    rng = np.random.default_rng(0)
+    room = pk.datasets.ladybug2_room()
+    models = {n: pk.calibrate(room.control.p_world, room.control.q, room.image_size, model=n)[0] for n in pk.model_names()}
+    sizes = [1000, 10_000] if a.quick else [1000, 100_000, 1_000_000]
+    rep = 3 if a.quick else 7
+    rows = []
+    for step, fn in (("projection", lambda: bench_projection(models, room, sizes, rep, rng)),
+                     ("unprojection", lambda: bench_unprojection(models, room, sizes, rep, rng)),
+                     ("maps", lambda: bench_maps(models, room, 3 if a.quick else 5)),
+                     ("calibrate", lambda: bench_calibrate(3 if a.quick else 5, [10_000] if a.quick else [10_000, 100_000])),
+                     ("memory", lambda: bench_memory(100_000 if a.quick else 10_000_000))):
+        print(f"benchmarks: {step} ...", file=sys.stderr, flush=True)
+        rows += fn()
+    info = machine()
+    text = markdown(info, rows)
+    Path(a.output).write_text(text)
+    (Path(a.output).with_suffix(".json")).write_text(json.dumps({"machine": info, "rows": rows}, indent=1))
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
