@@ -134,20 +134,19 @@ def simulate_room(seed=DEFAULT_SEED, head="ladybug2", n_check=400, noise_px=0.3,
             got_q.append(q[ok])
         return np.vstack(got_p)[:n], np.vstack(got_q)[:n]
 
-    ctrl_p, ctrl_q, ctrl_layer = [], [], []
-    for i, n in enumerate(counts):
-        p, q = draw(i, n)
-        ctrl_p.append(p)
-        ctrl_q.append(q)
-        ctrl_layer += [i] * n
+    def draw_layers(per_layer):
+        ps, qs, layers = [], [], []
+        for i, n in enumerate(per_layer):
+            p, q = draw(i, n)
+            ps.append(p)
+            qs.append(q)
+            layers += [i] * n
+        return ps, qs, layers
+
+    ctrl_p, ctrl_q, ctrl_layer = draw_layers(counts)
     n_surface = int(round(0.7 * n_check))
     per = np.maximum(1, np.round(np.asarray(counts) / sum(counts) * n_surface)).astype(int)
-    chk_p, chk_q, chk_layer = [], [], []
-    for i, n in enumerate(per):
-        p, q = draw(i, n)
-        chk_p.append(p)
-        chk_q.append(q)
-        chk_layer += [i] * n
+    chk_p, chk_q, chk_layer = draw_layers(per)
     n_tripod = n_check - sum(per)
     got = 0
     while got < n_tripod:

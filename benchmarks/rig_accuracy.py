@@ -1,0 +1,40 @@
+"""The rig model's held-out accuracy on simulated rooms (issue: reach the measurement noise).
+
+Run: .venv/bin/python benchmarks/rig_accuracy.py   (writes benchmarks/RIG_ACCURACY.md)
+
+Two tables: the six rooms of the demo report, and a stress grid of both heads x ring offsets 3 and
+8 cm x stitching radii 5 and 20 m x the bundled and larger per-camera errors. Always fitted from the
+default Ladybug2 prior; 92 control points; 0.3 px noise per axis; target <= 0.5 px held-out.
+"""
+import itertools
+import sys
+from pathlib import Path
+
+from panok_cv.datasets import CameraErrors
+from panok_cv.rig_accuracy import ROOMS, rig_accuracy_table, rig_accuracy_markdown
+
+LARGE = CameraErrors(rotation_deg=0.4, centre_m=0.004, focal_rel=0.01, k1=0.02, principal_px=2.0)
+
+
+def stress_rooms():
+    for k, (head, off, radius, errs) in enumerate(itertools.product(("ladybug2", "ladybug5p"), (0.03, 0.08),
+                                                                     (5.0, 20.0), (CameraErrors(), LARGE))):
+        yield (100 + k // 2, head, off, radius, errs)
+
+
+def main():
+    say = lambda m: print(m, file=sys.stderr, flush=True)
+    demo = rig_accuracy_table(ROOMS, progress=say)
+    stress = rig_accuracy_table(list(stress_rooms()), progress=say)
+    n_ok = sum(r["rig_heldout_px"] <= 0.5 for r in stress)
+    text = ["# Rig model accuracy on simulated rooms", "", rig_accuracy_markdown(demo),
+            rig_accuracy_markdown(stress).replace("## The non-central rig model on other simulated rooms",
+                                                  "## Stress grid ('other' = larger per-camera errors: 0.4 deg, 4 mm, 1 %, 0.02, 2 px)"),
+            f"Stress grid: {n_ok} of {len(stress)} rooms within 0.5 px held-out.", ""]
+    out = Path(__file__).resolve().parent / "RIG_ACCURACY.md"
+    out.write_text("\n".join(text))
+    print("\n".join(text))
+
+
+if __name__ == "__main__":
+    main()
