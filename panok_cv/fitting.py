@@ -99,7 +99,7 @@ def parameter_covariance(model, p_world, q_obs, free=None, prior_sigma=None, fix
     Jd, r = Jd[ok], r[ok]
     A = Jd.T @ Jd + Jp.T @ Jp
     Ainv = np.linalg.pinv(A)
-    dof = max(len(r) - float(np.trace(Jd @ Ainv @ Jd.T)), 1.0)
+    dof = max(len(r) - float(np.sum((Jd @ Ainv) * Jd)), 1.0)  # trace of the hat matrix, without forming it
     noise2 = float(r @ r) / dof
     cov = Ainv @ (Jd.T @ Jd) @ Ainv * noise2
     names = ([] if fix_pose else ["rvec.x", "rvec.y", "rvec.z", "tvec.x", "tvec.y", "tvec.z"]) + \
