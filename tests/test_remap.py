@@ -134,3 +134,14 @@ def test_remap_command_skips_unreadable_images(tmp_path, models):
     assert main(["remap", str(tmp_path / "m.json"), str(tmp_path / "a.png"), "-o", str(tmp_path / "eq")]) == 0
     assert cv2.imread(str(tmp_path / "eq" / "a.png")).shape == (1024, 2048, 3)
     assert len(view_maps(m, "cube", size=(64, 64))) == 6
+
+
+@pytest.mark.parametrize("name", ["equirect", "ladybug-rig"])
+def test_fast_maps_equal_exact_maps(name, models):
+    m = models[name]
+    K = perspective_matrix((640, 480), 100.0)
+    for R, P, size in ((None, None, m.image_size), (view_rotation(-60.0, 35.0), K, (640, 480))):
+        fast = m.initUndistortRectifyMap(R, P, size, cv2.CV_32FC1, depth=DEPTH)
+        exact = m.initUndistortRectifyMap(R, P, size, cv2.CV_32FC1, depth=DEPTH, exact=True)
+        err = np.hypot(pk.geometry.wrap_du(fast[0] - exact[0], m.image_size[0]), fast[1] - exact[1])
+        assert np.nanmax(err) <= 1 / 32 + 1e-3, np.nanmax(err)

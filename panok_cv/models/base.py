@@ -13,6 +13,8 @@ from ..errors import InputError
 from ..geometry import pano, rotation
 
 _CHUNK = 1 << 16  # points per block in batch calls: memory stays constant in N
+MAP_CELL_PX = 8           # maps are exact on this grid and bilinear inside a cell ...
+MAP_TOLERANCE_PX = 1 / 32  # ... where that is within this of the exact map (cv2.remap interpolates in 1/32 px steps)
 
 
 class CameraModel:
@@ -165,12 +167,17 @@ class CameraModel:
             out[X[:, 2] <= 0] = np.nan
         return out.reshape(-1, 1, 2)
 
-    def initUndistortRectifyMap(self, R, newCameraMatrix, size, m1type, depth=None):
+    def initUndistortRectifyMap(self, R, newCameraMatrix, size, m1type, depth=None, exact=False):
         """Maps for cv2.remap (use borderMode=cv2.BORDER_WRAP on panoramas).
 
         newCameraMatrix None: the corrected equirectangular panorama of ``size`` (w, h); a 3x3 matrix: a
         perspective view of ``size``. R rotates the output view (None = identity), as in OpenCV the output
-        ray d maps to R^T d in the head frame. m1type: cv2.CV_32FC1 (map1 = u, map2 = v) or cv2.CV_16SC2.
+        ray d maps to R^T d in the head frame. m1type: cv2.CV_32FC1 (map1 = u, map2 = v), CV_32FC2 or
+        CV_16SC2. Non-central models take depth= (m). The map is exact on a grid of 8-pixel cells and
+        bilinear inside them; every cell is checked at its centre and computed pixel by pixel (with its
+        neighbours) where interpolation is off there by more than MAP_TOLERANCE_PX / 2 (seams, fast
+        curvature), which keeps the whole map within MAP_TOLERANCE_PX (1/32 px, cv2.remap's own step)
+        of the exact one. exact=True computes every pixel.
         """
         w, h = as_image_size(size, "size")
         if m1type not in (cv2.CV_32FC1, cv2.CV_16SC2, cv2.CV_32FC2):
@@ -178,28 +185,70 @@ class CameraModel:
         Rm = np.eye(3) if R is None else as_matrix(R, (3, 3), "R")
         Kinv = None if newCameraMatrix is None else np.linalg.inv(as_matrix(newCameraMatrix, (3, 3), "newCameraMatrix"))
         D = self._depth(depth)
-        mapx = np.empty((h, w), np.float32)
-        mapy = np.empty((h, w), np.float32)
-        rows_per_block = max(1, _CHUNK // w)
-        us = np.arange(w, dtype=np.float64)
-        for r0 in range(0, h, rows_per_block):
-            r1 = min(h, r0 + rows_per_block)
-            uu, vv = np.meshgrid(us, np.arange(r0, r1, dtype=np.float64))
-            qo = np.column_stack([uu.ravel(), vv.ravel()])
+
+        def raw_of(qo):
             if Kinv is None:
                 d = pano.sphere_from_pano(qo, (w, h), radius=1.0)
             else:
                 d = np.column_stack([qo, np.ones(len(qo))]) @ Kinv.T
                 d /= np.linalg.norm(d, axis=1, keepdims=True)
             d = d @ Rm  # R^T d, row-wise
-            q = self.project_head(d if D is None else D * d)
-            mapx[r0:r1] = q[:, 0].reshape(r1 - r0, w)
-            mapy[r0:r1] = q[:, 1].reshape(r1 - r0, w)
+            return self._chunked(lambda a: self.project_head(a if D is None else D * a), d, 2)
+
+        if exact or w * h <= 4 * MAP_CELL_PX ** 2:
+            uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+            q = raw_of(np.column_stack([uu.ravel(), vv.ravel()]))
+            mapx, mapy = q[:, 0].reshape(h, w).astype(np.float32), q[:, 1].reshape(h, w).astype(np.float32)
+        else:
+            mapx, mapy = self._interpolated_map(raw_of, w, h)
         if m1type == cv2.CV_32FC1:
             return mapx, mapy
         if m1type == cv2.CV_32FC2:
             return np.dstack([mapx, mapy]), None
         return cv2.convertMaps(mapx, mapy, cv2.CV_16SC2)
+
+    def _interpolated_map(self, raw_of, w, h):
+        c = MAP_CELL_PX
+        W = self.image_size[0]
+        gx, gy = np.arange(0, w - 1 + c, c, dtype=np.float64), np.arange(0, h - 1 + c, c, dtype=np.float64)
+        GX, GY = np.meshgrid(gx, gy)
+        node = raw_of(np.column_stack([GX.ravel(), GY.ravel()])).reshape(len(gy), len(gx), 2)
+        # bilinear inside each cell, u unwrapped relative to the cell's top-left corner
+        ux, vy = np.arange(w) / c, np.arange(h) / c
+        ix, iy = np.minimum(ux.astype(int), len(gx) - 2), np.minimum(vy.astype(int), len(gy) - 2)
+        fx, fy = (ux - ix)[None, :], (vy - iy)[:, None]
+
+        def interp(comp, wrap):
+            a = node[iy][:, ix, comp]
+            b = node[iy][:, ix + 1, comp]
+            cc = node[iy + 1][:, ix, comp]
+            d = node[iy + 1][:, ix + 1, comp]
+            if wrap:
+                b, cc, d = (a + pano.wrap_du(x - a, W) for x in (b, cc, d))
+            return (a * (1 - fx) + b * fx) * (1 - fy) + (cc * (1 - fx) + d * fx) * fy
+
+        mapx = np.mod(interp(0, True) + 0.5, W) - 0.5
+        mapy = interp(1, False)
+        # check every cell at its centre; recompute the cells (and neighbours) that interpolation misses
+        cx, cy = np.minimum(gx[:-1] + c / 2, w - 1), np.minimum(gy[:-1] + c / 2, h - 1)
+        CX, CY = np.meshgrid(np.floor(cx), np.floor(cy))
+        truth = raw_of(np.column_stack([CX.ravel(), CY.ravel()])).reshape(len(cy), len(cx), 2)
+        got = np.stack([mapx[CY.astype(int), CX.astype(int)], mapy[CY.astype(int), CX.astype(int)]], axis=-1)
+        err = np.hypot(pano.wrap_du(got[..., 0] - truth[..., 0], W), got[..., 1] - truth[..., 1])
+        bad = ~(err <= 0.5 * MAP_TOLERANCE_PX)  # half: a cell's worst point is off by more than its centre
+        bad = cv2.dilate(bad.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        by, bx = np.nonzero(bad)
+        if len(by):
+            offs = np.arange(c)
+            us = (bx[:, None] * c + offs[None, :])
+            vs = (by[:, None] * c + offs[None, :])
+            U = np.repeat(us[:, None, :], c, axis=1).reshape(len(by), -1)
+            V = np.repeat(vs[:, :, None], c, axis=2).reshape(len(by), -1)
+            keep = (U < w) & (V < h)
+            U, V = U[keep], V[keep]
+            q = raw_of(np.column_stack([U, V]).astype(np.float64))
+            mapx[V, U], mapy[V, U] = q[:, 0], q[:, 1]
+        return mapx.astype(np.float32), mapy.astype(np.float32)
 
     # ---- helpers --------------------------------------------------------------------------------
     def _depth(self, depth):
