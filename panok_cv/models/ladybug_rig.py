@@ -15,9 +15,9 @@ Parameters: per camera r_i (3, rad), the centre's deviation (x, y, z)_i (m) from
 position, k0_i, k1_i; the head scale s (``centre_scale``); the stitching sphere as its inverse
 radius ``inv_stitch_radius`` = 1/R (1/m: the parallax is linear in it, and it stays well-behaved for a
 far sphere); the pose.
-The nominal layout (``--head``) gives A_i and the prior means; Gaussian priors are weak (1 deg, 5 cm,
-1 %, 0.02; s free, 1/R within 0.1/m) so that one panorama's 92 points suffice and a Ladybug5+ room converges from
-the Ladybug2 prior. The model does not need the lenses' focal lengths: only the mismatch is fitted.
+The nominal layout (``--head``) gives A_i and the prior means; Gaussian priors are weak (0.5 deg, 5 mm
+about the scaled layout, 1 %, 0.03; s free, 1/R within 0.1/m) so that one panorama's 92 points suffice
+and a Ladybug5+ room converges from the Ladybug2 prior. The model does not need the lenses' focal lengths: only the mismatch is fitted.
 Derivatives are analytic (chain of the steps above).
 """
 import warnings
@@ -35,10 +35,13 @@ from .registry import register
 
 PER_CAMERA = ("rx", "ry", "rz", "x", "y", "z", "k0", "k1")
 # Priors (1-sigma) about the nominal layout. Camera centres are c_i = s c_i,nominal + (x, y, z)_i: one free
-# head scale s (heads differ mostly in size: Ladybug2/3 ring 4.2 cm, Ladybug5+ 6.1 cm) and small
-# per-camera deviations. Rotation and lens mismatches are those of a factory calibration's residuals.
+# head scale s (heads differ mostly in size: Ladybug2/3 ring 4.2 cm, Ladybug5+ 6.1 cm) and per-camera
+# deviations of mm (the real Ladybug5+ ring radii differ by < 0.3 mm; the largest deviation from a
+# scaled layout is a top camera's height, 1.5 cm for a Ladybug5+ seen through the Ladybug2 prior).
+# Rotation and lens mismatches are those of a factory calibration's residuals. Chosen on 22 simulated
+# rooms (benchmarks/rig_accuracy.py) among 5-25 mm, 0.25-0.7 deg, k0 0.005-0.01, k1 0.01-0.03.
 PRIOR_SIGMA = {"rx": np.deg2rad(0.5), "ry": np.deg2rad(0.5), "rz": np.deg2rad(0.5),
-               "x": 0.015, "y": 0.015, "z": 0.015, "k0": 0.01, "k1": 0.02}
+               "x": 0.005, "y": 0.005, "z": 0.005, "k0": 0.01, "k1": 0.03}
 GLOBAL = ("centre_scale", "inv_stitch_radius")
 MIN_POINTS_PER_CAMERA = 4
 HEAD_SCALE_STARTS = (0.6, 1.0, 1.5, 2.2)
