@@ -80,7 +80,7 @@ def parameter_covariance(model, p_world, q_obs, free=None, prior_sigma=None, fix
 
     With J the jacobian of the noise-weighted residuals and the prior rows, A = J^T J and J_d its data
     rows, the estimate moves with the input noise as Cov = A^-1 (J_d^T J_d) A^-1 sigma^2, sigma^2 the
-    noise (px^2 per axis) estimated from the residuals: |r|^2 / (2N - trace of the hat matrix).
+    noise (px^2 per axis) estimated from the residuals: |r|^2 / (2N - 2 tr H + tr H^2), H the hat matrix.
     Returns {"names", "matrix", "noise_px"} (names: rvec/tvec components, then the free intrinsics).
     """
     n = model.n_intrinsics
@@ -99,9 +99,13 @@ def parameter_covariance(model, p_world, q_obs, free=None, prior_sigma=None, fix
     Jd, r = Jd[ok], r[ok]
     A = Jd.T @ Jd + Jp.T @ Jp
     Ainv = np.linalg.pinv(A)
-    dof = max(len(r) - float(np.sum((Jd @ Ainv) * Jd)), 1.0)  # trace of the hat matrix, without forming it
+    # residual degrees of freedom of a regularised fit: n - 2 tr(H) + tr(H^2), H = Jd A^-1 Jd^T the hat
+    # matrix (n - tr(H) holds only without priors); both traces in parameter space, H never formed
+    G = Jd.T @ Jd
+    AG = Ainv @ G
+    dof = max(len(r) - 2.0 * float(np.trace(AG)) + float(np.sum(AG * AG.T)), 1.0)
     noise2 = float(r @ r) / dof
-    cov = Ainv @ (Jd.T @ Jd) @ Ainv * noise2
+    cov = AG @ Ainv * noise2
     names = ([] if fix_pose else ["rvec.x", "rvec.y", "rvec.z", "tvec.x", "tvec.y", "tvec.z"]) + \
         [model.intrinsic_names()[i] for i in np.flatnonzero(free)]
     return {"names": names, "matrix": cov.tolist(), "noise_px": float(np.sqrt(noise2))}
