@@ -31,6 +31,7 @@ PER_NODE = ("tx", "ty", "tz", "ox", "oy", "oz")
 PRIOR_SIGMA = {"tx": 0.01, "ty": 0.01, "tz": 0.01, "ox": 0.02, "oy": 0.02, "oz": 0.02}  # rad (0.01 ~ 3 px), m
 KERNEL_WIDTH_FACTOR = 1.0  # kernel width s = factor x median angle to the nearest node
 BACKGROUND_WIDTHS = 2.0    # the correction fades beyond this many kernel widths from every node
+FIXED_POINT_TOL = 1e-13    # rad: projection and unprojection iterate to this (3e-11 px)
 
 
 def elliptic_features(p_head, focal_half_distance):
@@ -114,7 +115,7 @@ class KMeansGridModel(CameraModel):
             v_new = g / np.linalg.norm(g, axis=1, keepdims=True)
             step = np.max(np.abs(v_new - v)) if len(v) else 0.0
             v = v_new
-            if step < 1e-15:
+            if step < FIXED_POINT_TOL:
                 break
         return v
 
@@ -151,7 +152,7 @@ class KMeansGridModel(CameraModel):
             v_new = lam[:, None] * d - t
             step = np.max(np.abs(v_new - v)) if len(v) else 0.0
             v = v_new
-            if step < 1e-15:
+            if step < FIXED_POINT_TOL:
                 break
         _, _, o = self._field(v)
         return o, v
