@@ -1,7 +1,6 @@
 """The ``panok`` command line. Bad input: exit 2 with one line on stderr; a fit that does not converge:
 exit 3. Outputs are written atomically, so a failed run leaves no file and keeps an existing one."""
 import argparse
-import json
 import sys
 import warnings
 from pathlib import Path

@@ -16,7 +16,7 @@ x along raw columns, y along raw rows. Lenses are equidistant fisheyes r = f (th
 """
 import json
 import re
-from dataclasses import dataclass, field, asdict
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 

@@ -70,10 +70,7 @@ def _system(name, elliptic, p_world, rays_o, rays_d, depth, xy_mm):
     frame = principal_frame(elliptic)
     surf = fit_hyperbolic_paraboloid(frame.to_frame(elliptic))
     # each system's ray of the control point at the point's distance from the head (method.md step 4)
-    b = np.einsum("ij,ij->i", rays_o, rays_d)
-    s = -b + np.sqrt(b * b - np.einsum("ij,ij->i", rays_o, rays_o) + depth ** 2)
-    p3 = rays_o + s[:, None] * rays_d
-    aff = fit_affine_3d(p3, p_world)
+    aff = fit_affine_3d(g.point_on_ray_at_distance(rays_o, rays_d, depth), p_world)
     dlt = dlt_solve(p_world, xy_mm, refine=True)
     return SystemResult(
         name=name, svd_singular_values=frame.singular_values, svd_axes=frame.axes,
@@ -110,13 +107,10 @@ def run_paper_pipeline(room, clusters=11, seed=0, progress=None, with_models=Tru
     say("step 8: conventional and non-uniform image coordinates, 2-D affine")
     xy_conv = g.photo_from_pano(q, size)
     depth_km = np.linalg.norm(km.head_from_world(p), axis=1)
-    ideal = km.undistortPoints(q, depth=None).reshape(-1, 2)  # at the model's default depth
     # the non-uniform coordinates of each control point: its pixel with the grid's correction removed,
     # for its own depth (the grid is depth-dependent)
     o, d = km.unproject_head(q)
-    b = np.einsum("ij,ij->i", o, d)
-    s = -b + np.sqrt(b * b - np.einsum("ij,ij->i", o, o) + depth_km ** 2)
-    ideal = g.pano_from_sphere(o + s[:, None] * d, size)
+    ideal = g.pano_from_sphere(g.point_on_ray_at_distance(o, d, depth_km), size)
     xy_km = g.photo_from_pano(ideal, size)
     aff2 = fit_affine_2d(xy_conv, xy_km)
 

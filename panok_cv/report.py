@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 
-from . import geometry as g
 from .io import atomic_write_text
 
 PAPER = {"affine3d_improvement_pct": 88.40, "dlt_residual_improvement_pct": 84.6,

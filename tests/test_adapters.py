@@ -1,5 +1,4 @@
 """The COLMAP and mrcal adapters, checked with pycolmap and mrcal themselves."""
-import json
 import warnings
 
 import numpy as np

@@ -1,6 +1,5 @@
 """Bad input and failure (issue 9): clear errors, nothing lost, fuzzed."""
 import json
-import os
 import subprocess
 import sys
 import warnings

@@ -6,7 +6,7 @@ import pytest
 
 import panok_cv as pk
 from panok_cv.datasets import simulate_room, room_files_text, ladybug2_room, DEFAULT_SEED, LAYERS
-from panok_cv.heads import from_ladybug_conf, ladybug5p, ladybug2
+from panok_cv.heads import from_ladybug_conf, ladybug5p
 from conftest import SHARED
 
 

@@ -1,6 +1,5 @@
 """The demo runs end to end on a small room; the report holds the six tables and the figures; its numbers
 are those the API returns for the same seed."""
-import numpy as np
 import pytest
 
 from panok_cv.cli import main

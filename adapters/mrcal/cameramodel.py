@@ -11,7 +11,6 @@ import io
 import numpy as np
 
 from panok_cv.errors import InputError, ModelFileError
-from panok_cv.fitting import refine
 from panok_cv.geometry import wrapped_pixel_error
 from panok_cv.io import atomic_write_text
 from panok_cv.models.equirect import EquirectModel

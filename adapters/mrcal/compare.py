@@ -71,7 +71,7 @@ def mrcal_uncertainty_note(p_world, q, image_size):
     """mrcal's own projection uncertainty for its LONLAT fit on all points, where it applies."""
     try:
         import mrcal
-        from .baseline import MrcalLonlat, _optimize
+        from .baseline import MrcalLonlat
         b = MrcalLonlat().fit(p_world, q, image_size)
         n = len(p_world)
         inputs = dict(intrinsics=b.intrinsics.copy(), rt_cam_ref=b.rt.copy(), points=np.array(p_world, float),

@@ -181,7 +181,6 @@ def simulate_room(seed=DEFAULT_SEED, head="ladybug2", n_check=400, noise_px=0.3,
 def room_files_text(room):
     """{file name: text} of a room: control.csv (id,X,Y,Z,u,v,layer), check.csv (+ u_true, v_true), room.json."""
     c, k = room.control, room.check
-    layer_names = room.meta["layers"]
     note = (f"panok_cv simulated Ladybug calibration room, seed {room.seed}, image {room.image_size[0]}x"
             f"{room.image_size[1]}, noise {room.noise_px} px per axis; room frame metres, pixels with (0,0) at "
             f"the centre of the top-left pixel")

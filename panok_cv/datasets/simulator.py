@@ -14,7 +14,7 @@ How a room point reaches the panorama (what a vendor stitcher does):
    nearest to the direction from its nominal centre to the sphere point.
 Because of 2, a point's panorama position depends on its depth: no central model can hold it.
 """
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation

@@ -10,7 +10,7 @@ import numpy as np
 
 from .._checks import as_points, as_vector, as_image_size, as_matrix
 from ..errors import InputError
-from ..geometry import pano, rotation
+from ..geometry import pano, rotation, point_on_ray_at_distance
 
 _CHUNK = 1 << 16  # points per block in batch calls: memory stays constant in N
 MAP_CELL_PX = 8           # maps are exact on this grid and bilinear inside a cell ...
@@ -121,9 +121,7 @@ class CameraModel:
         o, d = self.unproject_head(q)
         if depth is None:
             return d
-        b = np.einsum("ij,ij->i", o, d)
-        s = -b + np.sqrt(b * b - np.einsum("ij,ij->i", o, o) + depth * depth)
-        return o + s[:, None] * d
+        return point_on_ray_at_distance(o, d, depth)
 
     # ---- the OpenCV-compatible layer ----------------------------------------------------------------
     def projectPoints(self, objectPoints, rvec=None, tvec=None, jacobian=True):
