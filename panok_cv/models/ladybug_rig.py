@@ -27,7 +27,7 @@ import numpy as np
 
 from ..errors import PanokWarning, CalibrationError
 from ..fitting import refine, free_mask, OUTLIER_SIGMAS
-from ..geometry import pano
+from ..geometry import pano, rotation
 from ..heads import load_head, HeadLayout
 from .base import CameraModel
 from .equirect import EquirectModel
@@ -193,7 +193,7 @@ class LadybugRigModel(CameraModel):
         rot, C, K0, K1, _ = self._unpack()
         rho = float(self.intrinsics[-1])
         A = self.frames[i]
-        E, dE = (cv2.Rodrigues(rot[i].reshape(3, 1))[0], None) if not jacobian else self._rod(rot[i])
+        E, dE = rotation.rotation_and_jacobian(rot[i])
         d = (p - C[i]) @ A
         B = self.stitch_origins()[i]
         if not jacobian:
@@ -215,11 +215,6 @@ class LadybugRigModel(CameraModel):
         J_k = JPw @ (EA @ Jk)
         J_R = np.einsum("nij,nj->ni", JP, dS_drho)            # d/d(1/R)
         return q, S, J_p, J_r, J_c, J_b, J_k, J_R
-
-    @staticmethod
-    def _rod(r):
-        E, J = cv2.Rodrigues(np.asarray(r, float).reshape(3, 1))
-        return E, J.reshape(3, 3, 3).transpose(1, 2, 0)
 
     def _owners_for(self, p, with_consistency=False):
         """Self-consistent camera per point: the candidate whose panorama direction it owns.
