@@ -168,7 +168,7 @@ def from_ladybug_conf(path):
 
 def ladybug5p():
     """The nominal Ladybug5+ layout shipped with the package (derived from a real factory ladybug.conf)."""
-    data = resources.files("panok_cv").joinpath("heads/ladybug5p.json").read_text(encoding="utf-8")
+    data = resources.files("panok_cv").joinpath("layouts/ladybug5p.json").read_text(encoding="utf-8")
     return HeadLayout.from_dict(json.loads(data))
 
 
