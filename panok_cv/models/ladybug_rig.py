@@ -102,6 +102,10 @@ def _lens(d, k0, k1, jacobian=False):
     return dp, J, dk
 
 
+def _rownorm(x):
+    return np.sqrt(np.einsum("ij,ij->i", x, x))
+
+
 def _inverse_lens_angle(tp, k0, k1):
     th = tp / (1.0 + k0)
     for _ in range(40):
@@ -183,7 +187,7 @@ class LadybugRigModel(CameraModel):
         best, score = np.zeros(len(S), int), np.full(len(S), -np.inf)
         for i in range(len(B)):
             d = S - rho * B[i]
-            sc = (d @ self.frames[i][:, 2]) / np.linalg.norm(d, axis=1)
+            sc = (d @ self.frames[i][:, 2]) / _rownorm(d)
             better = sc > score
             best[better], score[better] = i, sc[better]
         return best
@@ -235,29 +239,34 @@ class LadybugRigModel(CameraModel):
         every candidate, to flag points that none or several own (gaps and duplicates at seams)."""
         n_cam = len(self.frames)
         _, C, _, _, _ = self._unpack()
-        cos = np.stack([np.einsum("ij,j->i", p - C[i], self.frames[i][:, 2]) / np.linalg.norm(p - C[i], axis=1)
-                        for i in range(n_cam)], axis=1)
-        order = np.argsort(-cos, axis=1)
-        chosen = order[:, 0].copy()
+        cos = np.empty((len(p), n_cam))
+        for i in range(n_cam):
+            d = p - C[i]
+            cos[:, i] = (d @ self.frames[i][:, 2]) / _rownorm(d)
         q = np.full((len(p), 2), np.nan)
         n_owning = np.zeros(len(p), int)
-        first_ok = np.zeros(len(p), bool)
+        settled = np.zeros(len(p), bool)
+        chosen = np.argmax(cos, axis=1)
+        todo = np.arange(len(p))
         for rank in range(min(3, n_cam)):
-            cand = order[:, rank]
+            cand = np.argmax(cos[todo], axis=1)
+            cos[todo, cand] = -np.inf  # the next rank takes the next-nearest axis
             for i in range(n_cam):
-                m = (cand == i) if count_owners else (cand == i) & ~first_ok
-                if not m.any():
+                idx = todo[cand == i]
+                if not len(idx):
                     continue
-                qi, S = self._through_camera(p[m], i)
+                qi, S = self._through_camera(p[idx], i)
                 owns = self.owner(S) == i
-                idx = np.flatnonzero(m)
-                take = idx[owns & ~first_ok[idx]]
-                chosen[take] = i
-                q[take] = qi[owns & ~first_ok[idx]]
+                first = owns & ~settled[idx]
+                chosen[idx[first]] = i
+                q[idx[first]] = qi[first]
+                settled[idx[first]] = True
                 n_owning[idx[owns]] += 1
-                first_ok[take] = True
                 if rank == 0:
                     q[idx[~owns]] = qi[~owns]  # fallback: nearest axis
+            todo = todo if count_owners else todo[~settled[todo]]
+            if not len(todo):
+                break
         return chosen, q, (n_owning == 1) if count_owners else None
 
     # ---- the raw cameras (for exports) ------------------------------------------------------------
