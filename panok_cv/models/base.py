@@ -5,6 +5,8 @@ A model maps head-frame points to panorama pixels (``project_head``) and pixels 
 model declares ``name``, its intrinsic parameter names, and implements the same few methods; the
 OpenCV-compatible methods below only reshape and chain the pose in. Conventions: docs/conventions.md.
 """
+import copy
+
 import cv2
 import numpy as np
 
@@ -77,9 +79,20 @@ class CameraModel:
         return dict(zip(self.intrinsic_names(), self.intrinsics.tolist()))
 
     def copy_with(self, rvec=None, tvec=None, intrinsics=None):
-        m = self.__class__.from_structure(self.image_size, self.rvec if rvec is None else rvec,
-                                          self.tvec if tvec is None else tvec,
-                                          self.intrinsics if intrinsics is None else intrinsics, self.structure())
+        """The same model (structure shared, not rebuilt: fits call this every evaluation) with another
+        pose and/or intrinsics; no fit report or control points."""
+        m = copy.copy(self)
+        if rvec is not None:
+            m.rvec = as_vector(rvec, 3, "rvec")
+        if tvec is not None:
+            m.tvec = as_vector(tvec, 3, "tvec")
+        if intrinsics is not None:
+            values = np.array(intrinsics, dtype=np.float64)
+            if values.shape != self.intrinsics.shape:
+                raise InputError(f"{self.name}: expected {self.n_intrinsics} intrinsic parameters, got {values.shape}")
+            m.intrinsics = values
+        m.info = {}
+        m.control = None
         return m
 
     def head_from_world(self, p_world, rvec=None, tvec=None):

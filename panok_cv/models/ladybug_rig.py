@@ -153,11 +153,6 @@ class LadybugRigModel(CameraModel):
         layout = HeadLayout.from_dict(structure["layout"]) if structure and "layout" in structure else None
         return cls(image_size, rvec, tvec, params, layout)
 
-    def copy_with(self, rvec=None, tvec=None, intrinsics=None):
-        m = super().copy_with(rvec, tvec, intrinsics)
-        m.owner_hint = self.owner_hint
-        return m
-
     def _unpack(self):
         n = len(self.layout.cameras)
         t = self.intrinsics[:-2].reshape(n, 8)
