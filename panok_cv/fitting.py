@@ -75,12 +75,14 @@ def spherical_pose(p_world, v_head):
     return cv2.Rodrigues(R)[0].ravel(), t
 
 
-def parameter_covariance(model, p_world, q_obs, free=None, prior_sigma=None, fix_pose=False):
+def parameter_covariance(model, p_world, q_obs, free=None, prior_sigma=None, fix_pose=False, noise_px=1.0):
     """Covariance of the fitted pose and free intrinsics under the measurement noise, as mrcal computes it.
 
-    With J the jacobian of the noise-weighted residuals and the prior rows, A = J^T J and J_d its data
-    rows, the estimate moves with the input noise as Cov = A^-1 (J_d^T J_d) A^-1 sigma^2, sigma^2 the
-    noise (px^2 per axis) estimated from the residuals: |r|^2 / (2N - 2 tr H + tr H^2), H the hat matrix.
+    With J the jacobian of the residuals as the fit weighed them (pixels / noise_px, the noise the fit
+    assumed; priors / their sigma), A = J^T J and J_d its data rows, the estimate moves with the input
+    noise as Cov = A^-1 (J_d^T J_d) A^-1 s^2, s^2 = sigma^2 / noise_px^2 and sigma^2 the noise (px^2 per
+    axis) estimated from the residuals: |r|^2 / (2N - 2 tr H + tr H^2), H the hat matrix. (Weighing the
+    data rows by anything but the fit's own 1/noise_px misstates how much the priors hold.)
     Returns {"names", "matrix", "noise_px"} (names: rvec/tvec components, then the free intrinsics).
     """
     n = model.n_intrinsics
@@ -89,12 +91,13 @@ def parameter_covariance(model, p_world, q_obs, free=None, prior_sigma=None, fix
     _, J = model.project_world(p_world, jacobian=True)
     J = J.reshape(-1, 6 + n)
     cols = ([] if fix_pose else list(range(6))) + list(6 + np.flatnonzero(free))
-    Jd = J[:, cols]
+    weight = 1.0 / max(float(noise_px), MIN_NOISE_PX)
+    Jd = weight * J[:, cols]
     has = free & np.isfinite(sig)
     Jp = np.zeros((int(has.sum()), len(cols)))
     off = 0 if fix_pose else 6
     Jp[np.arange(Jp.shape[0]), off + np.searchsorted(np.flatnonzero(free), np.flatnonzero(has))] = 1.0 / sig[has]
-    r = model.residuals(p_world, q_obs).ravel()
+    r = weight * model.residuals(p_world, q_obs).ravel()
     ok = np.isfinite(r) & np.all(np.isfinite(Jd), axis=1)
     Jd, r = Jd[ok], r[ok]
     A = Jd.T @ Jd + Jp.T @ Jp
@@ -104,8 +107,9 @@ def parameter_covariance(model, p_world, q_obs, free=None, prior_sigma=None, fix
     G = Jd.T @ Jd
     AG = Ainv @ G
     dof = max(len(r) - 2.0 * float(np.trace(AG)) + float(np.sum(AG * AG.T)), 1.0)
-    noise2 = float(r @ r) / dof
+    noise2 = float(r @ r) / dof          # in units of noise_px^2
     cov = AG @ Ainv * noise2
+    noise2 /= weight * weight
     names = ([] if fix_pose else ["rvec.x", "rvec.y", "rvec.z", "tvec.x", "tvec.y", "tvec.z"]) + \
         [model.intrinsic_names()[i] for i in np.flatnonzero(free)]
     return {"names": names, "matrix": cov.tolist(), "noise_px": float(np.sqrt(noise2))}
@@ -180,5 +184,5 @@ def refine(model, p_world, q_obs, free=None, prior_sigma=None, prior_mean=None, 
         raise CalibrationError(f"{model.name}: the fit did not converge (RMS {rms:.3g} px after {sol.nfev} "
                                "evaluations); check the image size, the control points' ids and units", rms)
     outliers = err > OUTLIER_SIGMAS * max(noise_px, 1e-6) * np.sqrt(2) if robust else np.zeros(len(err), bool)
-    cov = parameter_covariance(fitted, p_world, q_obs, free, sig, fix_pose)
+    cov = parameter_covariance(fitted, p_world, q_obs, free, sig, fix_pose, noise_px)
     return FitResult(fitted, res, rms, float(sol.cost), int(sol.nfev), outliers, cov)

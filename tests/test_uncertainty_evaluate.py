@@ -35,17 +35,18 @@ def test_uncertainty_matches_monte_carlo_where_the_model_holds(rng):
     assert abs(np.mean(sigma) / np.mean(mc) - 1) < 0.25
 
 
-def test_rig_uncertainty_is_of_the_right_size():
-    """The rig's weakly determined directions (1/R against the lens scale) are curved: linear propagation
-    reads 0.72 of the Monte Carlo spread on this room (measured), as mrcal's would. Held to [0.55, 1.45]."""
-    room = pk.datasets.simulate_room(41, n_check=60)
+@pytest.mark.parametrize("seed", [41, 7])
+def test_rig_uncertainty_matches_monte_carlo(seed):
+    """The non-central rig with its priors: the propagated 1-sigma agrees with refits on re-noised control
+    points within 25 % (mean over check points; measured 1.03-1.10 with 25-40 refits)."""
+    room = pk.datasets.simulate_room(seed, n_check=60)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", pk.PanokWarning)
         m, _ = pk.calibrate(room.control.p_world, room.control.q, room.image_size, model="ladybug-rig")
     sigma, _ = pk.projection_uncertainty(m, room.check.p_world)
     mc = _mc_spread("ladybug-rig", room.control.p_world, room.control.q_true, room.check.p_world,
                     room.image_size, 0.3, 25)
-    assert 0.55 < np.mean(sigma) / np.mean(mc) < 1.45
+    assert abs(np.mean(sigma) / np.mean(mc) - 1) < 0.25
 
 
 def test_evaluate_numbers_equal_direct(tmp_path):
