@@ -42,10 +42,13 @@ def test_poles_canonical_longitude():
 
 
 def _elliptic_tolerance(p_head, f):
-    # float64 limit: near the focal axis nu = +-1 -/+ O(theta^2), so rho is only known to ~eps/theta
+    # float64 limit near the focal axis: there mu^2 - 1 (between the foci) or 1 - nu^2 (beyond them) is
+    # O(rho^2), rho the distance from the axis, so rho is only known to ~eps (r^2 + f^2) / rho in
+    # absolute terms (eps / theta relative for far points, theta the angle off the axis)
     pz = g.zenith_frame_from_head(p_head)
-    theta = np.arctan2(np.hypot(pz[..., 0], pz[..., 1]), np.abs(pz[..., 2]))
-    return 1e-12 + 4e-16 / np.maximum(theta, 1e-300)
+    rho = np.hypot(pz[..., 0], pz[..., 1])
+    r = np.linalg.norm(pz, axis=-1)
+    return 1e-12 + 4e-16 * (r * r + f * f) / np.maximum(rho * r, 1e-300)
 
 
 @settings(max_examples=300, deadline=None)
