@@ -9,7 +9,7 @@ from .pano import (
 )
 from .elliptic import elliptic_from_sphere, sphere_from_elliptic, zenith_frame_from_head, head_from_zenith_frame
 from .image_coords import photo_from_pano, pano_from_photo, cylinder_from_pano, PIXEL_SIZE_MM
-from .rotation import rotation_and_jacobian, rotate, pose_jacobian
+from .rotation import rotation_and_jacobian, rotate, chain_pose
 from .rays import point_on_ray_at_distance
 
 __all__ = [n for n in dir() if not n.startswith("_")]

@@ -15,6 +15,7 @@ from ..errors import InputError
 from ..geometry import pano, rotation, point_on_ray_at_distance
 
 _CHUNK = 1 << 16  # points per block in batch calls: memory stays constant in N
+TABLE_BLOCK = 1 << 16  # points per block through a model's table (its temporaries stay in cache)
 MAP_CELL_PX = 8           # maps are exact on this grid and bilinear inside a cell ...
 MAP_TOLERANCE_PX = 1 / 32  # ... where that is within this of the exact map (cv2.remap interpolates in 1/32 px steps)
 
@@ -39,6 +40,7 @@ class CameraModel:
         self.intrinsics = values
         self.info = {}        # fit report, stored with the model
         self.control = None   # the control points it was fitted on: dict(ids, p_world, q)
+        self._cache = {}      # derived data (tables), rebuilt when the intrinsics change
 
     # ---- what each model implements -------------------------------------------------------------
     def intrinsic_names(self):
@@ -56,6 +58,18 @@ class CameraModel:
     def in_domain(self, p_head):
         """(N,) bool: points whose pixel unprojects to a ray pointing at them (all, for most models)."""
         return np.all(np.isfinite(p_head), axis=-1)
+
+    def project_head_table(self, p_head, jacobian=False):
+        """A model with a tabulated projection (within ``fast_tolerance_px`` of project_head) answers a
+        block of points from it: q (N, 2), dq/dp (N, 2, 3) if jacobian (else None), and the indices of
+        the points it leaves to project_head (their rows are NaN). Models without one: exact, none left."""
+        if jacobian:
+            q, J_p, _ = self.project_head(p_head, jacobian=True)
+            return q, J_p, np.zeros(0, np.intp)
+        return self.project_head(p_head), None, np.zeros(0, np.intp)
+
+    fast_tolerance_px = 0.0   # how far project_head_table may be from project_head
+    fast_min_points = None    # calls with at least this many points use project_head_table (None: never)
 
     def structure(self):
         """Non-parameter data that defines the model (nodes, layout...): JSON-ready dict."""
@@ -93,6 +107,7 @@ class CameraModel:
             m.intrinsics = values
         m.info = {}
         m.control = None
+        m._cache = {}
         return m
 
     def head_from_world(self, p_world, rvec=None, tvec=None):
@@ -103,7 +118,7 @@ class CameraModel:
     def project_world(self, p_world, rvec=None, tvec=None, jacobian=False):
         """(N, 3) room points -> q (N, 2), and with jacobian dq/d[rvec, tvec, intrinsics] (N, 2, 6 + n).
 
-        ``jacobian`` may be True (all columns) or "pose" (the 6 pose columns only).
+        ``jacobian`` may be True (all columns) or "pose" (the 6 pose columns only). Always exact.
         """
         r = self.rvec if rvec is None else as_vector(rvec, 3, "rvec")
         t = self.tvec if tvec is None else as_vector(tvec, 3, "tvec")
@@ -112,10 +127,37 @@ class CameraModel:
         if not jacobian:
             return self.project_head(p_head)
         q, J_p, J_i = self.project_head(p_head, jacobian=True)
-        J_pose = np.einsum("nij,njk->nik", J_p, rotation.pose_jacobian(dR, p_world))
+        J_pose = rotation.chain_pose(J_p, dR, p_world)
         if jacobian == "pose":
             return q, J_pose
         return q, np.concatenate([J_pose, J_i], axis=2)
+
+    def _project_world_table(self, p_world, rvec, tvec, pose_jacobian):
+        """project_world through the model's table in cache-sized blocks (the pose chain per block too),
+        then one exact call for every point the table left."""
+        r = self.rvec if rvec is None else as_vector(rvec, 3, "rvec")
+        t = self.tvec if tvec is None else as_vector(tvec, 3, "tvec")
+        R, dR = rotation.rotation_and_jacobian(r)
+        n = len(p_world)
+        q = np.empty((n, 2))
+        J = np.empty((n, 2, 6)) if pose_jacobian else None
+        left = []
+        for s in range(0, n, TABLE_BLOCK):
+            pw = p_world[s:s + TABLE_BLOCK]
+            qb, Jb, lb = self.project_head_table(pw @ R.T + t, pose_jacobian)
+            q[s:s + TABLE_BLOCK] = qb
+            if pose_jacobian:
+                J[s:s + TABLE_BLOCK] = rotation.chain_pose(Jb, dR, pw)
+            if len(lb):
+                left.append(lb + s)
+        if left:
+            left = np.concatenate(left)
+            out = self.project_world(p_world[left], r, t, jacobian="pose" if pose_jacobian else False)
+            if pose_jacobian:
+                q[left], J[left] = out
+            else:
+                q[left] = out
+        return (q, J) if pose_jacobian else q
 
     def unproject_world(self, q):
         """Pixels -> rays in the room frame: origins (N, 3), unit directions (N, 3)."""
@@ -137,19 +179,34 @@ class CameraModel:
         return point_on_ray_at_distance(o, d, depth)
 
     # ---- the OpenCV-compatible layer ----------------------------------------------------------------
-    def projectPoints(self, objectPoints, rvec=None, tvec=None, jacobian=True):
+    def projectPoints(self, objectPoints, rvec=None, tvec=None, jacobian=True, exact=False):
         """cv2.projectPoints-style: -> (imagePoints (N,1,2) float64, jacobian (2N, 6 + n) or None).
 
         rvec, tvec default to the calibrated pose. Rows of the jacobian alternate u, v per point as in
         OpenCV; columns are rvec (3), tvec (3), then the intrinsics. jacobian: True, "pose" or False.
-        Points the model cannot project come back NaN.
+        Points the model cannot project come back NaN. Batches of at least ``fast_min_points`` points
+        (models with a tabulated projection: see ``fast_tolerance_px``) without the intrinsics columns
+        use the table unless ``exact``. Large batches run in blocks (memory stays constant in N).
         """
         p = as_points(objectPoints, 3, "objectPoints")
+        table = self._use_table(len(p), exact)
         if not jacobian:
-            q = self._chunked(lambda a: self.project_world(a, rvec, tvec), p, 2)
+            if table:
+                q = self._project_world_table(p, rvec, tvec, False)
+            else:
+                q = self._chunked(lambda a: self.project_world(a, rvec, tvec), p, (2,))
             return q.reshape(-1, 1, 2), None
+        if jacobian == "pose":
+            if table:
+                q, J = self._project_world_table(p, rvec, tvec, True)
+            else:
+                q, J = self._chunked(lambda a: self.project_world(a, rvec, tvec, jacobian="pose"), p, (2,), (2, 6))
+            return q.reshape(-1, 1, 2), J.reshape(-1, 6)
         q, J = self.project_world(p, rvec, tvec, jacobian=jacobian)
         return q.reshape(-1, 1, 2), J.reshape(-1, J.shape[2])
+
+    def _use_table(self, n, exact):
+        return (not exact) and self.fast_min_points is not None and n >= self.fast_min_points
 
     def unprojectPoints(self, imagePoints):
         """Pixels (N,2)/(N,1,2)/(1,N,2) -> (origins (N,3), directions (N,3) unit), head frame."""
@@ -196,6 +253,7 @@ class CameraModel:
         Rm = np.eye(3) if R is None else as_matrix(R, (3, 3), "R")
         Kinv = None if newCameraMatrix is None else np.linalg.inv(as_matrix(newCameraMatrix, (3, 3), "newCameraMatrix"))
         D = self._depth(depth)
+        project = self.project_head if exact or self.fast_min_points is None else self._project_head_table_all
 
         def raw_of(qo):
             if Kinv is None:
@@ -204,7 +262,7 @@ class CameraModel:
                 d = np.column_stack([qo, np.ones(len(qo))]) @ Kinv.T
                 d /= np.linalg.norm(d, axis=1, keepdims=True)
             d = d @ Rm  # R^T d, row-wise
-            return self._chunked(lambda a: self.project_head(a if D is None else D * a), d, 2)
+            return self._chunked(lambda a: project(a if D is None else D * a), d, (2,))
 
         if exact or w * h <= 4 * MAP_CELL_PX ** 2:
             uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
@@ -267,14 +325,30 @@ class CameraModel:
             return None
         return self.default_depth() if depth is None else float(depth)
 
-    @staticmethod
-    def _chunked(fn, p, width):
-        if len(p) <= _CHUNK:
+    def _project_head_table_all(self, p_head):
+        """Head-frame points through the table in blocks, then the exact path for what it leaves."""
+        q = np.empty((len(p_head), 2))
+        left = []
+        for s in range(0, len(p_head), TABLE_BLOCK):
+            q[s:s + TABLE_BLOCK], _, lb = self.project_head_table(p_head[s:s + TABLE_BLOCK])
+            if len(lb):
+                left.append(lb + s)
+        if left:
+            left = np.concatenate(left)
+            q[left] = self.project_head(p_head[left])
+        return q
+
+    def _chunked(self, fn, p, *shapes):
+        """fn over blocks of p, its results (one per shape: the per-point shape) into preallocated arrays."""
+        c = _CHUNK
+        if len(p) <= c:
             return fn(p)
-        out = np.empty((len(p), width))
-        for s in range(0, len(p), _CHUNK):
-            out[s:s + _CHUNK] = fn(p[s:s + _CHUNK])
-        return out
+        outs = [np.empty((len(p),) + s) for s in shapes]
+        for s in range(0, len(p), c):
+            r = fn(p[s:s + c])
+            for o, v in zip(outs, r if len(shapes) > 1 else (r,)):
+                o[s:s + c] = v
+        return outs[0] if len(shapes) == 1 else tuple(outs)
 
     def __repr__(self):
         return f"<panok_cv {self.name} model {self.image_size[0]}x{self.image_size[1]}, {self.n_intrinsics} intrinsics>"

@@ -32,6 +32,7 @@ from ..heads import load_head, HeadLayout
 from .base import CameraModel
 from .equirect import EquirectModel
 from .registry import register
+from .rig_table import RigTable, TABLE_TOLERANCE_PX
 
 PER_CAMERA = ("rx", "ry", "rz", "x", "y", "z", "k0", "k1")
 # Priors (1-sigma) about the nominal layout. Camera centres are c_i = s c_i,nominal + (x, y, z)_i: one free
@@ -263,6 +264,20 @@ class LadybugRigModel(CameraModel):
             if not len(todo):
                 break
         return chosen, q, (n_owning == 1) if count_owners else None
+
+    # ---- the tabulated projection (large batches, maps) --------------------------------------------
+    fast_tolerance_px = 2 * TABLE_TOLERANCE_PX   # cells tested to half the table's tolerance; worst seen 0.018
+    fast_min_points = 50_000                     # below that the exact projection costs less than the table
+
+    def table(self):
+        """The tabulated projection (rig_table.RigTable) of this model, built on first use (about 0.7 s)."""
+        key = self.intrinsics.tobytes()
+        if self._cache.get("table_key") != key:
+            self._cache["table"], self._cache["table_key"] = RigTable(self), key
+        return self._cache["table"]
+
+    def project_head_table(self, p_head, jacobian=False):
+        return self.table().project_block(p_head, jacobian)
 
     # ---- the raw cameras (for exports) ------------------------------------------------------------
     def head_from_sensor(self, i):

@@ -1,0 +1,392 @@
+"""The ladybug-rig projection tabulated: the same model, fast, within TABLE_TOLERANCE_PX of the exact one.
+
+Through camera i a head-frame point p lands where the direction from that camera's centre, d = p - C_i,
+puts it; nothing else about p matters (the stitcher's ray, its sphere and the seams depend on d only).
+The stitched direction S_i(d) (from the head centre to the point on the stitching sphere) differs from
+d's by a small smooth correction (rotation and lens mismatch, the stitch from the nominal centre), kept as
+the change of longitude and latitude:
+
+    (lon, lat)(S_i(d)) = (lon, lat)(d) + Delta_i(d),      q = pano(S_i(d))
+
+Each camera has tiles of Delta_i (2 channels) and its derivatives along the tile's two axes (4) on a
+longitude/latitude grid of CELL_PX-pixel cells, read with cv2.remap (bilinear): one tile indexed in the
+head frame, one in a frame that puts the head's poles on its equator (the top camera's view and the
+bottom, where the head frame's longitude is singular). Which camera a point goes through depends on its direction from the
+head centre and its depth: an ownership grid over the head-frame direction names, for each cell, the
+cameras that own any of its corners or its neighbours' at depths 1 / W_MAX and beyond: one (most cells), two (a
+seam: both tiles are read and the model's own ownership rule picks one), or more or none (triple
+junctions), whose points take the exact projection, as do nearer points and any point that reads a tile
+cell that failed its test (those cells are NaN in the tile, and the bilinear read carries the NaN).
+
+Tile test: in every tile cell, where cv2.remap's 1/32-cell rounding of the weights is largest, the read
+must match the exact projection through that camera within TABLE_TOLERANCE_PX. Fits never use the table.
+"""
+import cv2
+import numpy as np
+
+from ..geometry.fast_angles import fast_atan2, fast_hypot
+
+CELL_PX = 8
+W_MAX = 2.0               # 1/m: the table covers points 0.5 m from the head and farther
+W_SAMPLES = 9             # depths (evenly in 1/depth over [0, W_MAX]) at which ownership is sampled
+TABLE_TOLERANCE_PX = 0.01
+CAP_LATITUDE = np.deg2rad(55.0)  # beyond it (head frame) the tiles of the pole frame are read
+TILE_REACH = np.deg2rad(110.0)   # tiles hold each camera's directions up to this far off its axis
+PAD = 2                   # node columns beyond each side of a tile (longitude wraps)
+_REMAP_COLS = 1024        # cv2.remap wants maps with sides < 32767
+SEAM_MARGIN = 1e-4        # score (cosine) difference below which the exact path picks the camera
+BLOCK = 1 << 15           # points per block of the table path
+_TWO_PI = 2.0 * np.pi
+_NONE = 7                 # "no second camera" in the packed cell word
+
+
+def _remap_points(table, x, y):
+    """Bilinear reads of table (rows, cols, C) float32 at table coordinates x, y (N,) -> (rows, cols, C)
+    float32 holding the N reads first (the rest pads the last row); NaN outside the table."""
+    n = len(x)
+    rows = max(1, -(-n // _REMAP_COLS))
+    if rows * _REMAP_COLS == n:
+        mx, my = np.asarray(x, np.float32), np.asarray(y, np.float32)
+    else:
+        mx = np.zeros(rows * _REMAP_COLS, np.float32)
+        my = np.zeros(rows * _REMAP_COLS, np.float32)
+        mx[:n], my[:n] = x, y
+    return cv2.remap(table, mx.reshape(rows, _REMAP_COLS), my.reshape(rows, _REMAP_COLS), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=(np.nan,) * 4)
+
+
+def _in_frame(a, b, c, pole):
+    """Components (N,) of d in the indexing frame: the head frame (x, y, z) or, for ``pole``, (x, z, y)."""
+    if pole is None:
+        return a, b, c
+    return a, np.where(pole, c, b), np.where(pole, b, c)
+
+
+class RigTable:
+    """Built once per fitted model (``LadybugRigModel.table()``); ``project`` and
+    ``project_with_jacobian`` give what the model's exact projection gives, within the tolerance."""
+
+    def __init__(self, model, cell_px=CELL_PX, w_max=W_MAX, tolerance_px=TABLE_TOLERANCE_PX):
+        self.model = model
+        self.W, self.H = model.image_size
+        self.w_max, self.tolerance_px = w_max, tolerance_px
+        self.nx, self.ny = -(-self.W // cell_px), -(-self.H // cell_px)
+        self.kx, self.ky = self.nx / _TWO_PI, self.ny / np.pi    # grid cells per radian
+        self.ncol = self.nx + 2 * PAD + 1
+        self.n_cam = len(model.frames)
+        self.rho = float(model.intrinsics[-1])
+        self.B = model.stitch_origins()
+        self.C = np.ascontiguousarray(model._unpack()[1])
+        self.axes = np.ascontiguousarray(model.frames[:, :, 2])
+        # tile t = camera + n_cam * (pole frame) starts at column t * ncol; PAD columns lead each tile
+        self._offsets = np.arange(2 * self.n_cam) * float(self.ncol) + PAD
+        self._B_dot_axis = np.einsum("ij,ij->i", self.B, self.axes)
+        self._B_sq = np.einsum("ij,ij->i", self.B, self.B)
+        self._C_dot_axis = np.einsum("ij,ij->i", self.C, self.axes)
+        self._C_sq = np.einsum("ij,ij->i", self.C, self.C)
+        self._ownership()
+        self._cells_flat = self.cells.ravel()
+        self._tiles()
+
+    # ---- grids ------------------------------------------------------------------------------------
+    def _grid_directions(self, x, y, pole=False):
+        """Unit head-frame directions of grid coordinates x (columns, incl. PAD), y (rows)."""
+        lon = (np.asarray(x, float) - PAD) / self.kx
+        lat = np.asarray(y, float) / self.ky - 0.5 * np.pi
+        a, b, c = np.cos(lat) * np.sin(lon), np.sin(lat), np.cos(lat) * np.cos(lon)
+        return np.column_stack([a, c, b] if pole else [a, b, c])
+
+    # ---- build ------------------------------------------------------------------------------------
+    def _ownership(self):
+        """The exact owner at every grid node and sampled depth; per cell the cameras among its corners at
+        all sampled depths and its 4 neighbours', packed as cam1 | cam2 << 3 | exact << 6 | pole frame << 7."""
+        J, I = np.meshgrid(np.arange(self.ncol), np.arange(self.ny + 1))
+        dirs = self._grid_directions(J.ravel(), I.ravel())
+        ws = np.linspace(0.0, self.w_max, W_SAMPLES)
+        P = np.concatenate([dirs / max(w, 1e-9) for w in ws])
+        chosen = self.model._project_by_owner(P)[0].reshape(W_SAMPLES, self.ny + 1, self.ncol)
+        bits = np.bitwise_or.reduce(np.left_shift(1, chosen).astype(np.int64), axis=0)
+        cell = bits[:-1, :-1] | bits[:-1, 1:] | bits[1:, :-1] | bits[1:, 1:]
+        # a seam can cut a cell between corners that one camera owns (it runs close to an edge, or
+        # curves, toward the poles): every cell takes its 4 edge neighbours' cameras as well
+        up, down = np.r_[0, np.arange(cell.shape[0] - 1)], np.r_[np.arange(1, cell.shape[0]), cell.shape[0] - 1]
+        cell = cell | cell[up] | cell[down] | np.roll(cell, 1, axis=1) | np.roll(cell, -1, axis=1)
+        cam1 = np.zeros(cell.shape, np.int64)
+        cam2 = np.full(cell.shape, _NONE, np.int64)
+        count = np.zeros(cell.shape, int)
+        for i in range(self.n_cam):
+            has = (cell >> i) & 1 == 1
+            cam1[has & (count == 0)] = i
+            cam2[has & (count == 1)] = i
+            count += has
+        exact = (count == 0) | (count > 2)
+        lat = (np.arange(self.ny) + 0.5) / self.ky - 0.5 * np.pi
+        pole = np.broadcast_to((np.abs(lat) > CAP_LATITUDE)[:, None], cell.shape)
+        self.cells = (cam1 | (cam2 << 3) | (exact.astype(np.int64) << 6) | (pole.astype(np.int64) << 7)).astype(np.uint16)
+        self.n_exact_cells = int(exact[:, PAD:PAD + self.nx].sum())
+        self.n_seam_cells = int((cam2 != _NONE)[:, PAD:PAD + self.nx].sum())
+
+    def _tiles(self):
+        """Per camera and indexing frame: Delta at the grid nodes within TILE_REACH of its axis, its
+        central differences along x and y, NaN elsewhere and around cells that fail the test."""
+        J, I = np.meshgrid(np.arange(self.ncol), np.arange(self.ny + 1))
+        shape = J.shape
+        lon_n = (J - PAD) / self.kx
+        lat_n = I / self.ky - 0.5 * np.pi
+        self.tiles = np.full((shape[0], 2 * self.n_cam * self.ncol, 6), np.nan, np.float32)
+        self.bad_cells = 0
+        for f, pole in enumerate((False, True)):
+            dirs = self._grid_directions(J.ravel(), I.ravel(), pole)
+            for i in range(self.n_cam):
+                near = np.flatnonzero(dirs @ self.axes[i] > np.cos(TILE_REACH))
+                S = self.model._through_camera(self.C[i] + dirs[near], i)[1]
+                a, b, c = (S[:, 0], S[:, 2], S[:, 1]) if pole else (S[:, 0], S[:, 1], S[:, 2])
+                delta = np.full((len(dirs), 2), np.nan)
+                delta[near, 0] = np.arctan2(a, c) - lon_n.ravel()[near]
+                delta[near, 0] = (delta[near, 0] + np.pi) % _TWO_PI - np.pi
+                delta[near, 1] = np.arctan2(b, np.hypot(a, c)) - lat_n.ravel()[near]
+                delta = delta.reshape(shape + (2,))
+                gx = np.full_like(delta, np.nan)
+                gy = np.full_like(delta, np.nan)
+                gx[:, 1:-1] = 0.5 * (delta[:, 2:] - delta[:, :-2])
+                gy[1:-1] = 0.5 * (delta[2:] - delta[:-2])
+                t = f * self.n_cam + i
+                cols = slice(t * self.ncol, (t + 1) * self.ncol)
+                self.tiles[:, cols] = np.concatenate([delta, gx, gy], axis=2)
+                bad = self._tile_test(i, pole)
+                self.bad_cells += int(bad.sum())
+                tile = self.tiles[:, cols]
+                for dy in (0, 1):
+                    for dx in (0, 1):
+                        tile[dy:dy + bad.shape[0], dx:dx + bad.shape[1]][bad] = np.nan
+
+    def _tile_test(self, i, pole):
+        """(ny, ncol - 1) bool: tile cells whose read (as the runtime reads it) misses the exact
+        projection through camera i by more than half the tolerance (a cell's worst point is off by
+        more than its test points) at either of two test points, both where cv2.remap's rounding of the
+        weights is largest (1/64 of a cell off its 1/32 steps), one near the centre, one near a corner."""
+        t = (self.n_cam if pole else 0) + i
+        v = self.tiles[:, t * self.ncol:(t + 1) * self.ncol, 0]
+        corners = np.isfinite(v[:-1, :-1]) & np.isfinite(v[1:, 1:]) & np.isfinite(v[1:, :-1]) & np.isfinite(v[:-1, 1:])
+        valid = np.flatnonzero(corners.ravel())
+        bad = np.zeros(corners.size, bool)
+        # near the head's poles a direction error moves u by 1 / cos(latitude): weigh each test point's
+        # error by the cell's worst latitude (over its corners) against its own
+        J, I = np.meshgrid(np.arange(self.ncol), np.arange(self.ny + 1))
+        node_cos = np.sqrt(1.0 - self._grid_directions(J.ravel(), I.ravel(), pole)[:, 1] ** 2).reshape(J.shape)
+        cell_cos = np.minimum.reduce([node_cos[:-1, :-1], node_cos[1:, :-1], node_cos[:-1, 1:], node_cos[1:, 1:]])
+        cell_cos = np.maximum(cell_cos.ravel()[valid], 1e-6)
+        for off in (0.5 + 1.0 / 64, 0.125 + 1.0 / 64):
+            J, I = np.meshgrid(np.arange(self.ncol - 1) + off, np.arange(self.ny) + off)
+            d = self._grid_directions(J.ravel()[valid], I.ravel()[valid], pole)
+            exact = self.model._through_camera(self.C[i] + d, i)[0]
+            cam = np.full(len(d), i, np.intp)
+            u, v, _, _ = self._through(*(np.ascontiguousarray(d[:, k]) for k in range(3)), cam, np.full(len(d), pole))
+            du = np.abs(u - exact[:, 0])
+            err = np.hypot(np.minimum(du, self.W - du), v - exact[:, 1])
+            err *= np.sqrt(1.0 - d[:, 1] ** 2) / cell_cos
+            bad[valid[~(err <= 0.5 * self.tolerance_px)]] = True
+        return bad.reshape(corners.shape)
+
+    # ---- evaluation -------------------------------------------------------------------------------
+    def _pano_uv(self, X, Y, Z):
+        """Panorama pixels of head-frame directions (components, any length), to ~1e-7 rad."""
+        h = fast_hypot(X, Z)
+        lon = fast_atan2(-X, -Z)          # = lon + pi, in [0, 2 pi)
+        colat = fast_atan2(h, -Y)         # = lat + pi / 2, in [0, pi]
+        u = lon * (self.W / _TWO_PI) - 0.5
+        u -= self.W * (u >= self.W - 0.5)
+        return u, colat * (self.H / np.pi) - 0.5
+
+    def _through(self, dX, dY, dZ, cam, pole, jacobian=False):
+        """Pixels (u, v) of points d = p - C_cam (components) through camera ``cam`` (N,) from the tiles
+        (NaN where they cannot say) and, with jacobian, dq/dd (N, 2, 3)."""
+        any_pole = bool(pole.any())
+        if any_pole:
+            a, b, c = dX, np.where(pole, dZ, dY), np.where(pole, dY, dZ)
+        else:
+            a, b, c = dX, dY, dZ
+        h = fast_hypot(a, c)
+        lon = fast_atan2(a, c)          # [0, 2 pi)
+        colat = fast_atan2(h, -b)       # lat + pi / 2
+        x = lon * self.kx + self._offsets[cam + self.n_cam * pole]
+        y = colat * self.ky
+        x32, y32 = x.astype(np.float32), y.astype(np.float32)
+        vals = _remap_points(self.tiles, x32, y32)
+        # cv2.remap weighs at the coordinates rounded to 1/32 of a cell; the tile's derivatives take
+        # the read back to the exact coordinates (which leaves bilinear interpolation's own error).
+        # The correction is small: float32 holds it to 1e-9 rad.
+        rx = (x - np.rint(x32 * np.float32(32)) * (1.0 / 32)).astype(np.float32)
+        ry = (y - np.rint(y32 * np.float32(32)) * (1.0 / 32)).astype(np.float32)
+        n = len(x)
+        d_lon, d_lat, gx_lon, gx_lat, gy_lon, gy_lat = (t.reshape(-1)[:n] for t in cv2.split(vals))
+        if jacobian:
+            # d(lon, lat)_out / d(lon, lat)_d = G = I + the tile's derivatives (per cell) times cells per radian
+            g00, g01 = 1.0 + gx_lon * self.kx, gy_lon * self.ky
+            g10, g11 = gx_lat * self.kx, 1.0 + gy_lat * self.ky
+        gx_lon *= rx
+        gy_lon *= ry
+        d_lon += gx_lon
+        d_lon += gy_lon
+        lon_out = lon + d_lon
+        gx_lat *= rx
+        gy_lat *= ry
+        d_lat += gx_lat
+        d_lat += gy_lat
+        lat_out = colat + d_lat        # still + pi / 2
+        u = lon_out * (self.W / _TWO_PI) + (0.5 * self.W - 0.5)
+        u -= self.W * (u >= self.W - 0.5)
+        v = lat_out * (self.H / np.pi) - 0.5
+        if any_pole:
+            k = np.flatnonzero(pole)
+            cl, sl = (t.reshape(-1) for t in cv2.polarToCart(None, lat_out[k] - 0.5 * np.pi))
+            co, so = (t.reshape(-1) for t in cv2.polarToCart(None, lon_out[k]))
+            Sa, Sb, Sc = cl * so, sl, cl * co      # the pole frame's (x, z, y) of S
+            u[k], v[k] = self._pano_uv(Sa, Sc, Sb)
+            trig = cl, sl, co, so
+        if not jacobian:
+            return u, v, None, (lon_out, lat_out)
+        # d(lon, lat)_d / d(a, b, c) = A; all per component (small matrices per point cost numpy dearly)
+        h2 = h * h
+        inv_h2 = 1.0 / h2
+        kk = 1.0 / (h * (h2 + b * b))
+        A0 = (c * inv_h2, 0.0, -a * inv_h2)
+        A1 = (-a * b * kk, h2 * kk, -c * b * kk)
+        GA0 = [g00 * x0 + g01 * x1 for x0, x1 in zip(A0, A1)]
+        GA1 = [g10 * x0 + g11 * x1 for x0, x1 in zip(A0, A1)]
+        # component-major storage: J[:, a, i] is contiguous, which is how chain_pose reads it
+        Jc = np.empty((2, 3, n))
+        su, sv = self.W / _TWO_PI, self.H / np.pi
+        for j in range(3):
+            np.multiply(GA0[j], su, out=Jc[0, j])
+            np.multiply(GA1[j], sv, out=Jc[1, j])
+        J = Jc.transpose(2, 0, 1)
+        if any_pole:
+            cl, sl, co, so = trig
+            x, y, z = cl * so, cl * co, sl                     # S in the head frame (unit)
+            rho2 = x * x + z * z
+            ku, kv = su / rho2, sv / np.sqrt(rho2)
+            ju = (ku * z, 0.0, -ku * x)
+            jv = (-kv * x * y, kv * rho2, -kv * z * y)
+            d_lon = (cl * co, -cl * so, 0.0)                   # dS / d lon_out, dS / d lat_out
+            d_lat = (-sl * so, -sl * co, cl)
+            dot = lambda f, g: f[0] * g[0] + f[1] * g[1] + f[2] * g[2]
+            P = ((dot(ju, d_lon), dot(ju, d_lat)), (dot(jv, d_lon), dot(jv, d_lat)))
+            head_col = (0, 2, 1)   # columns (a, b, c) = (x, z, y) back to (x, y, z)
+            for j in range(3):
+                ga0, ga1 = GA0[j][k], GA1[j][k]
+                Jc[0, head_col[j], k] = P[0][0] * ga0 + P[0][1] * ga1
+                Jc[1, head_col[j], k] = P[1][0] * ga0 + P[1][1] * ga1
+        return u, v, J, (lon_out, lat_out)
+
+    def _stitched(self, angles, pole):
+        """Unit head-frame directions S (N, 3) from the frame angles (lon, lat + pi/2) _through returns."""
+        lon, colat = angles
+        cl, sl = (t.reshape(-1) for t in cv2.polarToCart(None, colat - 0.5 * np.pi))
+        co, so = (t.reshape(-1) for t in cv2.polarToCart(None, lon))
+        a, b, c = cl * so, sl, cl * co
+        return np.column_stack([a, np.where(pole, c, b), np.where(pole, b, c)])
+
+    def _scores(self, S):
+        """The model's seam rule for every camera k at once (N, n_cam): how near k's axis the unit
+        directions S (N, 3) are, seen from k's stitch origin: (S - rho B_k) . a_k / |S - rho B_k|."""
+        num = S @ self.axes.T - self.rho * self._B_dot_axis
+        den = 1.0 - 2.0 * self.rho * (S @ self.B.T) + self.rho ** 2 * self._B_sq
+        return num / np.sqrt(den)
+
+    def _axis_cos(self, p):
+        """(N, n_cam): cosine of the angle between each camera's axis and the direction to p from its centre."""
+        pp = np.einsum("ij,ij->i", p, p)[:, None]
+        return (p @ self.axes.T - self._C_dot_axis) / np.sqrt(pp - 2.0 * (p @ self.C.T) + self._C_sq)
+
+    def _project(self, p, jacobian):
+        """Blocks of BLOCK points through the table (their arrays stay in cache and in the allocator's
+        pool), then one exact call for every point the table does not hold."""
+        p = np.asarray(p, dtype=np.float64)
+        n = len(p)
+        q = np.empty((n, 2))
+        J = np.empty((n, 2, 3)) if jacobian else None
+        rest = []
+        for s in range(0, n, BLOCK):
+            qb, Jb, rb = self.project_block(p[s:s + BLOCK], jacobian)
+            q[s:s + BLOCK] = qb
+            if jacobian:
+                J[s:s + BLOCK] = Jb
+            rest.append(rb + s)
+        rest = np.concatenate(rest) if rest else np.zeros(0, np.intp)
+        self.last_exact_fraction = len(rest) / max(n, 1)
+        if len(rest):
+            if jacobian:
+                q[rest], J[rest], _ = self.model.project_head(p[rest], jacobian=True)
+            else:
+                q[rest] = self.model._project_by_owner(p[rest])[1]
+        return (q, J) if jacobian else q
+
+    def project_block(self, p, jacobian=False):
+        """Table projection of a block (best ~32k points): q (N, 2), dq/dp (N, 2, 3) or None, and the
+        indices the exact path must redo (their rows are NaN; non-finite points stay NaN, unlisted)."""
+        n = len(p)
+        X, Y, Z = (p[:, k].copy() for k in range(3))
+        # the ownership cell, from cv2.phase (its 2e-4 rad only matter at a cell's edge, and the cells'
+        # camera sets include their neighbours')
+        x = cv2.phase(Z, X).reshape(-1) * self.kx + PAD
+        y = cv2.phase(-Y, cv2.magnitude(X, Z)).reshape(-1) * self.ky
+        r2 = X * X + Y * Y + Z * Z
+        ok = (r2 * (self.w_max * self.w_max) > 1.0) & (r2 < np.inf)   # False for NaN too
+        if not ok.all():
+            off = np.flatnonzero(~ok)
+            x[off], y[off] = PAD, 0.0
+            X[off], Y[off], Z[off] = 1.0, 1.0, 1.0   # placeholders (X, Y, Z are copies), redone exactly
+        ix = x.astype(np.int32)
+        iy = np.minimum(y.astype(np.int32), self.ny - 1)
+        word = self._cells_flat[iy * (self.ncol - 1) + ix]
+        ok &= (word & 64) == 0
+        # every point goes through the table (no compaction: gathers cost more than the arithmetic);
+        # those it does not hold are redone exactly below
+        c1, c2 = (word & 7).astype(np.intp), ((word >> 3) & 7).astype(np.intp)
+        pole = (word & 128) != 0
+        Cx, Cy, Cz = self.C[:, 0], self.C[:, 1], self.C[:, 2]
+        u, v, J, angles = self._through(X - Cx[c1], Y - Cy[c1], Z - Cz[c1], c1, pole, jacobian)
+        two = np.flatnonzero((c2 != _NONE) & ok)
+        if len(two):
+            a, b, pt_pole = c1[two], c2[two], pole[two]
+            Xt, Yt, Zt = X[two], Y[two], Z[two]
+            u2, v2, J2, angles2 = self._through(Xt - Cx[b], Yt - Cy[b], Zt - Cz[b], b, pt_pole, jacobian)
+            u1 = u[two]
+            S1 = self._stitched((angles[0][two], angles[1][two]), pt_pole)
+            S2 = self._stitched(angles2, pt_pole)
+            rows = np.arange(len(two))
+            sc1, sc2 = self._scores(S1), self._scores(S2)
+            own1 = sc1[rows, a] >= sc1[rows, b]
+            own2 = sc2[rows, b] > sc2[rows, a]
+            # the model's order: the camera whose axis is nearer, seen from its centre, first
+            cosines = self._axis_cos(np.column_stack([Xt, Yt, Zt]))
+            a_first = cosines[rows, a] >= cosines[rows, b]
+            take2 = np.where(a_first, ~own1 & own2, own2 | ~own1)
+            w2 = two[take2]
+            u[w2], v[w2] = u2[take2], v2[take2]
+            # a tile that cannot say, or a choice the table's error could flip (within ~0.03 px of a seam):
+            # the exact path decides
+            marginal = (np.abs(sc1[rows, a] - sc1[rows, b]) < SEAM_MARGIN) | (np.abs(sc2[rows, a] - sc2[rows, b]) < SEAM_MARGIN)
+            u[two[marginal | ~np.isfinite(u2 + u1)]] = np.nan
+            if jacobian:
+                J[w2] = J2[take2]
+        q = np.column_stack([u, v])
+        done = ok & np.isfinite(u) & np.isfinite(v)
+        if jacobian:
+            done &= np.isfinite(J.reshape(n, 6) @ np.ones(6))   # NaN and inf carry through the sum
+        rest = np.flatnonzero(~done)
+        if len(rest):
+            q[rest] = np.nan
+            if jacobian:
+                J[rest] = np.nan
+            rest = rest[np.all(np.isfinite(p[rest]), axis=1)]
+        return q, J, rest
+
+    def project(self, p_head):
+        """(N, 3) head-frame points -> (N, 2) pixels."""
+        return self._project(p_head, False)
+
+    def project_with_jacobian(self, p_head):
+        """(N, 3) head-frame points -> pixels (N, 2) and dq/dp (N, 2, 3)."""
+        return self._project(p_head, True)
