@@ -13,11 +13,47 @@ import numpy as np
 from .._checks import as_points, as_vector, as_image_size, as_matrix
 from ..errors import InputError
 from ..geometry import pano, rotation, point_on_ray_at_distance
+from ..geometry.fast_angles import fast_atan2, fast_hypot
 
 _CHUNK = 1 << 16  # points per block in batch calls: memory stays constant in N
 TABLE_BLOCK = 1 << 16  # points per block through a model's table (its temporaries stay in cache)
 MAP_CELL_PX = 8           # maps are exact on this grid and bilinear inside a cell ...
 MAP_TOLERANCE_PX = 1 / 32  # ... where that is within this of the exact map (cv2.remap interpolates in 1/32 px steps)
+
+
+class _MapView:
+    """The output of initUndistortRectifyMap: w x h pixels of the ideal equirectangular panorama (Kinv
+    None) or of a perspective view, rotated by R (head direction = R^T view direction)."""
+
+    def __init__(self, w, h, Kinv, R):
+        self.w, self.h, self.Kinv, self.R = w, h, Kinv, R
+
+    def directions(self, qo):
+        """(N, 2) output pixels -> (N, 3) unit head-frame directions."""
+        if self.Kinv is None:
+            d = pano.sphere_from_pano(qo, (self.w, self.h), radius=1.0)
+        else:
+            d = np.column_stack([qo, np.ones(len(qo))]) @ self.Kinv.T
+            d /= np.linalg.norm(d, axis=1, keepdims=True)
+        return d @ self.R  # R^T d, row-wise
+
+    def row_directions(self, r0, r1):
+        """Directions of all pixels of rows r0..r1-1 as three (n,) component arrays (row-major)."""
+        x = np.arange(self.w, dtype=np.float64)
+        y = np.arange(r0, r1, dtype=np.float64)
+        if self.Kinv is None:   # separable: longitude by column, latitude by row
+            lon = ((x + 0.5) / self.w - 0.5) * (2 * np.pi)
+            lat = ((y + 0.5) / self.h - 0.5) * np.pi
+            cl, sl = np.cos(lat)[:, None], np.sin(lat)[:, None]
+            d = (cl * np.sin(lon)[None, :], np.broadcast_to(sl, (len(y), self.w)), cl * np.cos(lon)[None, :])
+        else:
+            K = self.Kinv
+            X, Y = x[None, :], y[:, None]
+            d = tuple(K[i, 0] * X + K[i, 1] * Y + K[i, 2] for i in range(3))
+            norm = 1.0 / np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+            d = tuple(di * norm for di in d)
+        R = self.R
+        return [(d[0] * R[0, k] + d[1] * R[1, k] + d[2] * R[2, k]).ravel() for k in range(3)]
 
 
 class CameraModel:
@@ -254,14 +290,10 @@ class CameraModel:
         Kinv = None if newCameraMatrix is None else np.linalg.inv(as_matrix(newCameraMatrix, (3, 3), "newCameraMatrix"))
         D = self._depth(depth)
         project = self.project_head if exact or self.fast_min_points is None else self._project_head_table_all
+        view = _MapView(w, h, Kinv, Rm)
 
         def raw_of(qo):
-            if Kinv is None:
-                d = pano.sphere_from_pano(qo, (w, h), radius=1.0)
-            else:
-                d = np.column_stack([qo, np.ones(len(qo))]) @ Kinv.T
-                d /= np.linalg.norm(d, axis=1, keepdims=True)
-            d = d @ Rm  # R^T d, row-wise
+            d = view.directions(qo)
             return self._chunked(lambda a: project(a if D is None else D * a), d, (2,))
 
         if exact or w * h <= 4 * MAP_CELL_PX ** 2:
@@ -269,55 +301,65 @@ class CameraModel:
             q = raw_of(np.column_stack([uu.ravel(), vv.ravel()]))
             mapx, mapy = q[:, 0].reshape(h, w).astype(np.float32), q[:, 1].reshape(h, w).astype(np.float32)
         else:
-            mapx, mapy = self._interpolated_map(raw_of, w, h)
+            mapx, mapy = self._interpolated_map(raw_of, view)
         if m1type == cv2.CV_32FC1:
             return mapx, mapy
         if m1type == cv2.CV_32FC2:
             return np.dstack([mapx, mapy]), None
         return cv2.convertMaps(mapx, mapy, cv2.CV_16SC2)
 
-    def _interpolated_map(self, raw_of, w, h):
+    def _interpolated_map(self, raw_of, view):
+        """The map from the raw directions S at the corners of MAP_CELL_PX cells: S - d (d the output
+        pixel's own direction, so the difference is small and smooth, also toward the poles) bilinear
+        in between (cv2.resize, float weights), d exact per pixel, the raw pixel its equirectangular
+        position. Cells that miss the exact map by more than MAP_TOLERANCE_PX / 2 at their centre or
+        first pixel (seams, image edges), and their neighbours, computed pixel by pixel."""
         c = MAP_CELL_PX
-        W = self.image_size[0]
-        gx, gy = np.arange(0, w - 1 + c, c, dtype=np.float64), np.arange(0, h - 1 + c, c, dtype=np.float64)
+        w, h = view.w, view.h
+        W, H = self.image_size
+        nx, ny = -(-w // c) + 2, -(-h // c) + 2       # a node beyond each border, cropped below
+        gx = np.arange(nx) * c - c + (c - 1) / 2.0     # node k sits at pixel c (k - 1) + (c - 1) / 2,
+        gy = np.arange(ny) * c - c + (c - 1) / 2.0     # where cv2.resize's pixel-centre convention puts it
         GX, GY = np.meshgrid(gx, gy)
-        node = raw_of(np.column_stack([GX.ravel(), GY.ravel()])).reshape(len(gy), len(gx), 2)
-        # bilinear inside each cell, u unwrapped relative to the cell's top-left corner
-        ux, vy = np.arange(w) / c, np.arange(h) / c
-        ix, iy = np.minimum(ux.astype(int), len(gx) - 2), np.minimum(vy.astype(int), len(gy) - 2)
-        fx, fy = (ux - ix)[None, :], (vy - iy)[:, None]
-
-        def interp(comp, wrap):
-            a = node[iy][:, ix, comp]
-            b = node[iy][:, ix + 1, comp]
-            cc = node[iy + 1][:, ix, comp]
-            d = node[iy + 1][:, ix + 1, comp]
-            if wrap:
-                b, cc, d = (a + pano.wrap_du(x - a, W) for x in (b, cc, d))
-            return (a * (1 - fx) + b * fx) * (1 - fy) + (cc * (1 - fx) + d * fx) * fy
-
-        mapx = np.mod(interp(0, True) + 0.5, W) - 0.5
-        mapy = interp(1, False)
-        # check every cell at its centre; recompute the cells (and neighbours) that interpolation misses
-        cx, cy = np.minimum(gx[:-1] + c / 2, w - 1), np.minimum(gy[:-1] + c / 2, h - 1)
-        CX, CY = np.meshgrid(np.floor(cx), np.floor(cy))
-        truth = raw_of(np.column_stack([CX.ravel(), CY.ravel()])).reshape(len(cy), len(cx), 2)
-        got = np.stack([mapx[CY.astype(int), CX.astype(int)], mapy[CY.astype(int), CX.astype(int)]], axis=-1)
-        err = np.hypot(pano.wrap_du(got[..., 0] - truth[..., 0], W), got[..., 1] - truth[..., 1])
-        bad = ~(err <= 0.5 * MAP_TOLERANCE_PX)  # half: a cell's worst point is off by more than its centre
+        q_node = np.column_stack([GX.ravel(), GY.ravel()])
+        node = raw_of(q_node).reshape(ny, nx, 2)
+        delta = pano.sphere_from_pano(node.reshape(-1, 2), self.image_size, radius=1.0) - view.directions(q_node)
+        delta = np.nan_to_num(delta, nan=0.0).reshape(ny, nx, 3).astype(np.float32)
+        delta = cv2.resize(delta, (nx * c, ny * c), interpolation=cv2.INTER_LINEAR)[c:c + h, c:c + w]
+        mapx = np.empty((h, w), np.float32)
+        mapy = np.empty((h, w), np.float32)
+        rows = max(1, (1 << 16) // w)
+        for r0 in range(0, h, rows):
+            S = view.row_directions(r0, min(h, r0 + rows))
+            for k in range(3):
+                S[k] += delta[r0:r0 + rows, :, k].ravel()
+            u = fast_atan2(-S[0], -S[2]) * (W / (2 * np.pi)) - 0.5     # lon + pi, so u in [-0.5, W - 0.5)
+            u -= W * (u >= W - 0.5)
+            v = fast_atan2(fast_hypot(S[0], S[2]), -S[1]) * (H / np.pi) - 0.5   # lat + pi / 2
+            mapx[r0:r0 + rows] = u.reshape(-1, w)
+            mapy[r0:r0 + rows] = v.reshape(-1, w)
+        # check every cell between nodes (pixels c k - c/2 ... c k + c/2 - 1) at its centre and its first
+        # pixel (the image's edges, seams); recompute the cells (and neighbours) that miss
+        half = c // 2
+        kx, ky = np.arange(nx - 1), np.arange(ny - 1)
+        bad = np.zeros((ny - 1, nx - 1), bool)
+        for off in (0, -half):
+            CX, CY = np.meshgrid(np.clip(kx * c + off, 0, w - 1), np.clip(ky * c + off, 0, h - 1))
+            truth = raw_of(np.column_stack([CX.ravel(), CY.ravel()]).astype(np.float64)).reshape(CX.shape + (2,))
+            err = np.hypot(pano.wrap_du(mapx[CY, CX] - truth[..., 0], W), mapy[CY, CX] - truth[..., 1])
+            bad |= ~(err <= 0.5 * MAP_TOLERANCE_PX)
+        bad |= np.any(~np.isfinite(node[:-1, :-1] + node[1:, 1:] + node[1:, :-1] + node[:-1, 1:]), axis=2)
         bad = cv2.dilate(bad.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
         by, bx = np.nonzero(bad)
         if len(by):
-            offs = np.arange(c)
-            us = (bx[:, None] * c + offs[None, :])
-            vs = (by[:, None] * c + offs[None, :])
-            U = np.repeat(us[:, None, :], c, axis=1).reshape(len(by), -1)
-            V = np.repeat(vs[:, :, None], c, axis=2).reshape(len(by), -1)
-            keep = (U < w) & (V < h)
+            offs = np.arange(c) - half
+            U = np.repeat((bx[:, None] * c + offs[None, :])[:, None, :], c, axis=1).reshape(len(by), -1)
+            V = np.repeat((by[:, None] * c + offs[None, :])[:, :, None], c, axis=2).reshape(len(by), -1)
+            keep = (U >= 0) & (U < w) & (V >= 0) & (V < h)
             U, V = U[keep], V[keep]
             q = raw_of(np.column_stack([U, V]).astype(np.float64))
             mapx[V, U], mapy[V, U] = q[:, 0], q[:, 1]
-        return mapx.astype(np.float32), mapy.astype(np.float32)
+        return np.ascontiguousarray(mapx, dtype=np.float32), np.ascontiguousarray(mapy, dtype=np.float32)
 
     # ---- helpers --------------------------------------------------------------------------------
     def _depth(self, depth):

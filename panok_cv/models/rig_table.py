@@ -37,7 +37,8 @@ _REMAP_COLS = 1024        # cv2.remap wants maps with sides < 32767
 SEAM_MARGIN = 1e-4        # score (cosine) difference below which the exact path picks the camera
 BLOCK = 1 << 15           # points per block of the table path
 _TWO_PI = 2.0 * np.pi
-_NONE = 7                 # "no second camera" in the packed cell word
+_LOWEST_CAMERA = np.array([(m & -m).bit_length() - 1 if m else 0 for m in range(64)], np.intp)
+_SEVERAL = np.array([bin(m).count("1") > 1 for m in range(64)])
 
 
 def _remap_points(table, x, y):
@@ -99,7 +100,7 @@ class RigTable:
     # ---- build ------------------------------------------------------------------------------------
     def _ownership(self):
         """The exact owner at every grid node and sampled depth; per cell the cameras among its corners at
-        all sampled depths and its 4 neighbours', packed as cam1 | cam2 << 3 | exact << 6 | pole frame << 7."""
+        all sampled depths and its 4 neighbours', packed as a bit per camera | exact << 6 | pole frame << 7."""
         J, I = np.meshgrid(np.arange(self.ncol), np.arange(self.ny + 1))
         dirs = self._grid_directions(J.ravel(), I.ravel())
         ws = np.linspace(0.0, self.w_max, W_SAMPLES)
@@ -111,20 +112,15 @@ class RigTable:
         # curves, toward the poles): every cell takes its 4 edge neighbours' cameras as well
         up, down = np.r_[0, np.arange(cell.shape[0] - 1)], np.r_[np.arange(1, cell.shape[0]), cell.shape[0] - 1]
         cell = cell | cell[up] | cell[down] | np.roll(cell, 1, axis=1) | np.roll(cell, -1, axis=1)
-        cam1 = np.zeros(cell.shape, np.int64)
-        cam2 = np.full(cell.shape, _NONE, np.int64)
         count = np.zeros(cell.shape, int)
         for i in range(self.n_cam):
-            has = (cell >> i) & 1 == 1
-            cam1[has & (count == 0)] = i
-            cam2[has & (count == 1)] = i
-            count += has
-        exact = (count == 0) | (count > 2)
+            count += (cell >> i) & 1
+        exact = count == 0
         lat = (np.arange(self.ny) + 0.5) / self.ky - 0.5 * np.pi
         pole = np.broadcast_to((np.abs(lat) > CAP_LATITUDE)[:, None], cell.shape)
-        self.cells = (cam1 | (cam2 << 3) | (exact.astype(np.int64) << 6) | (pole.astype(np.int64) << 7)).astype(np.uint16)
+        self.cells = (cell | (exact.astype(np.int64) << 6) | (pole.astype(np.int64) << 7)).astype(np.uint16)
         self.n_exact_cells = int(exact[:, PAD:PAD + self.nx].sum())
-        self.n_seam_cells = int((cam2 != _NONE)[:, PAD:PAD + self.nx].sum())
+        self.n_seam_cells = int((count > 1)[:, PAD:PAD + self.nx].sum())
 
     def _tiles(self):
         """Per camera and indexing frame: Delta at the grid nodes within TILE_REACH of its axis, its
@@ -322,6 +318,51 @@ class RigTable:
                 q[rest] = self.model._project_by_owner(p[rest])[1]
         return (q, J) if jacobian else q
 
+    def _choose_camera(self, idx, X, Y, Z, mask, pole, u, v, J):
+        """Points idx whose cell several cameras own: through each of them, then the model's rule: of
+        the three cameras whose axes are nearest (seen from their centres), in that order, the first
+        that owns its own result; none: the nearest. A choice the table's error could flip (a score
+        within SEAM_MARGIN of another's), a tile that cannot say, or a nearest camera the cell does not
+        list, leaves the point to the exact path (u = NaN). Writes u, v, J in place."""
+        m = len(idx)
+        rows = np.arange(m)
+        Xm, Ym, Zm, pm, maskm = X[idx], Y[idx], Z[idx], pole[idx], mask[idx]
+        cosines = self._axis_cos(np.column_stack([Xm, Ym, Zm]))
+        order = np.argsort(-cosines, axis=1)
+        eligible = np.zeros((m, self.n_cam), bool)
+        eligible[rows[:, None], order[:, :3]] = True
+        U = np.full((m, self.n_cam), np.nan)
+        V = np.full((m, self.n_cam), np.nan)
+        Jm = None if J is None else np.full((m, self.n_cam, 2, 3), np.nan)
+        best = np.full(m, -np.inf)
+        choice = order[:, 0].copy()
+        marginal = np.zeros(m, bool)
+        for k in range(self.n_cam):
+            sel = np.flatnonzero((maskm >> k) & 1)
+            if not len(sel):
+                continue
+            cam = np.full(len(sel), k, np.intp)
+            uk, vk, Jk, angles = self._through(Xm[sel] - self.C[k, 0], Ym[sel] - self.C[k, 1], Zm[sel] - self.C[k, 2],
+                                               cam, pm[sel], J is not None)
+            sc = self._scores(self._stitched(angles, pm[sel]))
+            own = np.argmax(sc, axis=1) == k
+            mine = sc[:, k].copy()
+            sc[:, k] = -np.inf
+            margin = mine - sc.max(axis=1)
+            # an eligible camera whose tile cannot say (NaN), or whose ownership is within the table's
+            # error of flipping, leaves the choice open
+            marginal[sel] |= ~(np.abs(margin) >= SEAM_MARGIN) & eligible[sel, k]
+            U[sel, k], V[sel, k] = uk, vk
+            if Jm is not None:
+                Jm[sel, k] = Jk
+            better = own & eligible[sel, k] & (cosines[sel, k] > best[sel])
+            best[sel[better]] = cosines[sel[better], k]
+            choice[sel[better]] = k
+        u[idx], v[idx] = U[rows, choice], V[rows, choice]
+        if Jm is not None:
+            J[idx] = Jm[rows, choice]
+        u[idx[marginal]] = np.nan
+
     def project_block(self, p, jacobian=False):
         """Table projection of a block (best ~32k points): q (N, 2), dq/dp (N, 2, 3) or None, and the
         indices the exact path must redo (their rows are NaN; non-finite points stay NaN, unlisted)."""
@@ -343,34 +384,14 @@ class RigTable:
         ok &= (word & 64) == 0
         # every point goes through the table (no compaction: gathers cost more than the arithmetic);
         # those it does not hold are redone exactly below
-        c1, c2 = (word & 7).astype(np.intp), ((word >> 3) & 7).astype(np.intp)
+        mask = word & 63
+        c1 = _LOWEST_CAMERA[mask]
         pole = (word & 128) != 0
         Cx, Cy, Cz = self.C[:, 0], self.C[:, 1], self.C[:, 2]
-        u, v, J, angles = self._through(X - Cx[c1], Y - Cy[c1], Z - Cz[c1], c1, pole, jacobian)
-        two = np.flatnonzero((c2 != _NONE) & ok)
-        if len(two):
-            a, b, pt_pole = c1[two], c2[two], pole[two]
-            Xt, Yt, Zt = X[two], Y[two], Z[two]
-            u2, v2, J2, angles2 = self._through(Xt - Cx[b], Yt - Cy[b], Zt - Cz[b], b, pt_pole, jacobian)
-            u1 = u[two]
-            S1 = self._stitched((angles[0][two], angles[1][two]), pt_pole)
-            S2 = self._stitched(angles2, pt_pole)
-            rows = np.arange(len(two))
-            sc1, sc2 = self._scores(S1), self._scores(S2)
-            own1 = sc1[rows, a] >= sc1[rows, b]
-            own2 = sc2[rows, b] > sc2[rows, a]
-            # the model's order: the camera whose axis is nearer, seen from its centre, first
-            cosines = self._axis_cos(np.column_stack([Xt, Yt, Zt]))
-            a_first = cosines[rows, a] >= cosines[rows, b]
-            take2 = np.where(a_first, ~own1 & own2, own2 | ~own1)
-            w2 = two[take2]
-            u[w2], v[w2] = u2[take2], v2[take2]
-            # a tile that cannot say, or a choice the table's error could flip (within ~0.03 px of a seam):
-            # the exact path decides
-            marginal = (np.abs(sc1[rows, a] - sc1[rows, b]) < SEAM_MARGIN) | (np.abs(sc2[rows, a] - sc2[rows, b]) < SEAM_MARGIN)
-            u[two[marginal | ~np.isfinite(u2 + u1)]] = np.nan
-            if jacobian:
-                J[w2] = J2[take2]
+        u, v, J, _ = self._through(X - Cx[c1], Y - Cy[c1], Z - Cz[c1], c1, pole, jacobian)
+        several = np.flatnonzero(_SEVERAL[mask] & ok)
+        if len(several):
+            self._choose_camera(several, X, Y, Z, mask, pole, u, v, J)
         q = np.column_stack([u, v])
         done = ok & np.isfinite(u) & np.isfinite(v)
         if jacobian:
