@@ -52,6 +52,12 @@ def bench_projection(models, room, sizes, repeats, rng):
     eq_cam = pycolmap.Camera(model="EQUIRECTANGULAR", width=W, height=H, params=[W, H])
     fish_cam = pycolmap.Camera(model="OPENCV_FISHEYE", width=768, height=1024, params=[462, 462, 383.5, 511.5, 0.01, -0.002, 0.0005, 0])
     lonlat = np.array([W / (2 * np.pi), H / np.pi, W / 2 - 0.5, H / 2 - 0.5])
+    rig = models["ladybug-rig"]
+    t0 = time.perf_counter()
+    rig.copy_with(intrinsics=rig.intrinsics).table()
+    rows.append({"what": "project", "n": 0, "name": "ladybug-rig table build (once per model, seconds x 1e9)",
+                 "ns_per_point": (time.perf_counter() - t0) * 1e9, "ratio_to_cv2_fisheye": float("nan")})
+    rig.table()
     for n in sizes:
         p = room_points(n, rng, room)
         m0 = models["equirect"]
@@ -70,6 +76,8 @@ def bench_projection(models, room, sizes, repeats, rng):
             cands[f"panok {name} jacobian=pose"] = (lambda m=m: m.projectPoints(p, jacobian="pose"))
             if n <= 100_000:
                 cands[f"panok {name} full jacobian"] = (lambda m=m: m.projectPoints(p, jacobian=True))
+            if m.fast_min_points is not None and n >= m.fast_min_points:   # the table's exact counterpart
+                cands[f"panok {name} exact=True"] = (lambda m=m: m.projectPoints(p, jacobian=False, exact=True))
         t = median_times(cands, repeats if n < 1e6 else max(2, repeats // 3))
         base = t["cv2.fisheye.projectPoints"]
         for k, v in t.items():
@@ -197,9 +205,29 @@ def machine():
             "blas": blas, "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE", "")}
 
 
+def targets(rows):
+    """The issue's targets against this run (the model `--model auto` picks on the bundled room: ladybug-rig)."""
+    def ratio(what, name, n=None):
+        hits = [r for r in rows if r["what"] == what and r["name"] == name and (n is None or r["n"] == n)]
+        return hits[-1]["ratio_to_cv2_fisheye"] if hits else float("nan")
+    n = max((r["n"] for r in rows if r["what"] == "project"), default=0)
+    maps = [r for r in rows if r["what"] == "map" and r["name"].startswith("panok ladybug-rig")]
+    got = [("projectPoints, no jacobian (<= 1.0x cv2.fisheye, aim 0.7x)", ratio("project", "panok ladybug-rig", n), 1.0),
+           ("projectPoints, jacobian='pose' (<= 2x)", ratio("project", "panok ladybug-rig jacobian=pose", n), 2.0)]
+    got += [(f"{r['name'][len('panok ladybug-rig '):]} map per pixel (<= 2x cv2.fisheye.initUndistortRectifyMap)",
+             r["ratio_to_cv2_fisheye"], 2.0) for r in maps]
+    lines = [f"## Targets (ladybug-rig, {n} points)", "", "| target | this run | met |", "|---|---|---|"]
+    lines += [f"| {t} | {v:.2f}x | {'yes' if v <= lim else 'no'} |" for t, v, lim in got]
+    return lines + [""]
+
+
 def markdown(info, rows):
     lines = ["# panok_cv benchmark results", "", "Written by `benchmarks/run.py` in one process run; medians of "
              "interleaved repeats.", "", "Machine and libraries: " + ", ".join(f"{k} {v}" for k, v in info.items()), ""]
+    lines += targets(rows)
+    lines += ["ladybug-rig's projectPoints uses its table (models/rig_table.py) from 50 000 points: within "
+              "fast_tolerance_px (0.02 px; 0.004 px measured) of the exact projection, which `exact=True` gives. "
+              "Fits never use it.", ""]
     for what, title, cols in (("project", "Projection (ns per point; ratio to cv2.fisheye.projectPoints at the same N)",
                                ["n", "name", "ns_per_point", "ratio_to_cv2_fisheye"]),
                               ("unproject", "Unprojection (ns per point; ratio to cv2.fisheye.undistortPoints)",
