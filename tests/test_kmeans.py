@@ -1,5 +1,9 @@
+import warnings
+
 import numpy as np
 import pytest
+
+import panok_cv as pk
 
 from panok_cv.kmeans import kmeans_segmentation, correlation_distance, choose_k, segmentation_sse
 from panok_cv.errors import InputError
@@ -43,3 +47,19 @@ def test_bad_k():
         kmeans_segmentation(np.zeros((3, 3)), 5)
     with pytest.raises(InputError, match="distance"):
         kmeans_segmentation(np.zeros((10, 3)), 2, distance="manhattan")
+
+
+@pytest.mark.parametrize("seed", [2024, 7])
+def test_kmeans_grid_earns_its_place(seed):
+    """The paper's non-uniform grid (default k = 11) cuts the central model's held-out error by >= 20 %
+    (measured 21.5 % on the bundled room, 21-28 % on nine others)."""
+    room = pk.datasets.simulate_room(seed)
+    errs = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", pk.PanokWarning)
+        for name in ("equirect", "kmeans-grid"):
+            m, _ = pk.calibrate(room.control.p_world, room.control.q, room.image_size, model=name)
+            e = pk.geometry.wrapped_pixel_error(m.project_world(room.check.p_world), room.check.q_true, room.image_size[0])
+            errs[name] = np.sqrt(np.mean(e ** 2))
+    assert errs["kmeans-grid"] <= 0.8 * errs["equirect"]
+    assert len(m.nodes) > 11 and m.segmentation["grid"] == "lines" and m.segmentation["k"] == 11

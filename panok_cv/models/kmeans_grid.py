@@ -1,8 +1,10 @@
 """``kmeans-grid``: the paper's non-uniform image coordinate system as a lookup-and-interpolate model.
 
-Nodes: the K-Means cluster centres of the control points' SVD-normalised elliptic coordinates
-(method.md steps 3, 5-7), placed on the sphere at the mean direction of their members (with the mean
-depth kept for the grid figures). At node j the model stores
+Nodes: the non-uniform grid of the paper (method.md steps 3, 5-7, Fig. 9b): K-Means clusters the
+control points' SVD-normalised elliptic coordinates, each cluster centre sits at the mean direction of
+its members, and the grid lines through the centres (their longitudes and latitudes) cross at the nodes
+(k^2 of them, fewer where lines nearly coincide). ``grid="clusters"`` keeps the k centres alone. At
+node j the model stores
   - t_j = (tx, ty, tz): a correction of the viewing direction (radians, a small 3-vector added to the
     unit bearing; unlike a pixel correction it stays regular at the poles, where u degenerates);
   - o_j = (ox, oy, oz): an offset of the ray origin from the head centre, metres: the depth-dependent
@@ -18,7 +20,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..fitting import refine, free_mask
-from ..geometry import pano, elliptic_from_sphere
+from ..geometry import pano, elliptic_from_sphere, lonlat_from_sphere, sphere_from_lonlat
 from ..kmeans import kmeans_segmentation, choose_k
 from ..photogrammetry import principal_frame
 from .base import CameraModel
@@ -26,10 +28,14 @@ from .equirect import EquirectModel
 from .registry import register
 
 PER_NODE = ("tx", "ty", "tz", "ox", "oy", "oz")
-# Weak Gaussian priors about zero: a few px of correction, ray offsets of the size of a head (cm).
-# Chosen by held-out error on simulated rooms (seeds 2024, 1-4) among 0.003-0.03 rad, 1-5 cm, widths 0.5-1.8.
-PRIOR_SIGMA = {"tx": 0.01, "ty": 0.01, "tz": 0.01, "ox": 0.02, "oy": 0.02, "oz": 0.02}  # rad (0.01 ~ 3 px), m
-KERNEL_WIDTH_FACTOR = 1.0  # kernel width s = factor x median angle to the nearest node
+# Weak Gaussian priors about zero: a few px of correction, ray offsets of the size of a head (cm), and the
+# kernel width. Chosen by held-out error on simulated rooms (seeds 2024, 1-4) among 0.003-0.012 rad,
+# 0.5-2 cm, widths 1-3 (grid lines); checked on seeds 5-9 (gain over equirect 21-28 %) and three
+# Ladybug5+ rooms (16-42 %). With the k cluster centres alone the best was 4-24 % (docs/paper-reproduction.md).
+PRIOR_SIGMA = {"tx": 0.012, "ty": 0.012, "tz": 0.012, "ox": 0.015, "oy": 0.015, "oz": 0.015}  # rad (0.01 ~ 3 px), m
+KERNEL_WIDTH_FACTOR = 1.75  # kernel width s = factor x median angle to the nearest node
+GRIDS = ("lines", "clusters")
+MERGE_ANGLE = 0.05          # rad: grid-line crossings nearer than this to a kept node are dropped
 BACKGROUND_WIDTHS = 2.0    # the correction fades beyond this many kernel widths from every node
 FIXED_POINT_TOL = 1e-13    # rad: projection and unprojection iterate to this (3e-11 px)
 
@@ -160,7 +166,7 @@ class KMeansGridModel(CameraModel):
     # ---- fit --------------------------------------------------------------------------------------
     @classmethod
     def fit(cls, p_world, q, image_size, clusters=11, distance="euclidean", seed=0, robust=False,
-            noise_px=0.3, replicates=10, fix=(), **_):
+            noise_px=0.3, replicates=10, fix=(), grid="lines", **_):
         """The paper's pipeline as a model fit: equirect pose, elliptic coordinates, K-Means, grid fit."""
         base = EquirectModel.fit(p_world, q, image_size, robust=robust, noise_px=noise_px).model
         p_head = base.head_from_world(p_world)
@@ -176,30 +182,51 @@ class KMeansGridModel(CameraModel):
             raise InputError(f"clusters: {k} clusters need at least {3 * k} control points "
                              f"(6 parameters a node, 2 observations a point), got {len(p_world)}; "
                              f"use at most {max(max_k, 1)}")
+        if grid not in GRIDS:
+            raise InputError(f"grid: expected one of {', '.join(GRIDS)}, got {grid!r}")
         seg = kmeans_segmentation(feats, k, distance, replicates=replicates, seed=seed)
         v = p_head / depth[:, None]
-        nodes, node_depth = [], []
+        centres, centre_depth = [], []
         for j in range(k):
             m = seg.labels == j
             c = v[m].mean(axis=0)
-            nodes.append(c / np.linalg.norm(c))
-            node_depth.append(float(depth[m].mean()))
-        nodes = np.array(nodes)
+            centres.append(c / np.linalg.norm(c))
+            centre_depth.append(float(depth[m].mean()))
+        centres = np.array(centres)
+        nodes, node_depth = (centres, np.array(centre_depth)) if grid == "clusters" else \
+            grid_line_nodes(centres, np.array(centre_depth))
         cosang = np.clip(nodes @ nodes.T, -1, 1)
         np.fill_diagonal(cosang, -1)
         nn = np.arccos(cosang.max(axis=1)) if k > 1 else np.array([1.0])
         width = float(np.clip(KERNEL_WIDTH_FACTOR * np.median(nn), 0.1, 1.0))
         segmentation = {"k": k, "distance": distance, "sse": seg.sse, "replicate_sse": list(seg.replicate_sse),
-                        "labels": seg.labels.tolist(), "focal_half_distance_m": f}
-        model = cls(image_size, base.rvec, base.tvec, np.zeros(6 * k), nodes, width, node_depth,
+                        "labels": seg.labels.tolist(), "focal_half_distance_m": f, "grid": grid,
+                        "centres": centres.tolist(), "centre_depth_m": centre_depth}
+        model = cls(image_size, base.rvec, base.tvec, np.zeros(6 * len(nodes)), nodes, width, node_depth,
                     float(np.median(depth)), segmentation)
-        sigma = np.tile([PRIOR_SIGMA[p] for p in PER_NODE], k)
+        n_nodes = len(nodes)
+        sigma = np.tile([PRIOR_SIGMA[p] for p in PER_NODE], n_nodes)
         free = free_mask(model.intrinsic_names(), fix)
         # The grid cannot hold everything (it is smooth, the truth is per camera), so its residuals stay
         # above the measurement noise. Weighting them by the noise would let the data overrule the priors
         # and overfit: weight them by the residual level the grid reaches instead (one re-fit).
-        fit = refine(model, p_world, q, free=free, prior_sigma=sigma, prior_mean=np.zeros(6 * k), robust=robust,
+        fit = refine(model, p_world, q, free=free, prior_sigma=sigma, prior_mean=np.zeros(6 * n_nodes), robust=robust,
                      noise_px=max(noise_px, 1.0))
         level = max(noise_px, fit.rms_px / np.sqrt(2.0))
-        return refine(fit.model, p_world, q, free=free, prior_sigma=sigma, prior_mean=np.zeros(6 * k),
+        return refine(fit.model, p_world, q, free=free, prior_sigma=sigma, prior_mean=np.zeros(6 * n_nodes),
                       robust=robust, noise_px=level)
+
+
+def grid_line_nodes(centres, centre_depth):
+    """The crossings of the grid lines through the cluster centres (N, 3) unit: every centre's longitude
+    with every centre's latitude, crossings within MERGE_ANGLE of a kept one dropped (near-equal lines,
+    the poles). Returns nodes (M, 3) and their depths (for the figures: the nearest centre's)."""
+    ll = lonlat_from_sphere(centres)
+    lon, lat = np.meshgrid(ll[:, 0], ll[:, 1])
+    cand = sphere_from_lonlat(np.column_stack([lon.ravel(), lat.ravel()]), radius=1.0)
+    kept = []
+    for i, n in enumerate(cand):
+        if not kept or np.max(cand[kept] @ n) < np.cos(MERGE_ANGLE):
+            kept.append(i)
+    nodes = cand[kept]
+    return nodes, np.asarray(centre_depth, float)[np.argmax(nodes @ centres.T, axis=1)]
