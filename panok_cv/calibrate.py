@@ -70,7 +70,7 @@ def cross_validate(name, p, q, image_size, folds=DEFAULT_FOLDS, seed=0, **option
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", PanokWarning)
-                m = fit_model(name, p[train], q[train], image_size, seed=seed, **options).model
+                m = fit_model(name, p[train], q[train], image_size, seed=seed, covariance=False, **options).model
             errs.append(pano.wrapped_pixel_error(m.project_world(p[test]), q[test], w))
         except (CalibrationError, DegenerateGeometryError, InputError):
             return float("inf")

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import scipy.linalg
 import scipy.optimize
 
 from .errors import CalibrationError, DegenerateGeometryError, InputError
@@ -15,6 +16,53 @@ from .geometry import pano
 
 
 OUTLIER_SIGMAS = 5.0  # a robust fit names points whose residual exceeds this many (Euclidean) noise sigmas
+LM_ABOVE_PARAMS = 150  # least_squares' trf takes an SVD of the jacobian a step (30 ms at ~400 parameters)
+
+
+@dataclass
+class _Solution:
+    x: np.ndarray
+    cost: float
+    nfev: int
+    status: int
+
+
+def levenberg_marquardt(fun, jac, x0, max_nfev=200, tol=1e-12):
+    """Unbounded least squares min |fun(x)|^2 / 2 by Levenberg-Marquardt on the normal equations
+    (J^T J + lam diag(J^T J)) dx = -J^T r, a Cholesky a step: for many parameters this is what
+    scipy's trf costs an SVD for. Stops when a step changes the cost or x by less than tol
+    (relative), or after max_nfev evaluations. status: 1 converged, 0 out of evaluations."""
+    x = np.asarray(x0, dtype=np.float64).copy()
+    r = fun(x)
+    cost = 0.5 * float(r @ r)
+    lam, nfev = 1e-3, 1
+    while nfev < max_nfev:
+        J = jac(x)
+        A = J.T @ J
+        g = J.T @ r
+        d = np.maximum(np.diag(A), 1e-12 * max(1.0, float(np.max(np.diag(A)))))
+        while nfev < max_nfev:
+            try:
+                step = -scipy.linalg.cho_solve(scipy.linalg.cho_factor(A + lam * np.diag(d)), g)
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            x_new = x + step
+            r_new = fun(x_new)
+            nfev += 1
+            cost_new = 0.5 * float(r_new @ r_new)
+            if np.isfinite(cost_new) and cost_new <= cost:
+                done = (cost - cost_new) <= tol * max(cost, 1e-300) or \
+                    np.linalg.norm(step) <= tol * (np.linalg.norm(x) + tol)
+                x, r, cost = x_new, r_new, cost_new
+                lam = max(lam / 3.0, 1e-12)
+                if done:
+                    return _Solution(x, cost, nfev, 1)
+                break
+            lam *= 4.0
+            if lam > 1e16:
+                return _Solution(x, cost, nfev, 1)   # no step lowers the cost: a minimum
+    return _Solution(x, cost, nfev, 0)
 MIN_NOISE_PX = 0.01  # floor of the noise used to weight residuals (noise-free data still has rounding)
 
 
@@ -116,12 +164,13 @@ def parameter_covariance(model, p_world, q_obs, free=None, prior_sigma=None, fix
 
 
 def refine(model, p_world, q_obs, free=None, prior_sigma=None, prior_mean=None, robust=False,
-           noise_px=0.3, max_nfev=200, fix_pose=False, bounds=None):
+           noise_px=0.3, max_nfev=200, fix_pose=False, bounds=None, covariance=True):
     """Refine pose and intrinsics of ``model`` to observed pixels. Returns a :class:`FitResult`.
 
     free: (n,) bool mask of intrinsics to fit (default all). prior_sigma: (n,) 1-sigma of a Gaussian
     prior on each intrinsic (inf = none) about prior_mean (default: the model's current values).
     Residuals are weighted by 1/noise_px (MAP with the priors). robust: Cauchy loss at 3 noise_px. bounds: (lower, upper) (n,) on the intrinsics.
+    covariance: compute the parameter covariance (skip it for intermediate stages of a fit).
     """
     n = model.n_intrinsics
     free = np.ones(n, bool) if free is None else np.asarray(free, bool)
@@ -171,8 +220,11 @@ def refine(model, p_world, q_obs, free=None, prior_sigma=None, prior_mean=None, 
         x0 = np.clip(x0, lo, hi)
         kw["bounds"] = (lo, hi)
     try:
-        sol = scipy.optimize.least_squares(fun, x0, jac=jac, method="trf", x_scale="jac", max_nfev=max_nfev,
-                                           xtol=1e-12, ftol=1e-12, gtol=1e-12, **kw)
+        if len(x0) > LM_ABOVE_PARAMS and not kw:   # many parameters, no bounds, no robust loss
+            sol = levenberg_marquardt(fun, jac, x0, max_nfev=max_nfev)
+        else:
+            sol = scipy.optimize.least_squares(fun, x0, jac=jac, method="trf", x_scale="jac", max_nfev=max_nfev,
+                                               xtol=1e-12, ftol=1e-12, gtol=1e-12, **kw)
     except (ValueError, np.linalg.LinAlgError) as e:
         raise CalibrationError(f"{model.name}: the least-squares fit failed ({e})") from None
     r, t, intr = unpack(sol.x)
@@ -184,5 +236,5 @@ def refine(model, p_world, q_obs, free=None, prior_sigma=None, prior_mean=None, 
         raise CalibrationError(f"{model.name}: the fit did not converge (RMS {rms:.3g} px after {sol.nfev} "
                                "evaluations); check the image size, the control points' ids and units", rms)
     outliers = err > OUTLIER_SIGMAS * max(noise_px, 1e-6) * np.sqrt(2) if robust else np.zeros(len(err), bool)
-    cov = parameter_covariance(fitted, p_world, q_obs, free, sig, fix_pose, noise_px)
+    cov = parameter_covariance(fitted, p_world, q_obs, free, sig, fix_pose, noise_px) if covariance else None
     return FitResult(fitted, res, rms, float(sol.cost), int(sol.nfev), outliers, cov)

@@ -129,3 +129,22 @@ def test_principal_frame_and_paraboloid(rng):
     np.testing.assert_allclose(fr.from_frame(fr.to_frame(cloud)), cloud, atol=1e-12)
     assert abs(abs(fr.axes[0] @ R[0]) - 1) < 1e-2
     np.testing.assert_allclose(np.std(fr.normalised(cloud), axis=0), 1.0, rtol=1e-9)
+
+
+def test_levenberg_marquardt_matches_scipy(rng):
+    """The normal-equations LM used for many-parameter fits reaches scipy's optimum (and the exact one
+    of a linear problem)."""
+    import scipy.optimize
+    from panok_cv.fitting import levenberg_marquardt
+    A, b = rng.normal(size=(400, 200)), rng.normal(size=400)
+    sol = levenberg_marquardt(lambda x: A @ x - b, lambda x: A, np.zeros(200))
+    np.testing.assert_allclose(sol.x, np.linalg.lstsq(A, b, rcond=None)[0], atol=1e-8)
+    c = rng.normal(size=(300, 3))
+    f = lambda x: np.exp(-c @ x[:3]) * x[3] - np.cos(c[:, 0] * x[4])
+    jac = lambda x: np.column_stack([-(c * (np.exp(-c @ x[:3]) * x[3])[:, None]), np.exp(-c @ x[:3]),
+                                     c[:, 0] * np.sin(c[:, 0] * x[4])])
+    x0 = np.array([0.1, -0.2, 0.05, 1.0, 0.5])
+    ours = levenberg_marquardt(f, jac, x0)
+    ref = scipy.optimize.least_squares(f, x0, jac=jac, xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    assert ours.status == 1 and ours.cost <= ref.cost * (1 + 1e-9)
+    np.testing.assert_allclose(ours.x, ref.x, atol=1e-6)

@@ -63,7 +63,9 @@ class KMeansGridModel(CameraModel):
         super().__init__(image_size, rvec, tvec, params)
 
     def intrinsic_names(self):
-        return [f"n{j}.{p}" for j in range(len(self.nodes)) for p in PER_NODE]
+        if getattr(self, "_names", None) is None or len(self._names) != 6 * len(self.nodes):
+            self._names = [f"n{j}.{p}" for j in range(len(self.nodes)) for p in PER_NODE]
+        return self._names
 
     def structure(self):
         return {"nodes": self.nodes.tolist(), "kernel_width": self.kernel_width,
@@ -166,7 +168,7 @@ class KMeansGridModel(CameraModel):
     # ---- fit --------------------------------------------------------------------------------------
     @classmethod
     def fit(cls, p_world, q, image_size, clusters=11, distance="euclidean", seed=0, robust=False,
-            noise_px=0.3, replicates=10, fix=(), grid="lines", **_):
+            noise_px=0.3, replicates=10, fix=(), grid="lines", covariance=True, **_):
         """The paper's pipeline as a model fit: equirect pose, elliptic coordinates, K-Means, grid fit."""
         base = EquirectModel.fit(p_world, q, image_size, robust=robust, noise_px=noise_px).model
         p_head = base.head_from_world(p_world)
@@ -211,10 +213,10 @@ class KMeansGridModel(CameraModel):
         # above the measurement noise. Weighting them by the noise would let the data overrule the priors
         # and overfit: weight them by the residual level the grid reaches instead (one re-fit).
         fit = refine(model, p_world, q, free=free, prior_sigma=sigma, prior_mean=np.zeros(6 * n_nodes), robust=robust,
-                     noise_px=max(noise_px, 1.0))
+                     noise_px=max(noise_px, 1.0), covariance=False)
         level = max(noise_px, fit.rms_px / np.sqrt(2.0))
         return refine(fit.model, p_world, q, free=free, prior_sigma=sigma, prior_mean=np.zeros(6 * n_nodes),
-                      robust=robust, noise_px=level)
+                      robust=robust, noise_px=level, covariance=covariance)
 
 
 def grid_line_nodes(centres, centre_depth):

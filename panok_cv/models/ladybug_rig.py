@@ -18,7 +18,8 @@ far sphere); the pose.
 The nominal layout (``--head``) gives A_i and the prior means; Gaussian priors are weak (0.5 deg, 5 mm
 about the scaled layout, 1 %, 0.03; s free, 1/R within 0.1/m) so that one panorama's 92 points suffice
 and a Ladybug5+ room converges from the Ladybug2 prior. The model does not need the lenses' focal lengths: only the mismatch is fitted.
-Derivatives are analytic (chain of the steps above).
+Derivatives are analytic (chain of the steps above). Large batches (projectPoints from 50 000 points,
+maps) read a table of the same model (rig_table.py, within 0.02 px); fits and small calls are exact.
 """
 import warnings
 
@@ -384,7 +385,7 @@ class LadybugRigModel(CameraModel):
 
     # ---- fit --------------------------------------------------------------------------------------
     @classmethod
-    def fit(cls, p_world, q, image_size, head="ladybug2", robust=False, noise_px=0.3, fix=(), **_):
+    def fit(cls, p_world, q, image_size, head="ladybug2", robust=False, noise_px=0.3, fix=(), covariance=True, **_):
         layout = load_head(head)
         base = EquirectModel.fit(p_world, q, image_size, robust=robust, noise_px=noise_px).model
         model = cls(image_size, base.rvec, base.tvec, None, layout)
@@ -420,7 +421,7 @@ class LadybugRigModel(CameraModel):
             start = model.copy_with(intrinsics=np.where(np.array(names) == "centre_scale", s0, model.intrinsics))
             try:
                 trial = refine(start, p_world, q, free=coarse, prior_sigma=sigma, prior_mean=mean, robust=True,
-                               noise_px=max(noise_px, 1.0), bounds=bounds, max_nfev=30)
+                               noise_px=max(noise_px, 1.0), bounds=bounds, max_nfev=30, covariance=False)
             except CalibrationError:
                 continue
             if best is None or trial.cost < best.cost:
@@ -432,11 +433,11 @@ class LadybugRigModel(CameraModel):
         # that a seam point given the wrong camera cannot drag it), each control point's camera re-chosen
         # from it by residual, then the MAP fit at the real noise
         fit = refine(model, p_world, q, free=free, prior_sigma=sigma, prior_mean=mean, robust=True,
-                     noise_px=max(noise_px, 1.0), bounds=bounds)
+                     noise_px=max(noise_px, 1.0), bounds=bounds, covariance=False)
         m = fit.model
         m.owner_hint = m.best_owners(m.head_from_world(p_world), q)
         fit = refine(m, p_world, q, free=free, prior_sigma=sigma, prior_mean=mean, robust=robust, noise_px=noise_px,
-                     bounds=bounds)
+                     bounds=bounds, covariance=covariance)
         fit.model.owner_hint = None
         fit.model.info["warnings"] = warn
         fit.residuals = fit.model.residuals(p_world, q)
