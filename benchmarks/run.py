@@ -25,14 +25,19 @@ warnings.simplefilter("ignore", PanokWarning)
 HERE = Path(__file__).resolve().parent
 
 
+MINIMA = {}   # name -> the fastest repeat of the last median_times call (cv2.fisheye's times are bimodal)
+
+
 def median_times(candidates, repeats):
-    """{name: median seconds} of zero-argument callables, interleaved."""
+    """{name: median seconds} of zero-argument callables, interleaved; the fastest repeats in MINIMA."""
     times = {n: [] for n in candidates}
     for _ in range(repeats):
         for n, fn in candidates.items():
             t0 = time.perf_counter()
             fn()
             times[n].append(time.perf_counter() - t0)
+    MINIMA.clear()
+    MINIMA.update({n: float(np.min(v)) for n, v in times.items()})
     return {n: float(np.median(v)) for n, v in times.items()}
 
 
@@ -78,11 +83,12 @@ def bench_projection(models, room, sizes, repeats, rng):
                 cands[f"panok {name} full jacobian"] = (lambda m=m: m.projectPoints(p, jacobian=True))
             if m.fast_min_points is not None and n >= m.fast_min_points:   # the table's exact counterpart
                 cands[f"panok {name} exact=True"] = (lambda m=m: m.projectPoints(p, jacobian=False, exact=True))
-        t = median_times(cands, repeats if n < 1e6 else max(2, repeats // 3))
-        base = t["cv2.fisheye.projectPoints"]
+        t = median_times(cands, repeats if n < 1e6 else max(3, repeats // 2))
+        base, base_min = t["cv2.fisheye.projectPoints"], MINIMA["cv2.fisheye.projectPoints"]
         for k, v in t.items():
             per = v / (len(front) if "OPENCV_FISHEYE img" in k else n) * 1e9
-            rows.append({"what": "project", "n": n, "name": k, "ns_per_point": per, "ratio_to_cv2_fisheye": v / base})
+            rows.append({"what": "project", "n": n, "name": k, "ns_per_point": per, "ratio_to_cv2_fisheye": v / base,
+                         "ratio_of_fastest": MINIMA[k] / base_min})
     return rows
 
 
@@ -212,8 +218,13 @@ def targets(rows):
         return hits[-1]["ratio_to_cv2_fisheye"] if hits else float("nan")
     n = max((r["n"] for r in rows if r["what"] == "project"), default=0)
     maps = [r for r in rows if r["what"] == "map" and r["name"].startswith("panok ladybug-rig")]
-    got = [("projectPoints, no jacobian (<= 1.0x cv2.fisheye, aim 0.7x)", ratio("project", "panok ladybug-rig", n), 1.0),
-           ("projectPoints, jacobian='pose' (<= 2x)", ratio("project", "panok ladybug-rig jacobian=pose", n), 2.0)]
+    def fastest(name):
+        hits = [r for r in rows if r["what"] == "project" and r["name"] == name and r["n"] == n]
+        return hits[-1].get("ratio_of_fastest", float("nan")) if hits else float("nan")
+    got = [("projectPoints, no jacobian (<= 1.0x cv2.fisheye, aim 0.7x): medians", ratio("project", "panok ladybug-rig", n), 1.0),
+           ("the same, fastest repeats", fastest("panok ladybug-rig"), 1.0),
+           ("projectPoints, jacobian='pose' (<= 2x): medians", ratio("project", "panok ladybug-rig jacobian=pose", n), 2.0),
+           ("the same, fastest repeats", fastest("panok ladybug-rig jacobian=pose"), 2.0)]
     got += [(f"{r['name'][len('panok ladybug-rig '):]} map per pixel (<= 2x cv2.fisheye.initUndistortRectifyMap)",
              r["ratio_to_cv2_fisheye"], 2.0) for r in maps]
     lines = [f"## Targets (ladybug-rig, {n} points)", "", "| target | this run | met |", "|---|---|---|"]
@@ -227,9 +238,11 @@ def markdown(info, rows):
     lines += targets(rows)
     lines += ["ladybug-rig's projectPoints uses its table (models/rig_table.py) from 50 000 points: within "
               "fast_tolerance_px (0.02 px; 0.004 px measured) of the exact projection, which `exact=True` gives. "
-              "Fits never use it.", ""]
+              "Fits never use it. cv2.fisheye.projectPoints' own times are bimodal at 1e6 points (120 or 215 ns: "
+              "it always allocates its 2N x 15 jacobian, 240 MB), so both the ratio of medians and the ratio "
+              "of the fastest repeats are given.", ""]
     for what, title, cols in (("project", "Projection (ns per point; ratio to cv2.fisheye.projectPoints at the same N)",
-                               ["n", "name", "ns_per_point", "ratio_to_cv2_fisheye"]),
+                               ["n", "name", "ns_per_point", "ratio_to_cv2_fisheye", "ratio_of_fastest"]),
                               ("unproject", "Unprojection (ns per point; ratio to cv2.fisheye.undistortPoints)",
                                ["n", "name", "ns_per_point", "ratio_to_cv2_fisheye"]),
                               ("map", "Maps (ns per output pixel; ratio to cv2.fisheye.initUndistortRectifyMap per pixel)",
@@ -242,7 +255,8 @@ def markdown(info, rows):
             continue
         lines += [f"## {title}", "", "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
         for r in sel:
-            lines.append("| " + " | ".join(f"{r[c]:.4g}" if isinstance(r[c], float) else str(r[c]) for c in cols) + " |")
+            vals = [r.get(c, float("nan")) for c in cols]
+            lines.append("| " + " | ".join(f"{v:.4g}" if isinstance(v, float) else str(v) for v in vals) + " |")
         lines.append("")
     return "\n".join(lines)
 

@@ -35,7 +35,6 @@ TILE_REACH = np.deg2rad(110.0)   # tiles hold each camera's directions up to thi
 PAD = 2                   # node columns beyond each side of a tile (longitude wraps)
 _REMAP_COLS = 1024        # cv2.remap wants maps with sides < 32767
 SEAM_MARGIN = 1e-4        # score (cosine) difference below which the exact path picks the camera
-BLOCK = 1 << 15           # points per block of the table path
 _TWO_PI = 2.0 * np.pi
 _LOWEST_CAMERA = np.array([(m & -m).bit_length() - 1 if m else 0 for m in range(64)], np.intp)
 _SEVERAL = np.array([bin(m).count("1") > 1 for m in range(64)])
@@ -56,16 +55,10 @@ def _remap_points(table, x, y):
                      borderMode=cv2.BORDER_CONSTANT, borderValue=(np.nan,) * 4)
 
 
-def _in_frame(a, b, c, pole):
-    """Components (N,) of d in the indexing frame: the head frame (x, y, z) or, for ``pole``, (x, z, y)."""
-    if pole is None:
-        return a, b, c
-    return a, np.where(pole, c, b), np.where(pole, b, c)
-
-
 class RigTable:
-    """Built once per fitted model (``LadybugRigModel.table()``); ``project`` and
-    ``project_with_jacobian`` give what the model's exact projection gives, within the tolerance."""
+    """Built once per fitted model (``LadybugRigModel.table()``, about 0.8 s); ``project_block`` answers a
+    block of points as the model's exact projection would, within the tolerance, and names those it
+    leaves to it. n_exact_cells, n_seam_cells, bad_cells: how much of the grid it hands on, and why."""
 
     def __init__(self, model, cell_px=CELL_PX, w_max=W_MAX, tolerance_px=TABLE_TOLERANCE_PX):
         self.model = model
@@ -295,29 +288,6 @@ class RigTable:
         pp = np.einsum("ij,ij->i", p, p)[:, None]
         return (p @ self.axes.T - self._C_dot_axis) / np.sqrt(pp - 2.0 * (p @ self.C.T) + self._C_sq)
 
-    def _project(self, p, jacobian):
-        """Blocks of BLOCK points through the table (their arrays stay in cache and in the allocator's
-        pool), then one exact call for every point the table does not hold."""
-        p = np.asarray(p, dtype=np.float64)
-        n = len(p)
-        q = np.empty((n, 2))
-        J = np.empty((n, 2, 3)) if jacobian else None
-        rest = []
-        for s in range(0, n, BLOCK):
-            qb, Jb, rb = self.project_block(p[s:s + BLOCK], jacobian)
-            q[s:s + BLOCK] = qb
-            if jacobian:
-                J[s:s + BLOCK] = Jb
-            rest.append(rb + s)
-        rest = np.concatenate(rest) if rest else np.zeros(0, np.intp)
-        self.last_exact_fraction = len(rest) / max(n, 1)
-        if len(rest):
-            if jacobian:
-                q[rest], J[rest], _ = self.model.project_head(p[rest], jacobian=True)
-            else:
-                q[rest] = self.model._project_by_owner(p[rest])[1]
-        return (q, J) if jacobian else q
-
     def _choose_camera(self, idx, X, Y, Z, mask, pole, u, v, J):
         """Points idx whose cell several cameras own: through each of them, then the model's rule: of
         the three cameras whose axes are nearest (seen from their centres), in that order, the first
@@ -403,11 +373,3 @@ class RigTable:
                 J[rest] = np.nan
             rest = rest[np.all(np.isfinite(p[rest]), axis=1)]
         return q, J, rest
-
-    def project(self, p_head):
-        """(N, 3) head-frame points -> (N, 2) pixels."""
-        return self._project(p_head, False)
-
-    def project_with_jacobian(self, p_head):
-        """(N, 3) head-frame points -> pixels (N, 2) and dq/dp (N, 2, 3)."""
-        return self._project(p_head, True)
