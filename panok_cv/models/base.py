@@ -277,11 +277,12 @@ class CameraModel:
         newCameraMatrix None: the corrected equirectangular panorama of ``size`` (w, h); a 3x3 matrix: a
         perspective view of ``size``. R rotates the output view (None = identity), as in OpenCV the output
         ray d maps to R^T d in the head frame. m1type: cv2.CV_32FC1 (map1 = u, map2 = v), CV_32FC2 or
-        CV_16SC2. Non-central models take depth= (m). The map is exact on a grid of 8-pixel cells and
-        bilinear inside them; every cell is checked at its centre and computed pixel by pixel (with its
-        neighbours) where interpolation is off there by more than MAP_TOLERANCE_PX / 2 (seams, fast
-        curvature), which keeps the whole map within MAP_TOLERANCE_PX (1/32 px, cv2.remap's own step)
-        of the exact one. exact=True computes every pixel.
+        CV_16SC2. Non-central models take depth= (m). The raw direction is evaluated on a grid of 8-pixel
+        cells (through the model's table, if it has one) and its difference from the output pixel's own
+        direction interpolated inside them; every cell is checked at two pixels and computed pixel by
+        pixel (with its neighbours) where that is off by more than MAP_TOLERANCE_PX / 2 (seams, the
+        image's edges), which keeps the map within MAP_TOLERANCE_PX (1/32 px, cv2.remap's own step) of
+        the exact one (tested). exact=True computes every pixel through the exact projection.
         """
         w, h = as_image_size(size, "size")
         if m1type not in (cv2.CV_32FC1, cv2.CV_16SC2, cv2.CV_32FC2):
