@@ -37,7 +37,8 @@ _REMAP_COLS = 1024        # cv2.remap wants maps with sides < 32767
 SEAM_MARGIN = 1e-4        # score (cosine) difference below which the exact path picks the camera
 _TWO_PI = 2.0 * np.pi
 _LOWEST_CAMERA = np.array([(m & -m).bit_length() - 1 if m else 0 for m in range(64)], np.intp)
-_SEVERAL = np.array([bin(m).count("1") > 1 for m in range(64)])
+_HIGHEST_CAMERA = np.array([m.bit_length() - 1 if m else 0 for m in range(64)], np.intp)
+_CAMERAS = np.array([bin(m).count("1") for m in range(64)])
 
 
 def _remap_points(table, x, y):
@@ -288,6 +289,32 @@ class RigTable:
         pp = np.einsum("ij,ij->i", p, p)[:, None]
         return (p @ self.axes.T - self._C_dot_axis) / np.sqrt(pp - 2.0 * (p @ self.C.T) + self._C_sq)
 
+    def _choose_of_two(self, idx, X, Y, Z, c1, c2, pole, u, v, J, angles):
+        """Points idx whose cell two cameras own (most seam points; _choose_camera's rule, vectorised for
+        the pair): c1's result is in u, v, J; through c2 as well, then of the two, the one whose axis is
+        nearer (seen from its centre) if it owns its direction, else the other if that owns its own,
+        else the nearer. A score within SEAM_MARGIN of the other's, or a tile that cannot say, leaves the
+        point to the exact path (u = NaN). Writes u, v, J in place."""
+        rows = np.arange(len(idx))
+        a, b, pp = c1[idx], c2[idx], pole[idx]
+        Xt, Yt, Zt = X[idx], Y[idx], Z[idx]
+        u2, v2, J2, angles2 = self._through(Xt - self.C[b, 0], Yt - self.C[b, 1], Zt - self.C[b, 2], b, pp, J is not None)
+        sc1 = self._scores(self._stitched((angles[0][idx], angles[1][idx]), pp))
+        sc2 = self._scores(self._stitched(angles2, pp))
+        m1 = sc1[rows, a] - np.where(np.arange(self.n_cam)[None, :] == a[:, None], -np.inf, sc1).max(axis=1)
+        m2 = sc2[rows, b] - np.where(np.arange(self.n_cam)[None, :] == b[:, None], -np.inf, sc2).max(axis=1)
+        own1, own2 = m1 > 0, m2 > 0
+        cosines = self._axis_cos(np.column_stack([Xt, Yt, Zt]))
+        a_first = cosines[rows, a] >= cosines[rows, b]
+        take2 = np.where(a_first, ~own1 & own2, own2 | ~own1)
+        w2 = idx[take2]
+        u1 = u[idx]
+        u[w2], v[w2] = u2[take2], v2[take2]
+        if J is not None:
+            J[w2] = J2[take2]
+        undecided = ~(np.abs(m1) >= SEAM_MARGIN) | ~(np.abs(m2) >= SEAM_MARGIN) | ~np.isfinite(u1 + u2)
+        u[idx[undecided]] = np.nan
+
     def _choose_camera(self, idx, X, Y, Z, mask, pole, u, v, J):
         """Points idx whose cell several cameras own: through each of them, then the model's rule: of
         the three cameras whose axes are nearest (seen from their centres), in that order, the first
@@ -358,8 +385,12 @@ class RigTable:
         c1 = _LOWEST_CAMERA[mask]
         pole = (word & 128) != 0
         Cx, Cy, Cz = self.C[:, 0], self.C[:, 1], self.C[:, 2]
-        u, v, J, _ = self._through(X - Cx[c1], Y - Cy[c1], Z - Cz[c1], c1, pole, jacobian)
-        several = np.flatnonzero(_SEVERAL[mask] & ok)
+        u, v, J, angles = self._through(X - Cx[c1], Y - Cy[c1], Z - Cz[c1], c1, pole, jacobian)
+        count = _CAMERAS[mask]
+        two = np.flatnonzero((count == 2) & ok)
+        if len(two):
+            self._choose_of_two(two, X, Y, Z, c1, _HIGHEST_CAMERA[mask], pole, u, v, J, angles)
+        several = np.flatnonzero((count > 2) & ok)
         if len(several):
             self._choose_camera(several, X, Y, Z, mask, pole, u, v, J)
         q = np.column_stack([u, v])
