@@ -47,16 +47,27 @@ def room_points(n, rng, room):
     return room.check.p_world[idx] + rng.normal(0, 0.05, (n, 3))
 
 
+# the references: a 768 x 1024 fisheye (OpenCV, pycolmap) and the ideal equirectangular panorama
+# (pycolmap EQUIRECTANGULAR, mrcal LENSMODEL_LONLAT) of the room's size
+FISH_K = np.array([[462.0, 0, 383.5], [0, 462.0, 511.5], [0, 0, 1]])
+FISH_D = np.array([0.01, -0.002, 0.0005, 0.0])
+
+
+def equirect_references(W, H):
+    """(pycolmap EQUIRECTANGULAR camera, mrcal LONLAT intrinsics) of a W x H panorama."""
+    import pycolmap
+    return (pycolmap.Camera(model="EQUIRECTANGULAR", width=W, height=H, params=[W, H]),
+            np.array([W / (2 * np.pi), H / np.pi, W / 2 - 0.5, H / 2 - 0.5]))
+
+
 def bench_projection(models, room, sizes, repeats, rng):
     import mrcal
     import pycolmap
     W, H = room.image_size
     rows = []
-    fish_K = np.array([[462.0, 0, 383.5], [0, 462.0, 511.5], [0, 0, 1]])
-    fish_D = np.array([0.01, -0.002, 0.0005, 0.0])
-    eq_cam = pycolmap.Camera(model="EQUIRECTANGULAR", width=W, height=H, params=[W, H])
+    fish_K, fish_D = FISH_K, FISH_D
+    eq_cam, lonlat = equirect_references(W, H)
     fish_cam = pycolmap.Camera(model="OPENCV_FISHEYE", width=768, height=1024, params=[462, 462, 383.5, 511.5, 0.01, -0.002, 0.0005, 0])
-    lonlat = np.array([W / (2 * np.pi), H / np.pi, W / 2 - 0.5, H / 2 - 0.5])
     rig = models["ladybug-rig"]
     t0 = time.perf_counter()
     rig.copy_with(intrinsics=rig.intrinsics).table()
@@ -94,13 +105,10 @@ def bench_projection(models, room, sizes, repeats, rng):
 
 def bench_unprojection(models, room, sizes, repeats, rng):
     import mrcal
-    import pycolmap
     W, H = room.image_size
     rows = []
-    fish_K = np.array([[462.0, 0, 383.5], [0, 462.0, 511.5], [0, 0, 1]])
-    fish_D = np.array([0.01, -0.002, 0.0005, 0.0])
-    eq_cam = pycolmap.Camera(model="EQUIRECTANGULAR", width=W, height=H, params=[W, H])
-    lonlat = np.array([W / (2 * np.pi), H / np.pi, W / 2 - 0.5, H / 2 - 0.5])
+    fish_K, fish_D = FISH_K, FISH_D
+    eq_cam, lonlat = equirect_references(W, H)
     for n in sizes:
         q = np.column_stack([rng.uniform(0, W - 1, n), rng.uniform(40, H - 41, n)])
         qf = np.column_stack([rng.uniform(0, 767, n), rng.uniform(0, 1023, n)]).reshape(-1, 1, 2)
@@ -118,8 +126,7 @@ def bench_unprojection(models, room, sizes, repeats, rng):
 
 def bench_maps(models, room, repeats):
     W, H = room.image_size
-    K_f = np.array([[462.0, 0, 383.5], [0, 462.0, 511.5], [0, 0, 1]])
-    D_f = np.array([0.01, -0.002, 0.0005, 0.0])
+    K_f, D_f = FISH_K, FISH_D
     K_out = np.array([[400.0, 0, 511.5], [0, 400.0, 511.5], [0, 0, 1]])
     rows = []
     cands = {"cv2.fisheye.initUndistortRectifyMap 1024x1024":
