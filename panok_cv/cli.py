@@ -241,27 +241,22 @@ def build_parser():
     c.add_argument("--noise", type=float, default=0.3, help="expected measurement noise, px per axis (default 0.3)")
     c.set_defaults(func=cmd_calibrate)
 
-    pr = sub.add_parser("project", help="project room points with a calibrated model",
-                        description="Write id,u,v for each row of OBJECT.csv (id,X,Y,Z); unprojectable points get empty u, v.")
-    pr.add_argument("model", help="model file (JSON)")
-    pr.add_argument("objects", help="object points CSV: id,X,Y,Z")
-    pr.add_argument("-o", "--output", required=True, help="pixels CSV to write: id,u,v")
-    pr.set_defaults(func=cmd_project)
-
-    u = sub.add_parser("unproject", help="pixels to rays in the room frame",
-                       description="Write id,ox,oy,oz,dx,dy,dz (origin, unit direction; room frame) for each pixel row.")
-    u.add_argument("model", help="model file (JSON)")
-    u.add_argument("pixels", help="pixels CSV: id,u,v (empty u, v give an empty row)")
-    u.add_argument("-o", "--output", required=True, help="rays CSV to write")
-    u.set_defaults(func=cmd_unproject)
-
-    e = sub.add_parser("evaluate", help="residuals on check points not used in the fit",
-                       description="RMS, median, max and per-point residuals of a model on check points "
-                       "(CSV id,X,Y,Z,u,v); with -o, evaluation.json, residual and uncertainty plots.")
-    e.add_argument("model", help="model file (JSON)")
-    e.add_argument("check", help="check points CSV: id,X,Y,Z,u,v")
-    e.add_argument("-o", "--output", help="folder for evaluation.json and PNG plots")
-    e.set_defaults(func=cmd_evaluate)
+    for name, help_, description, arg, arg_help, out_help, required, func in (
+            ("project", "project room points with a calibrated model",
+             "Write id,u,v for each row of OBJECT.csv (id,X,Y,Z); unprojectable points get empty u, v.",
+             "objects", "object points CSV: id,X,Y,Z", "pixels CSV to write: id,u,v", True, cmd_project),
+            ("unproject", "pixels to rays in the room frame",
+             "Write id,ox,oy,oz,dx,dy,dz (origin, unit direction; room frame) for each pixel row.",
+             "pixels", "pixels CSV: id,u,v (empty u, v give an empty row)", "rays CSV to write", True, cmd_unproject),
+            ("evaluate", "residuals on check points not used in the fit",
+             "RMS, median, max and per-point residuals of a model on check points (CSV id,X,Y,Z,u,v); with -o, "
+             "evaluation.json, residual and uncertainty plots.",
+             "check", "check points CSV: id,X,Y,Z,u,v", "folder for evaluation.json and PNG plots", False, cmd_evaluate)):
+        x = sub.add_parser(name, help=help_, description=description)
+        x.add_argument("model", help="model file (JSON)")
+        x.add_argument(arg, help=arg_help)
+        x.add_argument("-o", "--output", required=required, help=out_help)
+        x.set_defaults(func=func)
 
     d = sub.add_parser("dataset", help="write the bundled calibration room as CSV",
                        description="Write the bundled simulated Ladybug2 room (control.csv, check.csv, room.json).")
