@@ -370,16 +370,7 @@ class CameraModel:
 
     def _project_head_table_all(self, p_head):
         """Head-frame points through the table in blocks, then the exact path for what it leaves."""
-        q = np.empty((len(p_head), 2))
-        left = []
-        for s in range(0, len(p_head), TABLE_BLOCK):
-            q[s:s + TABLE_BLOCK], _, lb = self.project_head_table(p_head[s:s + TABLE_BLOCK])
-            if len(lb):
-                left.append(lb + s)
-        if left:
-            left = np.concatenate(left)
-            q[left] = self.project_head(p_head[left])
-        return q
+        return self._project_world_table(p_head, np.zeros(3), np.zeros(3), False)   # the identity pose
 
     def _chunked(self, fn, p, *shapes):
         """fn over blocks of p, its results (one per shape: the per-point shape) into preallocated arrays."""
