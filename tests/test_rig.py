@@ -67,3 +67,67 @@ def test_head_option_and_fix():
     assert m.parameters["inv_stitch_radius"] == pytest.approx(1 / 20.0)
     with pytest.raises(pk.InputError, match="no parameter matches"):
         pk.calibrate(room.control.p_world, room.control.q, room.image_size, model="ladybug-rig", fix=["nope"])
+
+
+def _every_camera(model, p):
+    """Brute force: each point through every camera; which own their image, and those images."""
+    n_cam = len(model.frames)
+    cos = model._axis_cosines(p)
+    owns = np.zeros((len(p), n_cam), bool)
+    q = np.zeros((len(p), n_cam, 2))
+    for i in range(n_cam):
+        q[:, i], S = model._through_camera(p, i)
+        raw = model.raw_from_head(p, i)
+        w, h = model.layout.cameras[i].sensor_size
+        on_sensor = (raw[:, 0] >= -0.5) & (raw[:, 0] <= w - 0.5) & (raw[:, 1] >= -0.5) & (raw[:, 1] <= h - 0.5)
+        owns[:, i] = (model.owner(S) == i) & (cos[:, i] > np.cos(np.deg2rad(110.0))) & on_sensor
+    return owns, q, np.argmax(cos, axis=1)
+
+
+@pytest.mark.parametrize("head", ["ladybug2", "ladybug5p"])
+def test_seam_rule_is_first_owner_in_layout_order(head):
+    """The exact projection tries only the cameras that can own a point (a bound on how far its image can
+    move); the result must equal trying every camera."""
+    room = simulate_room(31, head=head, offset_m=0.08, stitch_radius_m=5.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", pk.PanokWarning)
+        m = LadybugRigModel.fit(room.control.p_world, room.control.q, room.image_size).model
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(60000, 3))
+    p = d / np.linalg.norm(d, axis=1, keepdims=True) / rng.uniform(0.0, 3.0, (len(d), 1))
+    owns, q_all, nearest = _every_camera(m, p)
+    chosen, q, consistent = m._project_by_owner(p, count_owners=True)
+    expect = np.where(owns.any(axis=1), np.argmax(owns, axis=1), nearest)
+    assert np.array_equal(chosen, expect)
+    assert np.array_equal(consistent, owns.sum(axis=1) == 1)
+    np.testing.assert_allclose(q, q_all[np.arange(len(p)), expect], atol=1e-9)
+    twice = owns.sum(axis=1) > 1
+    assert twice.sum() > 10 and (~owns.any(axis=1)).sum() > 10   # both kinds of seam point occur
+    assert np.array_equal(m._project_by_owner(p)[0], chosen)
+
+
+def test_points_seen_twice_match_the_stitcher():
+    """Where parallax puts a point in two cameras' regions, the panorama holds both copies; the model
+    returns the first camera's in the layout's order, as the simulated stitcher does."""
+    room = simulate_room(7, offset_m=0.08, stitch_radius_m=5.0, noise_px=0.0)
+    m = LadybugRigModel.fit(room.control.p_world, room.control.q, room.image_size, noise_px=0.0).model
+    rng = np.random.default_rng(4)
+    d = rng.normal(size=(300000, 3))
+    p_true = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0.7, 3.0, (len(d), 1))
+    R = pk.geometry.rotation.rotation_and_jacobian(room.rvec)[0]
+    p_head = m.head_from_world((p_true - np.ravel(room.tvec)) @ R)
+    owns, q_all, _ = _every_camera(m, p_head)
+    twice = np.flatnonzero(owns.sum(axis=1) == 2)
+    truth = room.head.pano_from_head(p_true[twice])
+    assert len(twice) > 20 and np.all(np.isfinite(truth))
+    first = np.argmax(owns[twice], axis=1)
+    second = owns.shape[1] - 1 - np.argmax(owns[twice][:, ::-1], axis=1)
+    q_model = m.project_head(p_head[twice])
+    np.testing.assert_array_equal(q_model, q_all[twice, first])
+    err = pk.geometry.wrapped_pixel_error(q_model, truth, 2048)
+    other = pk.geometry.wrapped_pixel_error(q_all[twice, second], truth, 2048)
+    # near seams and close (0.7-3 m) the model's own error is a few tenths of a pixel; the other copy is
+    # pixels away (a raw pixel near a sensor edge can flip which copies exist: a few exceptions)
+    assert np.median(err) < 0.5 and np.median(other) > 2.0
+    assert np.mean(err < other) > 0.9
+    assert not m.in_domain(p_head[twice]).any()

@@ -1,8 +1,9 @@
 """``ladybug-rig``: the non-central stitched-rig model. It models why a Ladybug panorama is not central.
 
 Each panorama direction belongs to one camera i (the seams: the camera whose optical axis is nearest
-to the direction from its centre to the stitching-sphere point). A room point p (head frame) seen by
-camera i reaches the panorama as the stitcher put it there:
+to the direction from its centre to the stitching-sphere point); a point that two cameras put in their
+own regions appears twice, and the first of them in the layout's order is returned (docs/conventions.md).
+A room point p (head frame) seen by camera i reaches the panorama as the stitcher put it there:
 
     d  = A_i^T (p - c_i)                     camera frame of the nominal layout A_i, centre c_i
     theta' = theta (1 + k0_i + k1_i theta^2) the lens mismatch between the true lens and the stitcher's
@@ -50,6 +51,8 @@ HEAD_SCALE_STARTS = (0.6, 1.0, 1.5, 2.2)
 # 1/R is nearly interchangeable with the lens scale k0 (for a side camera the stitch term is a radial
 # scaling); a weak prior (0.1/m about the nominal 1/R) keeps it from wandering without fixing it.
 INV_RADIUS_SIGMA = 0.1
+# A camera sees no farther than this off its axis (Ladybug lenses about 100 deg): it owns no point beyond.
+VIEW_LIMIT = np.deg2rad(110.0)
 
 
 def _unit_sphere_hit(b, w, rho):
@@ -176,18 +179,27 @@ class LadybugRigModel(CameraModel):
         return 1.0 / rho if rho > 0 else float("inf")
 
     # ---- seams ------------------------------------------------------------------------------------
+    def _seam_scores(self, v_head, unit=False):
+        """(N, n_cam): how near each camera's axis a_k the panorama directions v_head (N, 3; unit=True:
+        already unit) lie, seen from its stitch origin: cos of the angle between a_k and S - rho B_k for
+        the unit S along v_head (the stitcher's seam rule; S is the sphere point in units of R)."""
+        rho = float(self.intrinsics[-1])
+        B, a = self.stitch_origins(), self.frames[:, :, 2]
+        S = v_head if unit else v_head / np.linalg.norm(v_head, axis=1, keepdims=True)
+        num = S @ a.T - rho * np.einsum("ij,ij->i", B, a)
+        num /= np.sqrt(1.0 - 2.0 * rho * (S @ B.T) + rho * rho * np.einsum("ij,ij->i", B, B))
+        return num
+
+    def _axis_cosines(self, p):
+        """(N, n_cam): cos of the angle between each camera's axis and the direction to p from its centre."""
+        _, C, _, _, _ = self._unpack()
+        a = self.frames[:, :, 2]
+        pp = np.einsum("ij,ij->i", p, p)[:, None]
+        return (p @ a.T - np.einsum("ij,ij->i", C, a)) / np.sqrt(pp - 2.0 * (p @ C.T) + np.einsum("ij,ij->i", C, C))
+
     def owner(self, v_head):
         """Camera index owning each panorama direction (N,3): nearest axis seen from the stitch origin."""
-        rho = float(self.intrinsics[-1])
-        B = self.stitch_origins()
-        S = v_head / np.linalg.norm(v_head, axis=1, keepdims=True)  # the sphere point, in units of R
-        best, score = np.zeros(len(S), int), np.full(len(S), -np.inf)
-        for i in range(len(B)):
-            d = S - rho * B[i]
-            sc = (d @ self.frames[i][:, 2]) / _rownorm(d)
-            better = sc > score
-            best[better], score[better] = i, sc[better]
-        return best
+        return np.argmax(self._seam_scores(v_head), axis=1)
 
     # ---- core ---------------------------------------------------------------------------------------
     def _through_camera(self, p, i, jacobian=False):
@@ -218,11 +230,8 @@ class LadybugRigModel(CameraModel):
         return q, S, J_p, J_r, J_c, J_b, J_k, J_R
 
     def _owners_for(self, p, with_consistency=False):
-        """Self-consistent camera per point: the candidate whose panorama direction it owns.
-
-        A point that no candidate owns (a stitching gap) or that two own (seen twice at a seam) falls
-        back to the camera it is nearest the axis of, and is flagged not consistent.
-        """
+        """The camera each point goes through (see _project_by_owner); with_consistency: also whether
+        exactly one camera owns it (False in a stitching gap, and where it appears twice at a seam)."""
         if self.owner_hint is not None and len(self.owner_hint) == len(p) and not with_consistency:
             return self.owner_hint
         chosen, _, consistent = self._project_by_owner(p, count_owners=with_consistency)
@@ -230,43 +239,75 @@ class LadybugRigModel(CameraModel):
             return chosen
         return chosen, consistent
 
+    def _reachable(self, p, cos_axis):
+        """(N, n_cam) bool: the cameras within VIEW_LIMIT of whose axis p lies and whose own panorama
+        region p's image through them can reach.
+
+        The image through camera k, S_k, lies within delta_k of p's direction from the head centre:
+        asin(|C_k| / |p|) (the centre), |r_k| (the rotation), theta |k0_k + k1_k theta^2| (the lens, at
+        p's angle theta off k's axis, seen from k's centre) and asin(rho |B_k|) (the stitch). A seam
+        score moves by at most L = 1 / (1 - rho max |B|) per radian, so k can own S_k only if its score
+        at p's direction is within 2 L delta_k of the best. Bounds, cheaper than the functions:
+        asin(y) <= y + (pi/2 - 1) y^3 on [0, 1], so theta = 2 asin(chord / 2) <= chord + (pi/2 - 1) chord^3 / 4."""
+        rot, C, K0, K1, _ = self._unpack()
+        rho = float(self.intrinsics[-1])
+        B = self.stitch_origins()
+        r = _rownorm(p)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            y = np.minimum(1.0, np.linalg.norm(C, axis=1)[None, :] / r[:, None])
+        centre = y * (1.0 + (0.5 * np.pi - 1.0) * y * y)
+        stitch = np.arcsin(np.minimum(1.0, rho * np.linalg.norm(B, axis=1)))
+        chord = np.sqrt(np.maximum(0.0, 2.0 - 2.0 * cos_axis))
+        theta = chord * (1.0 + (0.25 * (0.5 * np.pi - 1.0)) * chord * chord)
+        reach = theta * theta
+        reach *= np.abs(K1)
+        reach += np.abs(K0)
+        reach *= theta
+        reach += centre
+        reach += np.linalg.norm(rot, axis=1) + stitch
+        reach *= 2.0 / max(1e-6, 1.0 - rho * float(np.max(np.linalg.norm(B, axis=1))))
+        score = self._seam_scores(p / r[:, None], unit=True)
+        return (score.max(axis=1, keepdims=True) - score <= reach + 1e-12) & (cos_axis > np.cos(VIEW_LIMIT))
+
     def _project_by_owner(self, p, count_owners=False):
-        """(owner (N,), pixels (N, 2), consistent (N,) or None): each point through the candidate cameras in
-        order of axis angle until one owns the result (most settle with the first). count_owners: try
-        every candidate, to flag points that none or several own (gaps and duplicates at seams)."""
+        """(owner (N,), pixels (N, 2), consistent (N,) or None) by the stitcher's seam rule.
+
+        Each point goes through every camera that could own it (_reachable); a camera owns the point
+        when it sees it (sees: on its sensor) and its image lands in that camera's region of the panorama. A point near a seam can land in
+        both cameras' regions (it appears twice: each is where that camera's pixels put it): the first
+        owning camera in the layout's order is returned. A point no camera owns (a stitching gap) takes
+        the camera whose axis is nearest its direction from that camera's centre.
+        count_owners: also flag the points that exactly one camera owns."""
         n_cam = len(self.frames)
-        _, C, _, _, _ = self._unpack()
-        cos = np.empty((len(p), n_cam))
-        for i in range(n_cam):
-            d = p - C[i]
-            cos[:, i] = (d @ self.frames[i][:, 2]) / _rownorm(d)
+        cos = self._axis_cosines(p)
+        nearest = np.argmax(cos, axis=1)
         q = np.full((len(p), 2), np.nan)
+        chosen = np.full(len(p), n_cam)          # n_cam: no owner yet
         n_owning = np.zeros(len(p), int)
-        settled = np.zeros(len(p), bool)
-        chosen = np.argmax(cos, axis=1)
-        todo = np.arange(len(p))
-        for rank in range(min(3, n_cam)):
-            cand = np.argmax(cos[todo], axis=1)
-            cos[todo, cand] = -np.inf  # the next rank takes the next-nearest axis
-            for i in range(n_cam):
-                idx = todo[cand == i]
-                if not len(idx):
-                    continue
-                qi, S = self._through_camera(p[idx], i)
-                owns = self.owner(S) == i
-                first = owns & ~settled[idx]
-                chosen[idx[first]] = i
-                q[idx[first]] = qi[first]
-                settled[idx[first]] = True
+        for i in range(n_cam):                   # the nearest axis first: it is the fallback, and most own
+            idx = np.flatnonzero(nearest == i)
+            if len(idx):
+                q[idx], S = self._through_camera(p[idx], i)
+                owns = (self.owner(S) == i) & self.sees(p[idx], i, cos[idx, i])
+                chosen[idx[owns]] = i
                 n_owning[idx[owns]] += 1
-                if rank == 0:
-                    q[idx[~owns]] = qi[~owns]  # fallback: nearest axis
-            todo = todo if count_owners else todo[~settled[todo]]
-            if not len(todo):
-                break
+        # then, in the layout's order, the other cameras that could own a point and would come first
+        tried = self._reachable(p, cos)
+        for i in range(n_cam):
+            idx = np.flatnonzero(tried[:, i] & (nearest != i) & ((chosen > i) | count_owners))
+            if not len(idx):
+                continue
+            qi, S = self._through_camera(p[idx], i)
+            owns = (self.owner(S) == i) & self.sees(p[idx], i, cos[idx, i])
+            first = owns & (chosen[idx] > i)
+            chosen[idx[first]] = i
+            q[idx[first]] = qi[first]
+            n_owning[idx[owns]] += 1
+        chosen = np.where(chosen == n_cam, nearest, chosen)
         return chosen, q, (n_owning == 1) if count_owners else None
 
     # ---- the tabulated projection (large batches, maps) --------------------------------------------
+    view_limit = VIEW_LIMIT
     fast_tolerance_px = 2 * TABLE_TOLERANCE_PX   # cells tested to half the table's tolerance; worst seen 0.018
     fast_min_points = 50_000                     # below that the exact projection costs less than the table
 
@@ -303,14 +344,38 @@ class LadybugRigModel(CameraModel):
         r = cam.focal_px * (theta + cam.k1 * theta ** 3)
         return np.column_stack([cam.principal_point[0] + r * np.cos(psi), cam.principal_point[1] + r * np.sin(psi)])
 
+    def _surely_seen_cos(self, i):
+        """cos of the angle off camera i's axis (seen from its centre) within which every point lands on
+        its sensor: the nominal lens' inscribed circle, less the rotation and lens mismatch there."""
+        cam = self.layout.cameras[i]
+        (w, h), (cx, cy) = cam.sensor_size, cam.principal_point
+        r_in = min(cx + 0.5, w - 0.5 - cx, cy + 0.5, h - 0.5 - cy) / cam.focal_px
+        theta = r_in
+        for _ in range(20):   # Newton on theta + k1 theta^3 = r_in
+            theta -= (theta + cam.k1 * theta ** 3 - r_in) / (1.0 + 3.0 * cam.k1 * theta ** 2)
+        rot, _, K0, K1, _ = self._unpack()
+        slack = np.linalg.norm(rot[i]) + theta * (abs(K0[i]) + abs(K1[i]) * theta ** 2) + 1e-6
+        return np.cos(np.clip(theta - slack, 0.0, np.pi))
+
+    def sees(self, p_head, i, cos_axis=None):
+        """bool (N,): camera i sees the head-frame points: within VIEW_LIMIT of its axis and on its sensor
+        (the layout's sensor, through raw_from_head). A camera owns no point it does not see."""
+        p = np.asarray(p_head, dtype=np.float64)
+        if cos_axis is None:
+            cos_axis = self._axis_cosines(p)[:, i]
+        seen = cos_axis > np.cos(VIEW_LIMIT)
+        check = np.flatnonzero(seen & (cos_axis < self._surely_seen_cos(i)))
+        if len(check):
+            raw = self.raw_from_head(p[check], i)
+            w, h = self.layout.cameras[i].sensor_size
+            seen[check] = (raw[:, 0] >= -0.5) & (raw[:, 0] <= w - 0.5) & (raw[:, 1] >= -0.5) & (raw[:, 1] <= h - 0.5)
+        return seen
+
     def best_owners(self, p_head, q_obs, candidates=2):
         """For fitting: each control point's camera among the ``candidates`` whose axes are nearest its
         observed direction, the one that predicts its observed pixel best. Near a seam the owner from
         the observed direction alone depends on the very parameters being fitted."""
-        v = pano.sphere_from_pano(q_obs, self.image_size, radius=1.0)
-        B, rho = self.stitch_origins(), float(self.intrinsics[-1])
-        score = np.stack([((v - rho * B[i]) @ self.frames[i][:, 2]) / np.linalg.norm(v - rho * B[i], axis=1)
-                          for i in range(len(self.frames))], axis=1)
+        score = self._seam_scores(pano.sphere_from_pano(q_obs, self.image_size, radius=1.0))
         order = np.argsort(-score, axis=1)[:, :candidates]
         err = np.full(order.shape, np.inf)
         for rank in range(order.shape[1]):

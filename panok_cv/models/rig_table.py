@@ -31,7 +31,6 @@ W_MAX = 2.0               # 1/m: the table covers points 0.5 m from the head and
 W_SAMPLES = 9             # depths (evenly in 1/depth over [0, W_MAX]) at which ownership is sampled
 TABLE_TOLERANCE_PX = 0.01
 CAP_LATITUDE = np.deg2rad(55.0)  # beyond it (head frame) the tiles of the pole frame are read
-TILE_REACH = np.deg2rad(110.0)   # tiles hold each camera's directions up to this far off its axis
 PAD = 2                   # node columns beyond each side of a tile (longitude wraps)
 _REMAP_COLS = 1024        # cv2.remap wants maps with sides < 32767
 SEAM_MARGIN = 1e-4        # score (cosine) difference below which the exact path picks the camera
@@ -69,16 +68,10 @@ class RigTable:
         self.kx, self.ky = self.nx / _TWO_PI, self.ny / np.pi    # grid cells per radian
         self.ncol = self.nx + 2 * PAD + 1
         self.n_cam = len(model.frames)
-        self.rho = float(model.intrinsics[-1])
-        self.B = model.stitch_origins()
         self.C = np.ascontiguousarray(model._unpack()[1])
         self.axes = np.ascontiguousarray(model.frames[:, :, 2])
         # tile t = camera + n_cam * (pole frame) starts at column t * ncol; PAD columns lead each tile
         self._offsets = np.arange(2 * self.n_cam) * float(self.ncol) + PAD
-        self._B_dot_axis = np.einsum("ij,ij->i", self.B, self.axes)
-        self._B_sq = np.einsum("ij,ij->i", self.B, self.B)
-        self._C_dot_axis = np.einsum("ij,ij->i", self.C, self.axes)
-        self._C_sq = np.einsum("ij,ij->i", self.C, self.C)
         self._ownership()
         self._cells_flat = self.cells.ravel()
         self._tiles()
@@ -117,8 +110,9 @@ class RigTable:
         self.n_seam_cells = int((count > 1)[:, PAD:PAD + self.nx].sum())
 
     def _tiles(self):
-        """Per camera and indexing frame: Delta at the grid nodes within TILE_REACH of its axis, its
-        central differences along x and y, NaN elsewhere and around cells that fail the test."""
+        """Per camera and indexing frame: Delta at the grid nodes within the model's view_limit of its axis (on its
+        sensor or not: which cameras see a point is decided apart), its central differences along x and
+        y, NaN elsewhere and around cells that fail the test."""
         J, I = np.meshgrid(np.arange(self.ncol), np.arange(self.ny + 1))
         shape = J.shape
         lon_n = (J - PAD) / self.kx
@@ -128,7 +122,7 @@ class RigTable:
         for f, pole in enumerate((False, True)):
             dirs = self._grid_directions(J.ravel(), I.ravel(), pole)
             for i in range(self.n_cam):
-                near = np.flatnonzero(dirs @ self.axes[i] > np.cos(TILE_REACH))
+                near = np.flatnonzero(dirs @ self.axes[i] > np.cos(self.model.view_limit))
                 S = self.model._through_camera(self.C[i] + dirs[near], i)[1]
                 a, b, c = (S[:, 0], S[:, 2], S[:, 1]) if pole else (S[:, 0], S[:, 1], S[:, 2])
                 delta = np.full((len(dirs), 2), np.nan)
@@ -277,36 +271,34 @@ class RigTable:
         a, b, c = cl * so, sl, cl * co
         return np.column_stack([a, np.where(pole, c, b), np.where(pole, b, c)])
 
-    def _scores(self, S):
-        """The model's seam rule for every camera k at once (N, n_cam): how near k's axis the unit
-        directions S (N, 3) are, seen from k's stitch origin: (S - rho B_k) . a_k / |S - rho B_k|."""
-        num = S @ self.axes.T - self.rho * self._B_dot_axis
-        den = 1.0 - 2.0 * self.rho * (S @ self.B.T) + self.rho ** 2 * self._B_sq
-        return num / np.sqrt(den)
-
-    def _axis_cos(self, p):
-        """(N, n_cam): cosine of the angle between each camera's axis and the direction to p from its centre."""
-        pp = np.einsum("ij,ij->i", p, p)[:, None]
-        return (p @ self.axes.T - self._C_dot_axis) / np.sqrt(pp - 2.0 * (p @ self.C.T) + self._C_sq)
+    def _sees(self, p, cams, cos_axis):
+        """model.sees for points p (N, 3) each with its own camera cams (N,)."""
+        seen = np.zeros(len(p), bool)
+        for k in np.unique(cams):
+            sel = np.flatnonzero(cams == k)
+            seen[sel] = self.model.sees(p[sel], k, cos_axis[sel])
+        return seen
 
     def _choose_of_two(self, idx, X, Y, Z, c1, c2, pole, u, v, J, angles):
         """Points idx whose cell two cameras own (most seam points; _choose_camera's rule, vectorised for
-        the pair): c1's result is in u, v, J; through c2 as well, then of the two, the one whose axis is
-        nearer (seen from its centre) if it owns its direction, else the other if that owns its own,
-        else the nearer. A score within SEAM_MARGIN of the other's, or a tile that cannot say, leaves the
-        point to the exact path (u = NaN). Writes u, v, J in place."""
+        the pair): c1's result is in u, v, J; through c2 (the higher index) as well, then c1 if it owns
+        its result (sees the point, and the result is in its region), else c2 if that owns its own, else the one whose axis is nearer (seen from its
+        centre). A score within SEAM_MARGIN of the other's, or a tile that cannot say, leaves the point
+        to the exact path (u = NaN). Writes u, v, J in place."""
         rows = np.arange(len(idx))
         a, b, pp = c1[idx], c2[idx], pole[idx]
         Xt, Yt, Zt = X[idx], Y[idx], Z[idx]
         u2, v2, J2, angles2 = self._through(Xt - self.C[b, 0], Yt - self.C[b, 1], Zt - self.C[b, 2], b, pp, J is not None)
-        sc1 = self._scores(self._stitched((angles[0][idx], angles[1][idx]), pp))
-        sc2 = self._scores(self._stitched(angles2, pp))
+        sc1 = self.model._seam_scores(self._stitched((angles[0][idx], angles[1][idx]), pp), unit=True)
+        sc2 = self.model._seam_scores(self._stitched(angles2, pp), unit=True)
         m1 = sc1[rows, a] - np.where(np.arange(self.n_cam)[None, :] == a[:, None], -np.inf, sc1).max(axis=1)
         m2 = sc2[rows, b] - np.where(np.arange(self.n_cam)[None, :] == b[:, None], -np.inf, sc2).max(axis=1)
-        own1, own2 = m1 > 0, m2 > 0
-        cosines = self._axis_cos(np.column_stack([Xt, Yt, Zt]))
+        pts = np.column_stack([Xt, Yt, Zt])
+        cosines = self.model._axis_cosines(pts)
+        own1 = (m1 > 0) & self._sees(pts, a, cosines[rows, a])
+        own2 = (m2 > 0) & self._sees(pts, b, cosines[rows, b])
         a_first = cosines[rows, a] >= cosines[rows, b]
-        take2 = np.where(a_first, ~own1 & own2, own2 | ~own1)
+        take2 = ~own1 & (own2 | ~a_first)
         w2 = idx[take2]
         u1 = u[idx]
         u[w2], v[w2] = u2[take2], v2[take2]
@@ -316,23 +308,21 @@ class RigTable:
         u[idx[undecided]] = np.nan
 
     def _choose_camera(self, idx, X, Y, Z, mask, pole, u, v, J):
-        """Points idx whose cell several cameras own: through each of them, then the model's rule: of
-        the three cameras whose axes are nearest (seen from their centres), in that order, the first
-        that owns its own result; none: the nearest. A choice the table's error could flip (a score
-        within SEAM_MARGIN of another's), a tile that cannot say, or a nearest camera the cell does not
-        list, leaves the point to the exact path (u = NaN). Writes u, v, J in place."""
+        """Points idx whose cell several cameras own: through each of them, then the model's rule: the
+        first camera (in the layout's order) that owns its own result; none: the one whose axis is
+        nearest (seen from its centre). A choice the table's error could flip (a score within
+        SEAM_MARGIN of another's), or a tile that cannot say, leaves the point to the exact path
+        (u = NaN). Writes u, v, J in place."""
         m = len(idx)
         rows = np.arange(m)
         Xm, Ym, Zm, pm, maskm = X[idx], Y[idx], Z[idx], pole[idx], mask[idx]
-        cosines = self._axis_cos(np.column_stack([Xm, Ym, Zm]))
-        order = np.argsort(-cosines, axis=1)
-        eligible = np.zeros((m, self.n_cam), bool)
-        eligible[rows[:, None], order[:, :3]] = True
+        pts = np.column_stack([Xm, Ym, Zm])
+        cosines = self.model._axis_cosines(pts)
         U = np.full((m, self.n_cam), np.nan)
         V = np.full((m, self.n_cam), np.nan)
         Jm = None if J is None else np.full((m, self.n_cam, 2, 3), np.nan)
-        best = np.full(m, -np.inf)
-        choice = order[:, 0].copy()
+        choice = np.argmax(cosines, axis=1)
+        owned = np.zeros(m, bool)
         marginal = np.zeros(m, bool)
         for k in range(self.n_cam):
             sel = np.flatnonzero((maskm >> k) & 1)
@@ -341,20 +331,20 @@ class RigTable:
             cam = np.full(len(sel), k, np.intp)
             uk, vk, Jk, angles = self._through(Xm[sel] - self.C[k, 0], Ym[sel] - self.C[k, 1], Zm[sel] - self.C[k, 2],
                                                cam, pm[sel], J is not None)
-            sc = self._scores(self._stitched(angles, pm[sel]))
-            own = np.argmax(sc, axis=1) == k
+            sc = self.model._seam_scores(self._stitched(angles, pm[sel]), unit=True)
+            own = (np.argmax(sc, axis=1) == k) & self.model.sees(pts[sel], k, cosines[sel, k])
             mine = sc[:, k].copy()
             sc[:, k] = -np.inf
             margin = mine - sc.max(axis=1)
-            # an eligible camera whose tile cannot say (NaN), or whose ownership is within the table's
-            # error of flipping, leaves the choice open
-            marginal[sel] |= ~(np.abs(margin) >= SEAM_MARGIN) & eligible[sel, k]
+            # a camera whose tile cannot say (NaN), or whose ownership is within the table's error of
+            # flipping, leaves the choice open
+            marginal[sel] |= ~(np.abs(margin) >= SEAM_MARGIN)
             U[sel, k], V[sel, k] = uk, vk
             if Jm is not None:
                 Jm[sel, k] = Jk
-            better = own & eligible[sel, k] & (cosines[sel, k] > best[sel])
-            best[sel[better]] = cosines[sel[better], k]
-            choice[sel[better]] = k
+            first = sel[own & ~owned[sel]]
+            choice[first] = k
+            owned[first] = True
         u[idx], v[idx] = U[rows, choice], V[rows, choice]
         if Jm is not None:
             J[idx] = Jm[rows, choice]
