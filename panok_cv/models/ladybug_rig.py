@@ -288,17 +288,19 @@ class LadybugRigModel(CameraModel):
             idx = np.flatnonzero(nearest == i)
             if len(idx):
                 q[idx], S = self._through_camera(p[idx], i)
-                owns = (self.owner(S) == i) & self.sees(p[idx], i, cos[idx, i])
+                owns = self.owner(S) == i
+                owns[owns] = self.sees(p[idx[owns]], i, cos[idx[owns], i])
                 chosen[idx[owns]] = i
                 n_owning[idx[owns]] += 1
         # then, in the layout's order, the other cameras that could own a point and would come first
         tried = self._reachable(p, cos)
         for i in range(n_cam):
             idx = np.flatnonzero(tried[:, i] & (nearest != i) & ((chosen > i) | count_owners))
+            idx = idx[self.sees(p[idx], i, cos[idx, i])]
             if not len(idx):
                 continue
             qi, S = self._through_camera(p[idx], i)
-            owns = (self.owner(S) == i) & self.sees(p[idx], i, cos[idx, i])
+            owns = self.owner(S) == i
             first = owns & (chosen[idx] > i)
             chosen[idx[first]] = i
             q[idx[first]] = qi[first]
@@ -331,44 +333,60 @@ class LadybugRigModel(CameraModel):
         return cv2.Rodrigues(rot[i].reshape(3, 1))[0].T @ self.frames[i], C[i]
 
     def raw_from_head(self, p_head, i):
-        """Raw pixels (N, 2) of head-frame points in camera i: the fitted geometry and lens mismatch, then
-        the layout's nominal lens (the one the stitcher inverts), r = f (theta + k1 theta^3)."""
+        """Raw pixels (N, 2) of head-frame points in camera i (an index, or one per point): the fitted
+        geometry and lens mismatch, then the layout's nominal lens (the one the stitcher inverts),
+        r = f (theta + k1 theta^3)."""
+        p = np.asarray(p_head, dtype=np.float64)
+        cams = np.broadcast_to(np.asarray(i, np.intp), (len(p),))
         rot, C, K0, K1, _ = self._unpack()
-        A = self.frames[i]
-        E = cv2.Rodrigues(rot[i].reshape(3, 1))[0]
-        dp = _lens((np.asarray(p_head, float) - C[i]) @ A, K0[i], K1[i])
-        dn = dp @ (A.T @ E @ A).T
-        cam = self.layout.cameras[i]
-        theta = np.arctan2(np.hypot(dn[:, 0], dn[:, 1]), dn[:, 2])
-        psi = np.arctan2(dn[:, 1], dn[:, 0])
-        r = cam.focal_px * (theta + cam.k1 * theta ** 3)
-        return np.column_stack([cam.principal_point[0] + r * np.cos(psi), cam.principal_point[1] + r * np.sin(psi)])
+        raw = np.empty((len(p), 2))
+        one = len(cams) == 0 or bool(np.all(cams == cams[0]))
+        for k in (cams[:1] if one else np.unique(cams)):
+            sel = slice(None) if one else np.flatnonzero(cams == k)
+            A, cam = self.frames[k], self.layout.cameras[k]
+            E = cv2.Rodrigues(rot[k].reshape(3, 1))[0]
+            dn = _lens((p[sel] - C[k]) @ A, K0[k], K1[k]) @ (A.T @ E @ A).T
+            radial = np.hypot(dn[:, 0], dn[:, 1])
+            theta = np.arctan2(radial, dn[:, 2])
+            r = cam.focal_px * (theta + cam.k1 * theta ** 3)
+            safe = np.where(radial > 0, radial, 1.0)
+            raw[sel, 0] = cam.principal_point[0] + r * np.where(radial > 0, dn[:, 0] / safe, 1.0)
+            raw[sel, 1] = cam.principal_point[1] + r * np.where(radial > 0, dn[:, 1] / safe, 0.0)
+        return raw
 
-    def _surely_seen_cos(self, i):
-        """cos of the angle off camera i's axis (seen from its centre) within which every point lands on
-        its sensor: the nominal lens' inscribed circle, less the rotation and lens mismatch there."""
-        cam = self.layout.cameras[i]
-        (w, h), (cx, cy) = cam.sensor_size, cam.principal_point
-        r_in = min(cx + 0.5, w - 0.5 - cx, cy + 0.5, h - 0.5 - cy) / cam.focal_px
-        theta = r_in
-        for _ in range(20):   # Newton on theta + k1 theta^3 = r_in
-            theta -= (theta + cam.k1 * theta ** 3 - r_in) / (1.0 + 3.0 * cam.k1 * theta ** 2)
-        rot, _, K0, K1, _ = self._unpack()
-        slack = np.linalg.norm(rot[i]) + theta * (abs(K0[i]) + abs(K1[i]) * theta ** 2) + 1e-6
-        return np.cos(np.clip(theta - slack, 0.0, np.pi))
+    def _surely_seen_cos(self):
+        """(n_cam,): cos of the angle off each camera's axis (seen from its centre) within which every
+        point lands on its sensor: the nominal lens' inscribed circle, less the rotation and lens
+        mismatch there."""
+        key = self.intrinsics.tobytes()
+        if self._cache.get("surely_seen_key") != key:
+            rot, _, K0, K1, _ = self._unpack()
+            out = []
+            for i, cam in enumerate(self.layout.cameras):
+                (w, h), (cx, cy) = cam.sensor_size, cam.principal_point
+                r_in = min(cx + 0.5, w - 0.5 - cx, cy + 0.5, h - 0.5 - cy) / cam.focal_px
+                theta = r_in
+                for _ in range(20):   # Newton on theta + k1 theta^3 = r_in
+                    theta -= (theta + cam.k1 * theta ** 3 - r_in) / (1.0 + 3.0 * cam.k1 * theta ** 2)
+                slack = np.linalg.norm(rot[i]) + theta * (abs(K0[i]) + abs(K1[i]) * theta ** 2) + 1e-6
+                out.append(np.cos(np.clip(theta - slack, 0.0, np.pi)))
+            self._cache["surely_seen"], self._cache["surely_seen_key"] = np.array(out), key
+        return self._cache["surely_seen"]
 
     def sees(self, p_head, i, cos_axis=None):
-        """bool (N,): camera i sees the head-frame points: within VIEW_LIMIT of its axis and on its sensor
-        (the layout's sensor, through raw_from_head). A camera owns no point it does not see."""
+        """bool (N,): camera i (an index, or one per point) sees the head-frame points: within VIEW_LIMIT
+        of its axis and on its sensor (the layout's sensor, through raw_from_head). A camera owns no
+        point it does not see. cos_axis: the points' cosines off that camera's axis, if known."""
         p = np.asarray(p_head, dtype=np.float64)
+        cams = np.broadcast_to(np.asarray(i, np.intp), (len(p),))
         if cos_axis is None:
-            cos_axis = self._axis_cosines(p)[:, i]
+            cos_axis = self._axis_cosines(p)[np.arange(len(p)), cams]
         seen = cos_axis > np.cos(VIEW_LIMIT)
-        check = np.flatnonzero(seen & (cos_axis < self._surely_seen_cos(i)))
+        check = np.flatnonzero(seen & (cos_axis < self._surely_seen_cos()[cams]))
         if len(check):
-            raw = self.raw_from_head(p[check], i)
-            w, h = self.layout.cameras[i].sensor_size
-            seen[check] = (raw[:, 0] >= -0.5) & (raw[:, 0] <= w - 0.5) & (raw[:, 1] >= -0.5) & (raw[:, 1] <= h - 0.5)
+            raw = self.raw_from_head(p[check], cams[check])
+            size = np.array([c.sensor_size for c in self.layout.cameras], float)[cams[check]]
+            seen[check] = np.all((raw >= -0.5) & (raw <= size - 0.5), axis=1)
         return seen
 
     def best_owners(self, p_head, q_obs, candidates=2):

@@ -38,6 +38,7 @@ _TWO_PI = 2.0 * np.pi
 _LOWEST_CAMERA = np.array([(m & -m).bit_length() - 1 if m else 0 for m in range(64)], np.intp)
 _HIGHEST_CAMERA = np.array([m.bit_length() - 1 if m else 0 for m in range(64)], np.intp)
 _CAMERAS = np.array([bin(m).count("1") for m in range(64)])
+_SEEN, _UNSURE = 8, 16     # cell word bits: camera k sees the whole cell (8 + k), or may not (16 + k)
 
 
 def _remap_points(table, x, y):
@@ -105,7 +106,22 @@ class RigTable:
         exact = count == 0
         lat = (np.arange(self.ny) + 0.5) / self.ky - 0.5 * np.pi
         pole = np.broadcast_to((np.abs(lat) > CAP_LATITUDE)[:, None], cell.shape)
-        self.cells = (cell | (exact.astype(np.int64) << 6) | (pole.astype(np.int64) << 7)).astype(np.uint16)
+        # which cameras see the cell (on their sensor): per camera, seen at all its corners and depths (bit
+        # SEEN + k), or a sensor edge near it (bit UNSURE + k: also its 4 neighbours'), where sees decides
+        seen_bits = np.zeros(cell.shape, np.int64)
+        unsure_bits = np.zeros(cell.shape, np.int64)
+        cosines = self.model._axis_cosines(P)
+        for i in range(self.n_cam):
+            seen = self.model.sees(P, i, cosines[:, i]).reshape(W_SAMPLES, self.ny + 1, self.ncol)
+            all_seen, any_seen = seen.all(axis=0), seen.any(axis=0)
+            all_c = all_seen[:-1, :-1] & all_seen[:-1, 1:] & all_seen[1:, :-1] & all_seen[1:, 1:]
+            any_c = any_seen[:-1, :-1] | any_seen[:-1, 1:] | any_seen[1:, :-1] | any_seen[1:, 1:]
+            unsure = any_c & ~all_c
+            unsure = unsure | unsure[up] | unsure[down] | np.roll(unsure, 1, axis=1) | np.roll(unsure, -1, axis=1)
+            seen_bits |= all_c.astype(np.int64) << (_SEEN + i)
+            unsure_bits |= unsure.astype(np.int64) << (_UNSURE + i)
+        self.cells = (cell | (exact.astype(np.int64) << 6) | (pole.astype(np.int64) << 7) | seen_bits
+                      | unsure_bits).astype(np.uint32)
         self.n_exact_cells = int(exact[:, PAD:PAD + self.nx].sum())
         self.n_seam_cells = int((count > 1)[:, PAD:PAD + self.nx].sum())
 
@@ -271,15 +287,16 @@ class RigTable:
         a, b, c = cl * so, sl, cl * co
         return np.column_stack([a, np.where(pole, c, b), np.where(pole, b, c)])
 
-    def _sees(self, p, cams, cos_axis):
-        """model.sees for points p (N, 3) each with its own camera cams (N,)."""
-        seen = np.zeros(len(p), bool)
-        for k in np.unique(cams):
-            sel = np.flatnonzero(cams == k)
-            seen[sel] = self.model.sees(p[sel], k, cos_axis[sel])
+    def _sees(self, p, cams, cos_axis, word):
+        """model.sees for points p (N, 3) each with its own camera cams (N,), from their cells' words
+        where the cell says, else computed."""
+        seen = ((word >> (_SEEN + cams)) & 1).astype(bool)
+        ask = np.flatnonzero((word >> (_UNSURE + cams)) & 1)
+        if len(ask):
+            seen[ask] = self.model.sees(p[ask], cams[ask], cos_axis[ask])
         return seen
 
-    def _choose_of_two(self, idx, X, Y, Z, c1, c2, pole, u, v, J, angles):
+    def _choose_of_two(self, idx, X, Y, Z, c1, c2, pole, word, u, v, J, angles):
         """Points idx whose cell two cameras own (most seam points; _choose_camera's rule, vectorised for
         the pair): c1's result is in u, v, J; through c2 (the higher index) as well, then c1 if it owns
         its result (sees the point, and the result is in its region), else c2 if that owns its own, else the one whose axis is nearer (seen from its
@@ -295,8 +312,11 @@ class RigTable:
         m2 = sc2[rows, b] - np.where(np.arange(self.n_cam)[None, :] == b[:, None], -np.inf, sc2).max(axis=1)
         pts = np.column_stack([Xt, Yt, Zt])
         cosines = self.model._axis_cosines(pts)
-        own1 = (m1 > 0) & self._sees(pts, a, cosines[rows, a])
-        own2 = (m2 > 0) & self._sees(pts, b, cosines[rows, b])
+        own1 = m1 > 0
+        wt = word[idx]
+        own1[own1] = self._sees(pts[own1], a[own1], cosines[own1, a[own1]], wt[own1])
+        own2 = (m2 > 0) & ~own1                        # c2's ownership matters only where c1 has none
+        own2[own2] = self._sees(pts[own2], b[own2], cosines[own2, b[own2]], wt[own2])
         a_first = cosines[rows, a] >= cosines[rows, b]
         take2 = ~own1 & (own2 | ~a_first)
         w2 = idx[take2]
@@ -304,10 +324,12 @@ class RigTable:
         u[w2], v[w2] = u2[take2], v2[take2]
         if J is not None:
             J[w2] = J2[take2]
-        undecided = ~(np.abs(m1) >= SEAM_MARGIN) | ~(np.abs(m2) >= SEAM_MARGIN) | ~np.isfinite(u1 + u2)
+        # c2 (its result and its score) decides only where c1 does not own the point
+        undecided = ~(np.abs(m1) >= SEAM_MARGIN) | ~np.isfinite(u1) | \
+            (~own1 & (~(np.abs(m2) >= SEAM_MARGIN) | ~np.isfinite(u2)))
         u[idx[undecided]] = np.nan
 
-    def _choose_camera(self, idx, X, Y, Z, mask, pole, u, v, J):
+    def _choose_camera(self, idx, X, Y, Z, mask, pole, word, u, v, J):
         """Points idx whose cell several cameras own: through each of them, then the model's rule: the
         first camera (in the layout's order) that owns its own result; none: the one whose axis is
         nearest (seen from its centre). A choice the table's error could flip (a score within
@@ -332,7 +354,8 @@ class RigTable:
             uk, vk, Jk, angles = self._through(Xm[sel] - self.C[k, 0], Ym[sel] - self.C[k, 1], Zm[sel] - self.C[k, 2],
                                                cam, pm[sel], J is not None)
             sc = self.model._seam_scores(self._stitched(angles, pm[sel]), unit=True)
-            own = (np.argmax(sc, axis=1) == k) & self.model.sees(pts[sel], k, cosines[sel, k])
+            own = (np.argmax(sc, axis=1) == k) & ~owned[sel]   # a camera earlier in the order took it
+            own[own] = self._sees(pts[sel[own]], np.full(int(own.sum()), k, np.intp), cosines[sel[own], k], word[idx[sel[own]]])
             mine = sc[:, k].copy()
             sc[:, k] = -np.inf
             margin = mine - sc.max(axis=1)
@@ -342,7 +365,7 @@ class RigTable:
             U[sel, k], V[sel, k] = uk, vk
             if Jm is not None:
                 Jm[sel, k] = Jk
-            first = sel[own & ~owned[sel]]
+            first = sel[own]
             choice[first] = k
             owned[first] = True
         u[idx], v[idx] = U[rows, choice], V[rows, choice]
@@ -379,10 +402,10 @@ class RigTable:
         count = _CAMERAS[mask]
         two = np.flatnonzero((count == 2) & ok)
         if len(two):
-            self._choose_of_two(two, X, Y, Z, c1, _HIGHEST_CAMERA[mask], pole, u, v, J, angles)
+            self._choose_of_two(two, X, Y, Z, c1, _HIGHEST_CAMERA[mask], pole, word, u, v, J, angles)
         several = np.flatnonzero((count > 2) & ok)
         if len(several):
-            self._choose_camera(several, X, Y, Z, mask, pole, u, v, J)
+            self._choose_camera(several, X, Y, Z, mask, pole, word, u, v, J)
         q = np.column_stack([u, v])
         done = ok & np.isfinite(u) & np.isfinite(v)
         if jacobian:
