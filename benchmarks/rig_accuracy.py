@@ -2,16 +2,19 @@
 
 Run: .venv/bin/python benchmarks/rig_accuracy.py   (writes benchmarks/RIG_ACCURACY.md)
 
-Two tables: the six rooms of the demo report, and a stress grid of both heads x ring offsets 3 and
-8 cm x stitching radii 5 and 20 m x the bundled and larger per-camera errors. Always fitted from the
+Three tables: the six rooms of the demo report, a stress grid of both heads x ring offsets 3 and
+8 cm x stitching radii 5 and 20 m x the bundled and larger per-camera errors, and 24 rooms drawn at
+random over the same ranges. Always fitted from the
 default Ladybug2 prior; 92 control points; 0.3 px noise per axis; target <= 0.5 px held-out.
 """
 import itertools
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from panok_cv.datasets import CameraErrors
-from panok_cv.rig_accuracy import ROOMS, rig_accuracy_table, rig_accuracy_markdown
+from panok_cv.rig_accuracy import ROOMS, OTHER_ERRORS, rig_accuracy_table, rig_accuracy_markdown
 
 LARGE = CameraErrors(rotation_deg=0.4, centre_m=0.004, focal_rel=0.01, k1=0.02, principal_px=2.0)
 
@@ -22,15 +25,29 @@ def stress_rooms():
         yield (100 + k // 2, head, off, radius, errs)
 
 
+def random_rooms(n=24, seed=99):
+    """n rooms drawn at random: both heads, ring offsets 3-8 cm, stitching radii 5-20 m, the three error sets."""
+    rng = np.random.default_rng(seed)
+    for k in range(n):
+        yield (300 + k, ("ladybug2", "ladybug5p")[k % 2], float(rng.uniform(0.03, 0.08)), float(rng.uniform(5.0, 20.0)),
+               (CameraErrors(), OTHER_ERRORS, LARGE)[k % 3])
+
+
 def main():
     say = lambda m: print(m, file=sys.stderr, flush=True)
     demo = rig_accuracy_table(ROOMS, progress=say)
     stress = rig_accuracy_table(list(stress_rooms()), progress=say)
     n_ok = sum(r["rig_heldout_px"] <= 0.5 for r in stress)
+    drawn = rig_accuracy_table(list(random_rooms()), progress=say)
+    heldout = np.array([r["rig_heldout_px"] for r in drawn])
     text = ["# Rig model accuracy on simulated rooms", "", rig_accuracy_markdown(demo),
             rig_accuracy_markdown(stress).replace("## The non-central rig model on other simulated rooms",
                                                   "## Stress grid ('other' = larger per-camera errors: 0.4 deg, 4 mm, 1 %, 0.02, 2 px)"),
-            f"Stress grid: {n_ok} of {len(stress)} rooms within 0.5 px held-out.", ""]
+            f"Stress grid: {n_ok} of {len(stress)} rooms within 0.5 px held-out.", "",
+            rig_accuracy_markdown(drawn).replace("## The non-central rig model on other simulated rooms",
+                                                 "## 24 rooms drawn at random (offsets 3-8 cm, radii 5-20 m, the three error sets)"),
+            f"Random rooms: {int(np.sum(heldout <= 0.5))} of {len(drawn)} within 0.5 px held-out; mean {heldout.mean():.3f} px, "
+            f"worst {heldout.max():.3f} px.", ""]
     out = Path(__file__).resolve().parent / "RIG_ACCURACY.md"
     out.write_text("\n".join(text))
     print("\n".join(text))
