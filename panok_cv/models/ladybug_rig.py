@@ -273,9 +273,9 @@ class LadybugRigModel(CameraModel):
         """(owner (N,), pixels (N, 2), consistent (N,) or None) by the stitcher's seam rule.
 
         Each point goes through every camera that could own it (_reachable); a camera owns the point
-        when it sees it (sees: on its sensor) and its image lands in that camera's region of the panorama. A point near a seam can land in
-        both cameras' regions (it appears twice: each is where that camera's pixels put it): the first
-        owning camera in the layout's order is returned. A point no camera owns (a stitching gap) takes
+        when it sees it (sees: on its sensor) and its image lands in that camera's region of the
+        panorama. A point near a seam can land in both cameras' regions (it appears twice: each is where
+        that camera's pixels put it): the first owning camera in the layout's order is returned. A point no camera owns (a stitching gap) takes
         the camera whose axis is nearest its direction from that camera's centre.
         count_owners: also flag the points that exactly one camera owns."""
         n_cam = len(self.frames)

@@ -11,12 +11,15 @@ the change of longitude and latitude:
 Each camera has tiles of Delta_i (2 channels) and its derivatives along the tile's two axes (4) on a
 longitude/latitude grid of CELL_PX-pixel cells, read with cv2.remap (bilinear): one tile indexed in the
 head frame, one in a frame that puts the head's poles on its equator (the top camera's view and the
-bottom, where the head frame's longitude is singular). Which camera a point goes through depends on its direction from the
-head centre and its depth: an ownership grid over the head-frame direction names, for each cell, the
-cameras that own any of its corners or its neighbours' at depths 1 / W_MAX and beyond: one (most cells), two (a
-seam: both tiles are read and the model's own ownership rule picks one), or more or none (triple
-junctions), whose points take the exact projection, as do nearer points and any point that reads a tile
-cell that failed its test (those cells are NaN in the tile, and the bilinear read carries the NaN).
+bottom, where the head frame's longitude is singular). Which camera a point goes through depends on
+its direction from the head centre and its depth: an ownership grid over the head-frame direction
+names, for each cell, the cameras that own any of its corners or its neighbours' at depths 1 / W_MAX and
+beyond: one (most cells), two (a seam: both tiles are read and the model's own ownership rule picks
+one: the first in the layout's order that sees the point and owns its result), or more (a junction);
+the cell's word also says which cameras see all of it (on their sensors), so that only cells a sensor
+edge passes near compute that. Nearer points, junctions, seam points the rule cannot settle within the
+table's error, and any point that reads a tile cell that failed its test (those cells are NaN in the
+tile, and the bilinear read carries the NaN) take the exact projection.
 
 Tile test: in every tile cell, where cv2.remap's 1/32-cell rounding of the weights is largest, the read
 must match the exact projection through that camera within TABLE_TOLERANCE_PX. Fits never use the table.
@@ -297,11 +300,11 @@ class RigTable:
         return seen
 
     def _choose_of_two(self, idx, X, Y, Z, c1, c2, pole, word, u, v, J, angles):
-        """Points idx whose cell two cameras own (most seam points; _choose_camera's rule, vectorised for
+        """Points idx whose cell two cameras own (the seams; the model's rule, _project_by_owner's, for
         the pair): c1's result is in u, v, J; through c2 (the higher index) as well, then c1 if it owns
-        its result (sees the point, and the result is in its region), else c2 if that owns its own, else the one whose axis is nearer (seen from its
-        centre). A score within SEAM_MARGIN of the other's, or a tile that cannot say, leaves the point
-        to the exact path (u = NaN). Writes u, v, J in place."""
+        its result (sees the point, and the result is in its region), else c2 if that owns its own, else
+        the one whose axis is nearer (seen from its centre). A score within SEAM_MARGIN of the other's,
+        or a tile that cannot say, leaves the point to the exact path (u = NaN). Writes u, v, J in place."""
         rows = np.arange(len(idx))
         a, b, pp = c1[idx], c2[idx], pole[idx]
         Xt, Yt, Zt = X[idx], Y[idx], Z[idx]
@@ -328,50 +331,6 @@ class RigTable:
         undecided = ~(np.abs(m1) >= SEAM_MARGIN) | ~np.isfinite(u1) | \
             (~own1 & (~(np.abs(m2) >= SEAM_MARGIN) | ~np.isfinite(u2)))
         u[idx[undecided]] = np.nan
-
-    def _choose_camera(self, idx, X, Y, Z, mask, pole, word, u, v, J):
-        """Points idx whose cell several cameras own: through each of them, then the model's rule: the
-        first camera (in the layout's order) that owns its own result; none: the one whose axis is
-        nearest (seen from its centre). A choice the table's error could flip (a score within
-        SEAM_MARGIN of another's), or a tile that cannot say, leaves the point to the exact path
-        (u = NaN). Writes u, v, J in place."""
-        m = len(idx)
-        rows = np.arange(m)
-        Xm, Ym, Zm, pm, maskm = X[idx], Y[idx], Z[idx], pole[idx], mask[idx]
-        pts = np.column_stack([Xm, Ym, Zm])
-        cosines = self.model._axis_cosines(pts)
-        U = np.full((m, self.n_cam), np.nan)
-        V = np.full((m, self.n_cam), np.nan)
-        Jm = None if J is None else np.full((m, self.n_cam, 2, 3), np.nan)
-        choice = np.argmax(cosines, axis=1)
-        owned = np.zeros(m, bool)
-        marginal = np.zeros(m, bool)
-        for k in range(self.n_cam):
-            sel = np.flatnonzero((maskm >> k) & 1)
-            if not len(sel):
-                continue
-            cam = np.full(len(sel), k, np.intp)
-            uk, vk, Jk, angles = self._through(Xm[sel] - self.C[k, 0], Ym[sel] - self.C[k, 1], Zm[sel] - self.C[k, 2],
-                                               cam, pm[sel], J is not None)
-            sc = self.model._seam_scores(self._stitched(angles, pm[sel]), unit=True)
-            own = (np.argmax(sc, axis=1) == k) & ~owned[sel]   # a camera earlier in the order took it
-            own[own] = self._sees(pts[sel[own]], np.full(int(own.sum()), k, np.intp), cosines[sel[own], k], word[idx[sel[own]]])
-            mine = sc[:, k].copy()
-            sc[:, k] = -np.inf
-            margin = mine - sc.max(axis=1)
-            # a camera whose tile cannot say (NaN), or whose ownership is within the table's error of
-            # flipping, leaves the choice open
-            marginal[sel] |= ~(np.abs(margin) >= SEAM_MARGIN)
-            U[sel, k], V[sel, k] = uk, vk
-            if Jm is not None:
-                Jm[sel, k] = Jk
-            first = sel[own]
-            choice[first] = k
-            owned[first] = True
-        u[idx], v[idx] = U[rows, choice], V[rows, choice]
-        if Jm is not None:
-            J[idx] = Jm[rows, choice]
-        u[idx[marginal]] = np.nan
 
     def project_block(self, p, jacobian=False):
         """Table projection of a block (best ~32k points): q (N, 2), dq/dp (N, 2, 3) or None, and the
@@ -403,9 +362,9 @@ class RigTable:
         two = np.flatnonzero((count == 2) & ok)
         if len(two):
             self._choose_of_two(two, X, Y, Z, c1, _HIGHEST_CAMERA[mask], pole, word, u, v, J, angles)
-        several = np.flatnonzero((count > 2) & ok)
-        if len(several):
-            self._choose_camera(several, X, Y, Z, mask, pole, word, u, v, J)
+        # cells three or more cameras own (the junctions; 0.3 % of directions) go exact: per block they
+        # are too few for a vectorised choice to pay
+        ok &= count <= 2
         q = np.column_stack([u, v])
         done = ok & np.isfinite(u) & np.isfinite(v)
         if jacobian:
