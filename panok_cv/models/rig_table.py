@@ -299,6 +299,14 @@ class RigTable:
             seen[ask] = self.model.sees(p[ask], cams[ask], cos_axis[ask])
         return seen
 
+    def _margin(self, S, cam, rows):
+        """(N,): camera cam's seam score at the unit directions S less the best other camera's (> 0: cam
+        owns the direction)."""
+        sc = self.model._seam_scores(S, unit=True)
+        mine = sc[rows, cam]
+        sc[rows, cam] = -np.inf
+        return mine - sc.max(axis=1)
+
     def _choose_of_two(self, idx, X, Y, Z, c1, c2, pole, word, u, v, J, angles):
         """Points idx whose cell two cameras own (the seams; the model's rule, _project_by_owner's, for
         the pair): c1's result is in u, v, J; through c2 (the higher index) as well, then c1 if it owns
@@ -308,19 +316,22 @@ class RigTable:
         rows = np.arange(len(idx))
         a, b, pp = c1[idx], c2[idx], pole[idx]
         Xt, Yt, Zt = X[idx], Y[idx], Z[idx]
-        u2, v2, J2, angles2 = self._through(Xt - self.C[b, 0], Yt - self.C[b, 1], Zt - self.C[b, 2], b, pp, J is not None)
-        sc1 = self.model._seam_scores(self._stitched((angles[0][idx], angles[1][idx]), pp), unit=True)
-        sc2 = self.model._seam_scores(self._stitched(angles2, pp), unit=True)
-        m1 = sc1[rows, a] - np.where(np.arange(self.n_cam)[None, :] == a[:, None], -np.inf, sc1).max(axis=1)
-        m2 = sc2[rows, b] - np.where(np.arange(self.n_cam)[None, :] == b[:, None], -np.inf, sc2).max(axis=1)
+        dXb, dYb, dZb = Xt - self.C[b, 0], Yt - self.C[b, 1], Zt - self.C[b, 2]
+        u2, v2, J2, angles2 = self._through(dXb, dYb, dZb, b, pp, J is not None)
+        m1 = self._margin(self._stitched((angles[0][idx], angles[1][idx]), pp), a, rows)
+        m2 = self._margin(self._stitched(angles2, pp), b, rows)
+        # cos of the angle off each one's axis, from its centre (for the sensor test and the fallback)
+        dXa, dYa, dZa = Xt - self.C[a, 0], Yt - self.C[a, 1], Zt - self.C[a, 2]
+        ax, bx = self.axes[a], self.axes[b]
+        cos_a = (dXa * ax[:, 0] + dYa * ax[:, 1] + dZa * ax[:, 2]) / np.sqrt(dXa * dXa + dYa * dYa + dZa * dZa)
+        cos_b = (dXb * bx[:, 0] + dYb * bx[:, 1] + dZb * bx[:, 2]) / np.sqrt(dXb * dXb + dYb * dYb + dZb * dZb)
         pts = np.column_stack([Xt, Yt, Zt])
-        cosines = self.model._axis_cosines(pts)
         own1 = m1 > 0
         wt = word[idx]
-        own1[own1] = self._sees(pts[own1], a[own1], cosines[own1, a[own1]], wt[own1])
+        own1[own1] = self._sees(pts[own1], a[own1], cos_a[own1], wt[own1])
         own2 = (m2 > 0) & ~own1                        # c2's ownership matters only where c1 has none
-        own2[own2] = self._sees(pts[own2], b[own2], cosines[own2, b[own2]], wt[own2])
-        a_first = cosines[rows, a] >= cosines[rows, b]
+        own2[own2] = self._sees(pts[own2], b[own2], cos_b[own2], wt[own2])
+        a_first = cos_a >= cos_b
         take2 = ~own1 & (own2 | ~a_first)
         w2 = idx[take2]
         u1 = u[idx]
