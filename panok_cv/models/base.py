@@ -174,13 +174,16 @@ class CameraModel:
         r = self.rvec if rvec is None else as_vector(rvec, 3, "rvec")
         t = self.tvec if tvec is None else as_vector(tvec, 3, "tvec")
         R, dR = rotation.rotation_and_jacobian(r)
+        Rt = np.hstack([R, np.reshape(t, (3, 1))])
         n = len(p_world)
         q = np.empty((n, 2))
         J = np.empty((n, 2, 6)) if pose_jacobian else None
         left = []
         for s in range(0, n, TABLE_BLOCK):
-            pw = p_world[s:s + TABLE_BLOCK]
-            qb, Jb, lb = self.project_head_table(pw @ R.T + t, pose_jacobian)
+            pw = np.ascontiguousarray(p_world[s:s + TABLE_BLOCK], dtype=np.float64)
+            # R p + t: cv2.transform (float64) costs a tenth of numpy's (N, 3) @ (3, 3) here
+            p_head = cv2.transform(pw.reshape(-1, 1, 3), Rt).reshape(-1, 3)
+            qb, Jb, lb = self.project_head_table(p_head, pose_jacobian)
             q[s:s + TABLE_BLOCK] = qb
             if pose_jacobian:
                 J[s:s + TABLE_BLOCK] = rotation.chain_pose(Jb, dR, pw)
