@@ -8,14 +8,16 @@ the change of longitude and latitude:
 
     (lon, lat)(S_i(d)) = (lon, lat)(d) + Delta_i(d),      q = pano(S_i(d))
 
-Each camera has tiles of Delta_i (2 channels) and its derivatives along the tile's two axes (4) on a
-longitude/latitude grid of CELL_PX-pixel cells, read with cv2.remap (bilinear): one tile indexed in the
-head frame, one in a frame that puts the head's poles on its equator (the top camera's view and the
+Each camera has tiles of Delta_i (2 channels), its derivatives along the tile's two axes (4) and the
+seam margin of S_i(d) (1: camera i's seam score there less the best other camera's, > 0 where i owns
+it) on a longitude/latitude grid of CELL_PX-pixel cells, read with cv2.remap (bilinear): one tile
+indexed in the head frame, one in a frame that puts the head's poles on its equator (the top camera's view and the
 bottom, where the head frame's longitude is singular). Which camera a point goes through depends on
 its direction from the head centre and its depth: an ownership grid over the head-frame direction
 names, for each cell, the cameras that own any of its corners or its neighbours' at depths 1 / W_MAX and
-beyond: one (most cells), two (a seam: both tiles are read and the model's own ownership rule picks
-one: the first in the layout's order that sees the point and owns its result), or more (a junction);
+beyond: one (most cells), two (a seam: the model's own ownership rule picks one, the first in the
+layout's order that sees the point and owns its result, from the margins; the second camera's tile is
+read only where the first does not own the point), or more (a junction);
 the cell's word also says which cameras see all of it (on their sensors), so that only cells a sensor
 edge passes near compute that. Nearer points, junctions, seam points the rule cannot settle within the
 table's error, and any point that reads a tile cell that failed its test (those cells are NaN in the
@@ -36,7 +38,9 @@ TABLE_TOLERANCE_PX = 0.01
 CAP_LATITUDE = np.deg2rad(55.0)  # beyond it (head frame) the tiles of the pole frame are read
 PAD = 2                   # node columns beyond each side of a tile (longitude wraps)
 _REMAP_COLS = 1024        # cv2.remap wants maps with sides < 32767
-SEAM_MARGIN = 1e-4        # score (cosine) difference below which the exact path picks the camera
+# seam margin (score difference, cosine units) of the tiles' margin channel below which the exact path
+# picks the camera: cv2.remap's 1/32-cell weights leave up to ~1.5e-3 of error in the read (measured)
+TILE_SEAM_MARGIN = 2e-3
 _TWO_PI = 2.0 * np.pi
 _LOWEST_CAMERA = np.array([(m & -m).bit_length() - 1 if m else 0 for m in range(64)], np.intp)
 _HIGHEST_CAMERA = np.array([m.bit_length() - 1 if m else 0 for m in range(64)], np.intp)
@@ -136,7 +140,7 @@ class RigTable:
         shape = J.shape
         lon_n = (J - PAD) / self.kx
         lat_n = I / self.ky - 0.5 * np.pi
-        self.tiles = np.full((shape[0], 2 * self.n_cam * self.ncol, 6), np.nan, np.float32)
+        self.tiles = np.full((shape[0], 2 * self.n_cam * self.ncol, 7), np.nan, np.float32)
         self.bad_cells = 0
         for f, pole in enumerate((False, True)):
             dirs = self._grid_directions(J.ravel(), I.ravel(), pole)
@@ -153,9 +157,11 @@ class RigTable:
                 gy = np.full_like(delta, np.nan)
                 gx[:, 1:-1] = 0.5 * (delta[:, 2:] - delta[:, :-2])
                 gy[1:-1] = 0.5 * (delta[2:] - delta[:-2])
+                margin = np.full(len(dirs), np.nan)
+                margin[near] = self._margin(S, i)
                 t = f * self.n_cam + i
                 cols = slice(t * self.ncol, (t + 1) * self.ncol)
-                self.tiles[:, cols] = np.concatenate([delta, gx, gy], axis=2)
+                self.tiles[:, cols] = np.concatenate([delta, gx, gy, margin.reshape(shape + (1,))], axis=2)
                 bad = self._tile_test(i, pole)
                 self.bad_cells += int(bad.sum())
                 tile = self.tiles[:, cols]
@@ -167,7 +173,8 @@ class RigTable:
         """(ny, ncol - 1) bool: tile cells whose read (as the runtime reads it) misses the exact
         projection through camera i by more than half the tolerance (a cell's worst point is off by
         more than its test points) at either of two test points, both where cv2.remap's rounding of the
-        weights is largest (1/64 of a cell off its 1/32 steps), one near the centre, one near a corner."""
+        weights is largest (1/64 of a cell off its 1/32 steps), one near the centre, one near a corner;
+        or whose seam margin is off by more than TILE_SEAM_MARGIN / 2 where that could flip its sign."""
         t = (self.n_cam if pole else 0) + i
         v = self.tiles[:, t * self.ncol:(t + 1) * self.ncol, 0]
         corners = np.isfinite(v[:-1, :-1]) & np.isfinite(v[1:, 1:]) & np.isfinite(v[1:, :-1]) & np.isfinite(v[:-1, 1:])
@@ -182,13 +189,18 @@ class RigTable:
         for off in (0.5 + 1.0 / 64, 0.125 + 1.0 / 64):
             J, I = np.meshgrid(np.arange(self.ncol - 1) + off, np.arange(self.ny) + off)
             d = self._grid_directions(J.ravel()[valid], I.ravel()[valid], pole)
-            exact = self.model._through_camera(self.C[i] + d, i)[0]
+            exact, S = self.model._through_camera(self.C[i] + d, i)
             cam = np.full(len(d), i, np.intp)
-            u, v, _, _ = self._through(*(np.ascontiguousarray(d[:, k]) for k in range(3)), cam, np.full(len(d), pole))
+            u, v, _, margin = self._through(*(np.ascontiguousarray(d[:, k]) for k in range(3)), cam,
+                                            np.full(len(d), pole))
             du = np.abs(u - exact[:, 0])
             err = np.hypot(np.minimum(du, self.W - du), v - exact[:, 1])
             err *= np.sqrt(1.0 - d[:, 1] ** 2) / cell_cos
             bad[valid[~(err <= 0.5 * self.tolerance_px)]] = True
+            # the margin channel: off by more than half TILE_SEAM_MARGIN where that could flip its sign
+            m_err = np.abs(margin - self._margin(S, i))
+            could_flip = ~(np.abs(margin) > 2.0 * m_err + TILE_SEAM_MARGIN)
+            bad[valid[~(m_err <= 0.5 * TILE_SEAM_MARGIN) & could_flip]] = True
         return bad.reshape(corners.shape)
 
     # ---- evaluation -------------------------------------------------------------------------------
@@ -203,7 +215,8 @@ class RigTable:
 
     def _through(self, dX, dY, dZ, cam, pole, jacobian=False):
         """Pixels (u, v) of points d = p - C_cam (components) through camera ``cam`` (N,) from the tiles
-        (NaN where they cannot say) and, with jacobian, dq/dd (N, 2, 3)."""
+        (NaN where they cannot say), with jacobian dq/dd (N, 2, 3), and the seam margin of the result
+        for that camera (its tile's margin channel: > 0 where the camera owns it)."""
         any_pole = bool(pole.any())
         if any_pole:
             a, b, c = dX, np.where(pole, dZ, dY), np.where(pole, dY, dZ)
@@ -222,7 +235,7 @@ class RigTable:
         rx = (x - np.rint(x32 * np.float32(32)) * (1.0 / 32)).astype(np.float32)
         ry = (y - np.rint(y32 * np.float32(32)) * (1.0 / 32)).astype(np.float32)
         n = len(x)
-        d_lon, d_lat, gx_lon, gx_lat, gy_lon, gy_lat = (t.reshape(-1)[:n] for t in cv2.split(vals))
+        d_lon, d_lat, gx_lon, gx_lat, gy_lon, gy_lat, margin = (t.reshape(-1)[:n] for t in cv2.split(vals))
         if jacobian:
             # d(lon, lat)_out / d(lon, lat)_d = G = I + the tile's derivatives (per cell) times cells per radian
             g00, g01 = 1.0 + gx_lon * self.kx, gy_lon * self.ky
@@ -248,7 +261,7 @@ class RigTable:
             u[k], v[k] = self._pano_uv(Sa, Sc, Sb)
             trig = cl, sl, co, so
         if not jacobian:
-            return u, v, None, (lon_out, lat_out)
+            return u, v, None, margin
         # d(lon, lat)_d / d(a, b, c) = A; all per component (small matrices per point cost numpy dearly)
         h2 = h * h
         inv_h2 = 1.0 / h2
@@ -280,68 +293,58 @@ class RigTable:
                 ga0, ga1 = GA0[j][k], GA1[j][k]
                 Jc[0, head_col[j], k] = P[0][0] * ga0 + P[0][1] * ga1
                 Jc[1, head_col[j], k] = P[1][0] * ga0 + P[1][1] * ga1
-        return u, v, J, (lon_out, lat_out)
+        return u, v, J, margin
 
-    def _stitched(self, angles, pole):
-        """Unit head-frame directions S (N, 3) from the frame angles (lon, lat + pi/2) _through returns."""
-        lon, colat = angles
-        cl, sl = (t.reshape(-1) for t in cv2.polarToCart(None, colat - 0.5 * np.pi))
-        co, so = (t.reshape(-1) for t in cv2.polarToCart(None, lon))
-        a, b, c = cl * so, sl, cl * co
-        return np.column_stack([a, np.where(pole, c, b), np.where(pole, b, c)])
-
-    def _sees(self, p, cams, cos_axis, word):
-        """model.sees for points p (N, 3) each with its own camera cams (N,), from their cells' words
-        where the cell says, else computed."""
-        seen = ((word >> (_SEEN + cams)) & 1).astype(bool)
-        ask = np.flatnonzero((word >> (_UNSURE + cams)) & 1)
-        if len(ask):
-            seen[ask] = self.model.sees(p[ask], cams[ask], cos_axis[ask])
-        return seen
-
-    def _margin(self, S, cam, rows):
-        """(N,): camera cam's seam score at the unit directions S less the best other camera's (> 0: cam
-        owns the direction)."""
+    def _margin(self, S, cam):
+        """(N,): camera cam's seam score at the unit directions S (N, 3) less the best other camera's
+        (> 0: cam owns the direction)."""
         sc = self.model._seam_scores(S, unit=True)
+        rows = np.arange(len(S))
         mine = sc[rows, cam]
         sc[rows, cam] = -np.inf
         return mine - sc.max(axis=1)
 
-    def _choose_of_two(self, idx, X, Y, Z, c1, c2, pole, word, u, v, J, angles):
+    def _sees(self, X, Y, Z, cams, word):
+        """model.sees for points (components) each with its own camera cams (N,), from their cells'
+        words where the cell says, else computed."""
+        seen = ((word >> (_SEEN + cams)) & 1).astype(bool)
+        ask = np.flatnonzero((word >> (_UNSURE + cams)) & 1)
+        if len(ask):
+            seen[ask] = self.model.sees(np.column_stack([X[ask], Y[ask], Z[ask]]), cams[ask])
+        return seen
+
+    def _choose_of_two(self, idx, X, Y, Z, c1, c2, pole, word, u, v, J, margin):
         """Points idx whose cell two cameras own (the seams; the model's rule, _project_by_owner's, for
-        the pair): c1's result is in u, v, J; through c2 (the higher index) as well, then c1 if it owns
-        its result (sees the point, and the result is in its region), else c2 if that owns its own, else
-        the one whose axis is nearer (seen from its centre). A score within SEAM_MARGIN of the other's,
-        or a tile that cannot say, leaves the point to the exact path (u = NaN). Writes u, v, J in place."""
-        rows = np.arange(len(idx))
-        a, b, pp = c1[idx], c2[idx], pole[idx]
-        Xt, Yt, Zt = X[idx], Y[idx], Z[idx]
+        the pair): c1's result is in u, v, J and its seam margin in margin. c1 if it owns its result
+        (sees the point, and the margin is positive); else through c2 (the higher index): c2 if that
+        owns its own; else the one whose axis is nearer (seen from its centre). A margin within
+        TILE_SEAM_MARGIN of zero, or a tile that cannot say, leaves the point to the exact path
+        (u = NaN). Writes u, v, J in place."""
+        m1 = margin[idx]
+        a = c1[idx]
+        own1 = m1 >= TILE_SEAM_MARGIN
+        own1[own1] = self._sees(X[idx[own1]], Y[idx[own1]], Z[idx[own1]], a[own1], word[idx[own1]])
+        u[idx[~(np.abs(m1) >= TILE_SEAM_MARGIN)]] = np.nan      # undecided (NaN too)
+        rest = idx[~own1 & (np.abs(m1) >= TILE_SEAM_MARGIN)]   # c1 does not own it: c2 decides
+        if not len(rest):
+            return
+        a, b, pp = c1[rest], c2[rest], pole[rest]
+        Xt, Yt, Zt = X[rest], Y[rest], Z[rest]
         dXb, dYb, dZb = Xt - self.C[b, 0], Yt - self.C[b, 1], Zt - self.C[b, 2]
-        u2, v2, J2, angles2 = self._through(dXb, dYb, dZb, b, pp, J is not None)
-        m1 = self._margin(self._stitched((angles[0][idx], angles[1][idx]), pp), a, rows)
-        m2 = self._margin(self._stitched(angles2, pp), b, rows)
-        # cos of the angle off each one's axis, from its centre (for the sensor test and the fallback)
+        u2, v2, J2, m2 = self._through(dXb, dYb, dZb, b, pp, J is not None)
+        own2 = m2 >= TILE_SEAM_MARGIN
+        own2[own2] = self._sees(Xt[own2], Yt[own2], Zt[own2], b[own2], word[rest[own2]])
+        # neither owns: the camera whose axis is nearer, seen from its centre
         dXa, dYa, dZa = Xt - self.C[a, 0], Yt - self.C[a, 1], Zt - self.C[a, 2]
         ax, bx = self.axes[a], self.axes[b]
         cos_a = (dXa * ax[:, 0] + dYa * ax[:, 1] + dZa * ax[:, 2]) / np.sqrt(dXa * dXa + dYa * dYa + dZa * dZa)
         cos_b = (dXb * bx[:, 0] + dYb * bx[:, 1] + dZb * bx[:, 2]) / np.sqrt(dXb * dXb + dYb * dYb + dZb * dZb)
-        pts = np.column_stack([Xt, Yt, Zt])
-        own1 = m1 > 0
-        wt = word[idx]
-        own1[own1] = self._sees(pts[own1], a[own1], cos_a[own1], wt[own1])
-        own2 = (m2 > 0) & ~own1                        # c2's ownership matters only where c1 has none
-        own2[own2] = self._sees(pts[own2], b[own2], cos_b[own2], wt[own2])
-        a_first = cos_a >= cos_b
-        take2 = ~own1 & (own2 | ~a_first)
-        w2 = idx[take2]
-        u1 = u[idx]
+        take2 = own2 | (cos_b > cos_a)
+        w2 = rest[take2]
         u[w2], v[w2] = u2[take2], v2[take2]
         if J is not None:
             J[w2] = J2[take2]
-        # c2 (its result and its score) decides only where c1 does not own the point
-        undecided = ~(np.abs(m1) >= SEAM_MARGIN) | ~np.isfinite(u1) | \
-            (~own1 & (~(np.abs(m2) >= SEAM_MARGIN) | ~np.isfinite(u2)))
-        u[idx[undecided]] = np.nan
+        u[rest[~(np.abs(m2) >= TILE_SEAM_MARGIN)]] = np.nan
 
     def project_block(self, p, jacobian=False):
         """Table projection of a block (best ~32k points): q (N, 2), dq/dp (N, 2, 3) or None, and the
@@ -368,11 +371,11 @@ class RigTable:
         c1 = _LOWEST_CAMERA[mask]
         pole = (word & 128) != 0
         Cx, Cy, Cz = self.C[:, 0], self.C[:, 1], self.C[:, 2]
-        u, v, J, angles = self._through(X - Cx[c1], Y - Cy[c1], Z - Cz[c1], c1, pole, jacobian)
+        u, v, J, margin = self._through(X - Cx[c1], Y - Cy[c1], Z - Cz[c1], c1, pole, jacobian)
         count = _CAMERAS[mask]
         two = np.flatnonzero((count == 2) & ok)
         if len(two):
-            self._choose_of_two(two, X, Y, Z, c1, _HIGHEST_CAMERA[mask], pole, word, u, v, J, angles)
+            self._choose_of_two(two, X, Y, Z, c1, _HIGHEST_CAMERA[mask], pole, word, u, v, J, margin)
         # cells three or more cameras own (the junctions; 0.3 % of directions) go exact: per block they
         # are too few for a vectorised choice to pay
         ok &= count <= 2
