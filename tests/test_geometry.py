@@ -149,3 +149,18 @@ def test_rotation_jacobian(rng):
         d[k] = h
         num = (g.rotation_and_jacobian(r + d)[0] - g.rotation_and_jacobian(r - d)[0]) / (2 * h)
         np.testing.assert_allclose(dR[:, :, k], num, atol=1e-7)
+
+
+def test_sphere_pixel_error_scales_du_by_latitude():
+    size = (2048, 1024)
+    # the equator: a plain pixel distance; du wrapped across the seam
+    assert g.sphere_pixel_error([2047.0, 511.5], [1.0, 511.5], size) == pytest.approx(2.0)
+    assert g.sphere_pixel_error([3.0, 515.5], [0.0, 511.5], size) == pytest.approx(5.0)
+    # latitude 60 deg (row (60/180 + 1/2) 1024 - 1/2): a u pixel spans half an equator pixel
+    v60 = (60.0 / 180.0 + 0.5) * 1024 - 0.5
+    assert g.sphere_pixel_error([104.0, v60], [100.0, v60], size) == pytest.approx(2.0)
+    # the same arc as a great-circle distance, small offsets: agrees with the directions' angle
+    q_a, q_b = np.array([[700.3, v60 + 0.2]]), np.array([[700.0, v60]])
+    d_a, d_b = g.sphere_from_pano(q_a, size, radius=1.0), g.sphere_from_pano(q_b, size, radius=1.0)
+    ang = np.arccos(np.clip(np.sum(d_a * d_b), -1.0, 1.0))
+    assert g.sphere_pixel_error(q_a, q_b, size)[0] == pytest.approx(ang * 2048 / (2 * np.pi), rel=1e-3)

@@ -145,3 +145,5 @@ def test_fast_maps_equal_exact_maps(name, models):
         exact = m.initUndistortRectifyMap(R, P, size, cv2.CV_32FC1, depth=DEPTH, exact=True)
         err = np.hypot(pk.geometry.wrap_du(fast[0] - exact[0], m.image_size[0]), fast[1] - exact[1])
         assert np.nanmax(err) <= 1 / 32 + 1e-3, np.nanmax(err)
+        on_sphere = pk.geometry.sphere_pixel_error(np.dstack(fast), np.dstack(exact), m.image_size)
+        assert np.nanmax(on_sphere) <= 1 / 32, np.nanmax(on_sphere)

@@ -103,6 +103,16 @@ def wrap_du(du, width):
     return (np.asarray(du) + width / 2.0) % width - width / 2.0
 
 
+def sphere_pixel_error(q_a, q_b, image_size):
+    """Distance (...,) between panorama pixels (..., 2) on the panorama's sphere, in pixels at the
+    equator: du wrapped across the seam and scaled by cos(latitude of q_b) (a u pixel near a pole spans
+    that much less of the scene), dv as it is."""
+    w, h = image_size
+    d = np.asarray(q_a, dtype=np.float64) - np.asarray(q_b, dtype=np.float64)
+    lat = ((np.asarray(q_b, dtype=np.float64)[..., 1] + 0.5) / h - 0.5) * np.pi
+    return np.hypot(wrap_du(d[..., 0], w) * np.cos(lat), d[..., 1])
+
+
 def wrapped_pixel_error(q_a, q_b, width):
     """Euclidean pixel distance (...,) between two (..., 2) pixel arrays, du wrapped across the seam."""
     d = np.asarray(q_a, dtype=np.float64) - np.asarray(q_b, dtype=np.float64)

@@ -285,7 +285,10 @@ class CameraModel:
         direction interpolated inside them; every cell is checked at two pixels and computed pixel by
         pixel (with its neighbours) where that is off by more than MAP_TOLERANCE_PX / 2 (seams, the
         image's edges), which keeps the map within MAP_TOLERANCE_PX (1/32 px, cv2.remap's own step) of
-        the exact one (tested). exact=True computes every pixel through the exact projection.
+        the exact one (tested). The check measures on the panorama's sphere (geometry.sphere_pixel_error:
+        du counts cos(latitude) of itself, the scene distance it stands for), so that the rows next to
+        the poles, where a u pixel spans next to nothing, need no pixel-by-pixel pass. exact=True
+        computes every pixel through the exact projection.
         """
         w, h = as_image_size(size, "size")
         if m1type not in (cv2.CV_32FC1, cv2.CV_16SC2, cv2.CV_32FC2):
@@ -316,8 +319,8 @@ class CameraModel:
         """The map from the raw directions S at the corners of MAP_CELL_PX cells: S - d (d the output
         pixel's own direction, so the difference is small and smooth, also toward the poles) bilinear
         in between (cv2.resize, float weights), d exact per pixel, the raw pixel its equirectangular
-        position. Cells that miss the exact map by more than MAP_TOLERANCE_PX / 2 at their centre or
-        first pixel (seams, image edges), and their neighbours, computed pixel by pixel."""
+        position. Cells that miss the exact map by more than MAP_TOLERANCE_PX / 2 (sphere_pixel_error) at
+        their centre or first pixel (seams, image edges), and their neighbours, computed pixel by pixel."""
         c = MAP_CELL_PX
         w, h = view.w, view.h
         W, H = self.image_size
@@ -350,7 +353,7 @@ class CameraModel:
         for off in (0, -half):
             CX, CY = np.meshgrid(np.clip(kx * c + off, 0, w - 1), np.clip(ky * c + off, 0, h - 1))
             truth = raw_of(np.column_stack([CX.ravel(), CY.ravel()]).astype(np.float64)).reshape(CX.shape + (2,))
-            err = np.hypot(pano.wrap_du(mapx[CY, CX] - truth[..., 0], W), mapy[CY, CX] - truth[..., 1])
+            err = pano.sphere_pixel_error(np.stack([mapx[CY, CX], mapy[CY, CX]], axis=-1), truth, (W, H))
             bad |= ~(err <= 0.5 * MAP_TOLERANCE_PX)
         bad |= np.any(~np.isfinite(node[:-1, :-1] + node[1:, 1:] + node[1:, :-1] + node[:-1, 1:]), axis=2)
         bad = cv2.dilate(bad.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
