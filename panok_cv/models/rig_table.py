@@ -8,9 +8,9 @@ the change of longitude and latitude:
 
     (lon, lat)(S_i(d)) = (lon, lat)(d) + Delta_i(d),      q = pano(S_i(d))
 
-Each camera has tiles of Delta_i (2 channels), its derivatives along the tile's two axes (4) and the
-seam margin of S_i(d) (1: camera i's seam score there less the best other camera's, > 0 where i owns
-it) on a longitude/latitude grid of CELL_PX-pixel cells, read with cv2.remap (bilinear): one tile
+Each camera has tiles of Delta_i (2 channels) and its derivatives along the tile's two axes (4), and
+one of the seam margin of S_i(d) (camera i's seam score there less the best other camera's, > 0 where i
+owns it, read only at seams), on a longitude/latitude grid of CELL_PX-pixel cells, read with cv2.remap (bilinear): one tile
 indexed in the head frame, one in a frame that puts the head's poles on its equator (the top camera's view and the
 bottom, where the head frame's longitude is singular). Which camera a point goes through depends on
 its direction from the head centre and its depth: an ownership grid over the head-frame direction
@@ -38,7 +38,7 @@ TABLE_TOLERANCE_PX = 0.01
 CAP_LATITUDE = np.deg2rad(55.0)  # beyond it (head frame) the tiles of the pole frame are read
 PAD = 2                   # node columns beyond each side of a tile (longitude wraps)
 _REMAP_COLS = 1024        # cv2.remap wants maps with sides < 32767
-# seam margin (score difference, cosine units) of the tiles' margin channel below which the exact path
+# seam margin (score difference, cosine units) of the margin tiles below which the exact path
 # picks the camera: cv2.remap's 1/32-cell weights leave up to ~1.5e-3 of error in the read (measured)
 TILE_SEAM_MARGIN = 2e-3
 _TWO_PI = 2.0 * np.pi
@@ -82,6 +82,13 @@ class RigTable:
         self._offsets = np.arange(2 * self.n_cam) * float(self.ncol) + PAD
         self._ownership()
         self._cells_flat = self.cells.ravel()
+        # per cell, what project_block reads for every point: the first camera, the frame, and the kind
+        # (0: one camera, 1: a seam of two, 2: exact: a junction of three or more, or no camera)
+        cameras = self._cells_flat & 63
+        self._cell_c1 = _LOWEST_CAMERA[cameras]
+        self._cell_pole = (self._cells_flat & 128) != 0
+        self._cell_kind = np.where(((self._cells_flat & 64) != 0) | (_CAMERAS[cameras] > 2), 2,
+                                   np.where(_CAMERAS[cameras] == 2, 1, 0)).astype(np.int8)
         self._tiles()
 
     # ---- grids ------------------------------------------------------------------------------------
@@ -140,7 +147,8 @@ class RigTable:
         shape = J.shape
         lon_n = (J - PAD) / self.kx
         lat_n = I / self.ky - 0.5 * np.pi
-        self.tiles = np.full((shape[0], 2 * self.n_cam * self.ncol, 7), np.nan, np.float32)
+        self.tiles = np.full((shape[0], 2 * self.n_cam * self.ncol, 6), np.nan, np.float32)
+        self.margins = np.full((shape[0], 2 * self.n_cam * self.ncol), np.nan, np.float32)
         self.bad_cells = 0
         for f, pole in enumerate((False, True)):
             dirs = self._grid_directions(J.ravel(), I.ravel(), pole)
@@ -161,7 +169,8 @@ class RigTable:
                 margin[near] = self._margin(S, i)
                 t = f * self.n_cam + i
                 cols = slice(t * self.ncol, (t + 1) * self.ncol)
-                self.tiles[:, cols] = np.concatenate([delta, gx, gy, margin.reshape(shape + (1,))], axis=2)
+                self.tiles[:, cols] = np.concatenate([delta, gx, gy], axis=2)
+                self.margins[:, cols] = margin.reshape(shape)
                 bad = self._tile_test(i, pole)
                 self.bad_cells += int(bad.sum())
                 tile = self.tiles[:, cols]
@@ -192,12 +201,12 @@ class RigTable:
             exact, S = self.model._through_camera(self.C[i] + d, i)
             cam = np.full(len(d), i, np.intp)
             u, v, _, margin = self._through(*(np.ascontiguousarray(d[:, k]) for k in range(3)), cam,
-                                            np.full(len(d), pole))
+                                            np.full(len(d), pole), margin_rows=slice(None))
             du = np.abs(u - exact[:, 0])
             err = np.hypot(np.minimum(du, self.W - du), v - exact[:, 1])
             err *= np.sqrt(1.0 - d[:, 1] ** 2) / cell_cos
             bad[valid[~(err <= 0.5 * self.tolerance_px)]] = True
-            # the margin channel: off by more than half TILE_SEAM_MARGIN where that could flip its sign
+            # the margin tile: off by more than half TILE_SEAM_MARGIN where that could flip its sign
             m_err = np.abs(margin - self._margin(S, i))
             could_flip = ~(np.abs(margin) > 2.0 * m_err + TILE_SEAM_MARGIN)
             bad[valid[~(m_err <= 0.5 * TILE_SEAM_MARGIN) & could_flip]] = True
@@ -213,10 +222,10 @@ class RigTable:
         u -= self.W * (u >= self.W - 0.5)
         return u, colat * (self.H / np.pi) - 0.5
 
-    def _through(self, dX, dY, dZ, cam, pole, jacobian=False):
+    def _through(self, dX, dY, dZ, cam, pole, jacobian=False, margin_rows=None):
         """Pixels (u, v) of points d = p - C_cam (components) through camera ``cam`` (N,) from the tiles
-        (NaN where they cannot say), with jacobian dq/dd (N, 2, 3), and the seam margin of the result
-        for that camera (its tile's margin channel: > 0 where the camera owns it)."""
+        (NaN where they cannot say), with jacobian dq/dd (N, 2, 3), and for margin_rows (indices or a
+        slice) the seam margin of the result for that camera (its margin tile: > 0 where it owns it)."""
         any_pole = bool(pole.any())
         if any_pole:
             a, b, c = dX, np.where(pole, dZ, dY), np.where(pole, dY, dZ)
@@ -235,7 +244,9 @@ class RigTable:
         rx = (x - np.rint(x32 * np.float32(32)) * (1.0 / 32)).astype(np.float32)
         ry = (y - np.rint(y32 * np.float32(32)) * (1.0 / 32)).astype(np.float32)
         n = len(x)
-        d_lon, d_lat, gx_lon, gx_lat, gy_lon, gy_lat, margin = (t.reshape(-1)[:n] for t in cv2.split(vals))
+        d_lon, d_lat, gx_lon, gx_lat, gy_lon, gy_lat = (t.reshape(-1)[:n] for t in cv2.split(vals))
+        margin = None if margin_rows is None else \
+            _remap_points(self.margins, x32[margin_rows], y32[margin_rows]).reshape(-1)[:len(x32[margin_rows])]
         if jacobian:
             # d(lon, lat)_out / d(lon, lat)_d = G = I + the tile's derivatives (per cell) times cells per radian
             g00, g01 = 1.0 + gx_lon * self.kx, gy_lon * self.ky
@@ -315,25 +326,27 @@ class RigTable:
 
     def _choose_of_two(self, idx, X, Y, Z, c1, c2, pole, word, u, v, J, margin):
         """Points idx whose cell two cameras own (the seams; the model's rule, _project_by_owner's, for
-        the pair): c1's result is in u, v, J and its seam margin in margin. c1 if it owns its result
+        the pair): c1's result is in u, v, J; per point of idx its seam margin in margin, the higher
+        camera in c2 and the cell's word in word. c1 if it owns its result
         (sees the point, and the margin is positive); else through c2 (the higher index): c2 if that
         owns its own; else the one whose axis is nearer (seen from its centre). A margin within
         TILE_SEAM_MARGIN of zero, or a tile that cannot say, leaves the point to the exact path
         (u = NaN). Writes u, v, J in place."""
-        m1 = margin[idx]
+        m1 = margin
         a = c1[idx]
         own1 = m1 >= TILE_SEAM_MARGIN
-        own1[own1] = self._sees(X[idx[own1]], Y[idx[own1]], Z[idx[own1]], a[own1], word[idx[own1]])
+        own1[own1] = self._sees(X[idx[own1]], Y[idx[own1]], Z[idx[own1]], a[own1], word[own1])
         u[idx[~(np.abs(m1) >= TILE_SEAM_MARGIN)]] = np.nan      # undecided (NaN too)
-        rest = idx[~own1 & (np.abs(m1) >= TILE_SEAM_MARGIN)]   # c1 does not own it: c2 decides
-        if not len(rest):
+        second = np.flatnonzero(~own1 & (np.abs(m1) >= TILE_SEAM_MARGIN))   # c1 does not own it: c2 decides
+        if not len(second):
             return
-        a, b, pp = c1[rest], c2[rest], pole[rest]
+        rest = idx[second]
+        a, b, pp, wb = c1[rest], c2[second], pole[rest], word[second]
         Xt, Yt, Zt = X[rest], Y[rest], Z[rest]
         dXb, dYb, dZb = Xt - self.C[b, 0], Yt - self.C[b, 1], Zt - self.C[b, 2]
-        u2, v2, J2, m2 = self._through(dXb, dYb, dZb, b, pp, J is not None)
+        u2, v2, J2, m2 = self._through(dXb, dYb, dZb, b, pp, J is not None, margin_rows=slice(None))
         own2 = m2 >= TILE_SEAM_MARGIN
-        own2[own2] = self._sees(Xt[own2], Yt[own2], Zt[own2], b[own2], word[rest[own2]])
+        own2[own2] = self._sees(Xt[own2], Yt[own2], Zt[own2], b[own2], wb[own2])
         # neither owns: the camera whose axis is nearer, seen from its centre
         dXa, dYa, dZa = Xt - self.C[a, 0], Yt - self.C[a, 1], Zt - self.C[a, 2]
         ax, bx = self.axes[a], self.axes[b]
@@ -353,34 +366,33 @@ class RigTable:
         X, Y, Z = (p[:, k].copy() for k in range(3))
         # the ownership cell, from cv2.phase (its 2e-4 rad only matter at a cell's edge, and the cells'
         # camera sets include their neighbours')
+        h = cv2.magnitude(X, Z).reshape(-1)
         x = cv2.phase(Z, X).reshape(-1) * self.kx + PAD
-        y = cv2.phase(-Y, cv2.magnitude(X, Z)).reshape(-1) * self.ky
-        r2 = X * X + Y * Y + Z * Z
-        ok = (r2 * (self.w_max * self.w_max) > 1.0) & (r2 < np.inf)   # False for NaN too
+        y = cv2.phase(-Y, h).reshape(-1) * self.ky
+        r2 = h * h + Y * Y
+        ok = (r2 > 1.0 / (self.w_max * self.w_max)) & (r2 < np.inf)   # False for NaN too
         if not ok.all():
             off = np.flatnonzero(~ok)
             x[off], y[off] = PAD, 0.0
             X[off], Y[off], Z[off] = 1.0, 1.0, 1.0   # placeholders (X, Y, Z are copies), redone exactly
         ix = x.astype(np.int32)
         iy = np.minimum(y.astype(np.int32), self.ny - 1)
-        word = self._cells_flat[iy * (self.ncol - 1) + ix]
-        ok &= (word & 64) == 0
-        # every point goes through the table (no compaction: gathers cost more than the arithmetic);
-        # those it does not hold are redone exactly below
-        mask = word & 63
-        c1 = _LOWEST_CAMERA[mask]
-        pole = (word & 128) != 0
-        Cx, Cy, Cz = self.C[:, 0], self.C[:, 1], self.C[:, 2]
-        u, v, J, margin = self._through(X - Cx[c1], Y - Cy[c1], Z - Cz[c1], c1, pole, jacobian)
-        count = _CAMERAS[mask]
-        two = np.flatnonzero((count == 2) & ok)
-        if len(two):
-            self._choose_of_two(two, X, Y, Z, c1, _HIGHEST_CAMERA[mask], pole, word, u, v, J, margin)
+        cell = iy * (self.ncol - 1) + ix
+        kind = self._cell_kind[cell]
+        c1, pole = self._cell_c1[cell], self._cell_pole[cell]
         # cells three or more cameras own (the junctions; 0.3 % of directions) go exact: per block they
         # are too few for a vectorised choice to pay
-        ok &= count <= 2
+        ok &= kind < 2
+        # every point goes through the table (no compaction: gathers cost more than the arithmetic);
+        # those it does not hold are redone exactly below
+        Cx, Cy, Cz = self.C[:, 0], self.C[:, 1], self.C[:, 2]
+        two = np.flatnonzero((kind == 1) & ok)
+        u, v, J, margin = self._through(X - Cx[c1], Y - Cy[c1], Z - Cz[c1], c1, pole, jacobian, margin_rows=two)
+        if len(two):
+            word = self._cells_flat[cell[two]]
+            self._choose_of_two(two, X, Y, Z, c1, _HIGHEST_CAMERA[word & 63], pole, word, u, v, J, margin)
         q = np.column_stack([u, v])
-        done = ok & np.isfinite(u) & np.isfinite(v)
+        done = ok & np.isfinite(u + v)
         if jacobian:
             done &= np.isfinite(J.reshape(n, 6) @ np.ones(6))   # NaN and inf carry through the sum
         rest = np.flatnonzero(~done)
