@@ -38,6 +38,7 @@ TABLE_TOLERANCE_PX = 0.01
 CAP_LATITUDE = np.deg2rad(55.0)  # beyond it (head frame) the tiles of the pole frame are read
 PAD = 2                   # node columns beyond each side of a tile (longitude wraps)
 _REMAP_COLS = 1024        # cv2.remap wants maps with sides < 32767
+_BUILD_BLOCK = 1 << 15    # points per block of the exact projections that build the table
 # seam margin (score difference, cosine units) of the margin tiles below which the exact path
 # picks the camera: cv2.remap's 1/32-cell weights leave up to ~1.5e-3 of error in the read (measured)
 TILE_SEAM_MARGIN = 2e-3
@@ -107,7 +108,17 @@ class RigTable:
         dirs = self._grid_directions(J.ravel(), I.ravel())
         ws = np.linspace(0.0, self.w_max, W_SAMPLES)
         P = np.concatenate([dirs / max(w, 1e-9) for w in ws])
-        chosen = self.model._project_by_owner(P)[0].reshape(W_SAMPLES, self.ny + 1, self.ncol)
+        # in blocks (the exact projection's temporaries are a few (N, n_cam) arrays): owner, and whether
+        # each camera sees the point
+        chosen = np.empty(len(P), np.intp)
+        seen_all = np.empty((len(P), self.n_cam), bool)
+        for s in range(0, len(P), _BUILD_BLOCK):
+            b = P[s:s + _BUILD_BLOCK]
+            chosen[s:s + _BUILD_BLOCK] = self.model._project_by_owner(b)[0]
+            cosines = self.model._axis_cosines(b)
+            for i in range(self.n_cam):
+                seen_all[s:s + _BUILD_BLOCK, i] = self.model.sees(b, i, cosines[:, i])
+        chosen = chosen.reshape(W_SAMPLES, self.ny + 1, self.ncol)
         bits = np.bitwise_or.reduce(np.left_shift(1, chosen).astype(np.int64), axis=0)
         cell = bits[:-1, :-1] | bits[:-1, 1:] | bits[1:, :-1] | bits[1:, 1:]
         # a seam can cut a cell between corners that one camera owns (it runs close to an edge, or
@@ -124,9 +135,8 @@ class RigTable:
         # SEEN + k), or a sensor edge near it (bit UNSURE + k: also its 4 neighbours'), where sees decides
         seen_bits = np.zeros(cell.shape, np.int64)
         unsure_bits = np.zeros(cell.shape, np.int64)
-        cosines = self.model._axis_cosines(P)
         for i in range(self.n_cam):
-            seen = self.model.sees(P, i, cosines[:, i]).reshape(W_SAMPLES, self.ny + 1, self.ncol)
+            seen = seen_all[:, i].reshape(W_SAMPLES, self.ny + 1, self.ncol)
             all_seen, any_seen = seen.all(axis=0), seen.any(axis=0)
             all_c = all_seen[:-1, :-1] & all_seen[:-1, 1:] & all_seen[1:, :-1] & all_seen[1:, 1:]
             any_c = any_seen[:-1, :-1] | any_seen[:-1, 1:] | any_seen[1:, :-1] | any_seen[1:, 1:]
