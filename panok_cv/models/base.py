@@ -191,11 +191,13 @@ class CameraModel:
                 left.append(lb + s)
         if left:
             left = np.concatenate(left)
-            out = self.project_world(p_world[left], r, t, jacobian="pose" if pose_jacobian else False)
-            if pose_jacobian:
-                q[left], J[left] = out
-            else:
-                q[left] = out
+            for s in range(0, len(left), TABLE_BLOCK):   # in blocks too: the exact path's temporaries
+                lb = left[s:s + TABLE_BLOCK]
+                out = self.project_world(p_world[lb], r, t, jacobian="pose" if pose_jacobian else False)
+                if pose_jacobian:
+                    q[lb], J[lb] = out
+                else:
+                    q[lb] = out
         return (q, J) if pose_jacobian else q
 
     def unproject_world(self, q):

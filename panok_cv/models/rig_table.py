@@ -10,18 +10,18 @@ the change of longitude and latitude:
 
 Each camera has tiles of Delta_i (2 channels) and its derivatives along the tile's two axes (4), and
 one of the seam margin of S_i(d) (camera i's seam score there less the best other camera's, > 0 where i
-owns it, read only at seams), on a longitude/latitude grid of CELL_PX-pixel cells, read with cv2.remap (bilinear): one tile
-indexed in the head frame, one in a frame that puts the head's poles on its equator (the top camera's view and the
-bottom, where the head frame's longitude is singular). Which camera a point goes through depends on
-its direction from the head centre and its depth: an ownership grid over the head-frame direction
-names, for each cell, the cameras that own any of its corners or its neighbours' at depths 1 / W_MAX and
-beyond: one (most cells), two (a seam: the model's own ownership rule picks one, the first in the
-layout's order that sees the point and owns its result, from the margins; the second camera's tile is
-read only where the first does not own the point), or more (a junction);
-the cell's word also says which cameras see all of it (on their sensors), so that only cells a sensor
-edge passes near compute that. Nearer points, junctions, seam points the rule cannot settle within the
-table's error, and any point that reads a tile cell that failed its test (those cells are NaN in the
-tile, and the bilinear read carries the NaN) take the exact projection.
+owns it, read only at seams), on a longitude/latitude grid of CELL_PX-pixel cells, read with cv2.remap
+(bilinear): one tile indexed in the head frame, one in a frame that puts the head's poles on its equator
+(the top camera's view and the bottom, where the head frame's longitude is singular). Which camera a
+point goes through depends on its direction from the head centre and its depth: an ownership grid over
+the head-frame direction names, for each cell, the cameras that own any of its corners or its
+neighbours' at depths 1 / W_MAX and beyond: one (most cells), two (a seam: the model's own ownership
+rule picks one, the first in the layout's order that sees the point and owns its result, from the
+margins; the second camera's tile is read only where the first does not own the point), or more (a
+junction); the cell's word also says which cameras see all of it (on their sensors), so that only
+cells a sensor edge passes near compute that. Nearer points, junctions, seam points the rule cannot
+settle within the table's error, and any point that reads a tile cell that failed its test (those
+cells are NaN in the tiles, and the bilinear read carries the NaN) take the exact projection.
 
 Tile test: in every tile cell, where cv2.remap's 1/32-cell rounding of the weights is largest, the read
 must match the exact projection through that camera within TABLE_TOLERANCE_PX. Fits never use the table.
@@ -150,9 +150,10 @@ class RigTable:
         self.n_seam_cells = int((count > 1)[:, PAD:PAD + self.nx].sum())
 
     def _tiles(self):
-        """Per camera and indexing frame: Delta at the grid nodes within the model's view_limit of its axis (on its
-        sensor or not: which cameras see a point is decided apart), its central differences along x and
-        y, NaN elsewhere and around cells that fail the test."""
+        """Per camera and indexing frame: Delta at the grid nodes within the model's view_limit of its
+        axis (on its sensor or not: which cameras see a point is decided apart), its central differences
+        along x and y, and the seam margin (self.margins); NaN elsewhere and around cells that fail the
+        test."""
         J, I = np.meshgrid(np.arange(self.ncol), np.arange(self.ny + 1))
         shape = J.shape
         lon_n = (J - PAD) / self.kx
@@ -183,10 +184,11 @@ class RigTable:
                 self.margins[:, cols] = margin.reshape(shape)
                 bad = self._tile_test(i, pole)
                 self.bad_cells += int(bad.sum())
-                tile = self.tiles[:, cols]
+                tile, margins = self.tiles[:, cols], self.margins[:, cols]
                 for dy in (0, 1):
                     for dx in (0, 1):
                         tile[dy:dy + bad.shape[0], dx:dx + bad.shape[1]][bad] = np.nan
+                        margins[dy:dy + bad.shape[0], dx:dx + bad.shape[1]][bad] = np.nan
 
     def _tile_test(self, i, pole):
         """(ny, ncol - 1) bool: tile cells whose read (as the runtime reads it) misses the exact
@@ -337,9 +339,9 @@ class RigTable:
     def _choose_of_two(self, idx, X, Y, Z, c1, c2, pole, word, u, v, J, margin):
         """Points idx whose cell two cameras own (the seams; the model's rule, _project_by_owner's, for
         the pair): c1's result is in u, v, J; per point of idx its seam margin in margin, the higher
-        camera in c2 and the cell's word in word. c1 if it owns its result
-        (sees the point, and the margin is positive); else through c2 (the higher index): c2 if that
-        owns its own; else the one whose axis is nearer (seen from its centre). A margin within
+        camera in c2 and the cell's word in word. c1 if it owns its result (sees the point, and the
+        margin is positive); else through c2: c2 if that owns its own; else the one whose axis is nearer
+        (seen from its centre). A margin within
         TILE_SEAM_MARGIN of zero, or a tile that cannot say, leaves the point to the exact path
         (u = NaN). Writes u, v, J in place."""
         m1 = margin
