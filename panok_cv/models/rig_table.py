@@ -40,7 +40,7 @@ PAD = 2                   # node columns beyond each side of a tile (longitude w
 _REMAP_COLS = 1024        # cv2.remap wants maps with sides < 32767
 _BUILD_BLOCK = 1 << 15    # points per block of the exact projections that build the table
 # seam margin (score difference, cosine units) of the margin tiles below which the exact path
-# picks the camera: cv2.remap's 1/32-cell weights leave up to ~1.5e-3 of error in the read (measured)
+# picks the camera: the bilinear read is off by up to ~1.5e-3 near seams (measured; 99 % within 5.5e-4)
 TILE_SEAM_MARGIN = 2e-3
 _TWO_PI = 2.0 * np.pi
 _LOWEST_CAMERA = np.array([(m & -m).bit_length() - 1 if m else 0 for m in range(64)], np.intp)
