@@ -170,7 +170,7 @@ class CameraModel:
 
     def _project_world_table(self, p_world, rvec, tvec, pose_jacobian):
         """project_world through the model's table in cache-sized blocks (the pose chain per block too),
-        then one exact call for every point the table left."""
+        then the exact path, in blocks as well, for every point the table left."""
         r = self.rvec if rvec is None else as_vector(rvec, 3, "rvec")
         t = self.tvec if tvec is None else as_vector(tvec, 3, "tvec")
         R, dR = rotation.rotation_and_jacobian(r)
@@ -191,13 +191,11 @@ class CameraModel:
                 left.append(lb + s)
         if left:
             left = np.concatenate(left)
-            for s in range(0, len(left), TABLE_BLOCK):   # in blocks too: the exact path's temporaries
-                lb = left[s:s + TABLE_BLOCK]
-                out = self.project_world(p_world[lb], r, t, jacobian="pose" if pose_jacobian else False)
-                if pose_jacobian:
-                    q[lb], J[lb] = out
-                else:
-                    q[lb] = out
+            exact = lambda a: self.project_world(a, r, t, jacobian="pose" if pose_jacobian else False)
+            if pose_jacobian:
+                q[left], J[left] = self._chunked(exact, p_world[left], (2,), (2, 6))
+            else:
+                q[left] = self._chunked(exact, p_world[left], (2,))
         return (q, J) if pose_jacobian else q
 
     def unproject_world(self, q):
