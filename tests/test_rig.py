@@ -123,7 +123,7 @@ def test_points_seen_twice_match_the_stitcher():
     first = np.argmax(owns[twice], axis=1)
     second = owns.shape[1] - 1 - np.argmax(owns[twice][:, ::-1], axis=1)
     q_model = m.project_head(p_head[twice])
-    np.testing.assert_array_equal(q_model, q_all[twice, first])
+    np.testing.assert_allclose(q_model, q_all[twice, first], rtol=0, atol=1e-9)   # the same copy (to rounding)
     err = pk.geometry.wrapped_pixel_error(q_model, truth, 2048)
     other = pk.geometry.wrapped_pixel_error(q_all[twice, second], truth, 2048)
     # near seams and close (0.7-3 m) the model's own error is a few tenths of a pixel; the other copy is

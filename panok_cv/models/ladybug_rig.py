@@ -53,14 +53,22 @@ HEAD_SCALE_STARTS = (0.6, 1.0, 1.5, 2.2)
 INV_RADIUS_SIGMA = 0.1
 # A camera sees no farther than this off its axis (Ladybug lenses about 100 deg): it owns no point beyond.
 VIEW_LIMIT = np.deg2rad(110.0)
+_GATHER_MAX_POINTS = 8192   # below it, per-point cameras go in one gathered pass, above it per camera
 
 
-def _unit_sphere_hit(b, w, rho):
+def _unit_sphere_hit(b, w, rho, jacobian=True):
     """Direction U (unit) of the point where the ray b + s w (unit w) meets the sphere of radius 1/rho.
 
     U = rho b + t w with t = -rho (b.w) + sqrt(1 - rho^2 (|b|^2 - (b.w)^2)); exact at rho = 0 (U = w).
-    Returns U and dU/dw (N,3,3), dU/db (N,3,3), dU/drho (N,3).
+    b: (N, 3), or (3,) for one origin. Returns U and, with jacobian, dU/dw (N,3,3), dU/db (N,3,3),
+    dU/drho (N,3).
     """
+    if not jacobian:
+        b = np.asarray(b, dtype=np.float64)
+        beta = w @ b if b.ndim == 1 else np.einsum("ij,ij->i", b, w)
+        bb = b @ b if b.ndim == 1 else np.einsum("ij,ij->i", b, b)
+        t = np.sqrt(1.0 - rho * rho * (bb - beta * beta)) - rho * beta
+        return rho * b + t[:, None] * w
     beta = np.einsum("ij,ij->i", b, w)
     bb = np.einsum("ij,ij->i", b, b)
     Q = np.sqrt(1.0 - rho * rho * (bb - beta * beta))
@@ -211,7 +219,7 @@ class LadybugRigModel(CameraModel):
         B = self.stitch_origins()[i]
         if not jacobian:
             w = _lens(d, K0[i], K1[i]) @ (E @ A).T
-            S, *_ = _unit_sphere_hit(np.broadcast_to(B, p.shape), w, rho)
+            S = _unit_sphere_hit(B, w, rho, jacobian=False)
             return pano.pano_from_head(S, self.image_size), S
         dp, Jl, Jk = _lens(d, K0[i], K1[i], jacobian=True)
         EA = E @ A
@@ -228,6 +236,22 @@ class LadybugRigModel(CameraModel):
         J_k = JPw @ (EA @ Jk)
         J_R = np.einsum("nij,nj->ni", JP, dS_drho)            # d/d(1/R)
         return q, S, J_p, J_r, J_c, J_b, J_k, J_R
+
+    def _through_cameras(self, p, cams):
+        """_through_camera without jacobian for points each with its own camera cams (N,): (q, S), one
+        pass whatever the cameras (per-camera constants gathered per point), or for many points a pass
+        per camera (there matrix products cost less than the gathers)."""
+        if len(p) > _GATHER_MAX_POINTS:
+            q, S = np.empty((len(p), 2)), np.empty((len(p), 3))
+            for i in np.unique(cams):
+                m = np.flatnonzero(cams == i)
+                q[m], S[m] = self._through_camera(p[m], i)
+            return q, S
+        k = self._raw_constants()
+        d = np.einsum("ni,nij->nj", p - k["C"][cams], k["A"][cams])
+        w = np.einsum("nj,nkj->nk", _lens(d, k["K0"][cams], k["K1"][cams]), k["EA"][cams])
+        S = _unit_sphere_hit(k["B"][cams], w, float(self.intrinsics[-1]), jacobian=False)
+        return pano.pano_from_head(S, self.image_size), S
 
     def _owners_for(self, p, with_consistency=False):
         """The camera each point goes through (see _project_by_owner); with_consistency: also whether
@@ -280,31 +304,33 @@ class LadybugRigModel(CameraModel):
         count_owners: also flag the points that exactly one camera owns."""
         n_cam = len(self.frames)
         cos = self._axis_cosines(p)
-        nearest = np.argmax(cos, axis=1)
-        q = np.full((len(p), 2), np.nan)
-        chosen = np.full(len(p), n_cam)          # n_cam: no owner yet
-        n_owning = np.zeros(len(p), int)
-        for i in range(n_cam):                   # the nearest axis first: it is the fallback, and most own
-            idx = np.flatnonzero(nearest == i)
-            if len(idx):
-                q[idx], S = self._through_camera(p[idx], i)
-                owns = self.owner(S) == i
-                owns[owns] = self.sees(p[idx[owns]], i, cos[idx[owns], i])
-                chosen[idx[owns]] = i
-                n_owning[idx[owns]] += 1
-        # then, in the layout's order, the other cameras that could own a point and would come first
+        rows = np.arange(len(p))
+        nearest = np.argmax(cos, axis=1)   # tried first: it is the fallback, and most points it owns
+        q, S = self._through_cameras(p, nearest)
+        owns = self.owner(S) == nearest
+        owns[owns] = self.sees(p[owns], nearest[owns], cos[rows[owns], nearest[owns]])
+        chosen = np.where(owns, nearest, n_cam)          # n_cam: no owner yet
+        n_owning = owns.astype(int)
+        # then the other cameras that could own a point (and, unless counting, would come first in the
+        # layout's order), all (point, camera) pairs at once: np.nonzero lists them by point, cameras
+        # in order, so the first owning pair of a point is its first owner
         tried = self._reachable(p, cos)
-        for i in range(n_cam):
-            idx = np.flatnonzero(tried[:, i] & (nearest != i) & ((chosen > i) | count_owners))
-            idx = idx[self.sees(p[idx], i, cos[idx, i])]
-            if not len(idx):
-                continue
-            qi, S = self._through_camera(p[idx], i)
-            owns = self.owner(S) == i
-            first = owns & (chosen[idx] > i)
-            chosen[idx[first]] = i
-            q[idx[first]] = qi[first]
-            n_owning[idx[owns]] += 1
+        tried[rows, nearest] = False
+        if not count_owners:
+            tried &= np.arange(n_cam)[None, :] < chosen[:, None]
+        pi, ci = np.nonzero(tried)
+        seen = self.sees(p[pi], ci, cos[pi, ci])
+        pi, ci = pi[seen], ci[seen]
+        if len(pi):
+            qi, Si = self._through_cameras(p[pi], ci)
+            owns = self.owner(Si) == ci
+            pi, ci, qi = pi[owns], ci[owns], qi[owns]
+            n_owning += np.bincount(pi, minlength=len(p))
+            earlier = ci < chosen[pi]
+            pi, ci, qi = pi[earlier], ci[earlier], qi[earlier]
+            first = np.r_[True, pi[1:] != pi[:-1]] if len(pi) else np.zeros(0, bool)
+            chosen[pi[first]] = ci[first]
+            q[pi[first]] = qi[first]
         chosen = np.where(chosen == n_cam, nearest, chosen)
         return chosen, q, (n_owning == 1) if count_owners else None
 
@@ -335,24 +361,55 @@ class LadybugRigModel(CameraModel):
     def raw_from_head(self, p_head, i):
         """Raw pixels (N, 2) of head-frame points in camera i (an index, or one per point): the fitted
         geometry and lens mismatch, then the layout's nominal lens (the one the stitcher inverts),
-        r = f (theta + k1 theta^3)."""
+        r = f (theta + k1 theta^3). Few points go in one pass whatever their cameras (per-camera
+        constants gathered per point: a loop over cameras costs more than their arithmetic), many in a
+        pass per camera."""
         p = np.asarray(p_head, dtype=np.float64)
-        cams = np.broadcast_to(np.asarray(i, np.intp), (len(p),))
-        rot, C, K0, K1, _ = self._unpack()
+        cams = np.asarray(i, np.intp)
+        k = self._raw_constants()
+        if cams.ndim:
+            cams = np.broadcast_to(cams, (len(p),))
+            if len(p) > _GATHER_MAX_POINTS:
+                raw = np.empty((len(p), 2))
+                for i in np.unique(cams):
+                    m = np.flatnonzero(cams == i)
+                    raw[m] = self.raw_from_head(p[m], i)
+                return raw
+        A, M = k["A"][cams], k["M"][cams]
+        if cams.ndim:   # per-point matrices
+            d = np.einsum("ni,nij->nj", p - k["C"][cams], A)
+            dn = np.einsum("nj,nkj->nk", _lens(d, k["K0"][cams], k["K1"][cams]), M)
+        else:
+            dn = _lens((p - k["C"][cams]) @ A, k["K0"][cams], k["K1"][cams]) @ M.T
+        radial = np.hypot(dn[:, 0], dn[:, 1])
+        theta = np.arctan2(radial, dn[:, 2])
+        r = k["focal"][cams] * (theta + k["k1"][cams] * theta ** 3)
+        safe = np.where(radial > 0, radial, 1.0)
         raw = np.empty((len(p), 2))
-        one = len(cams) == 0 or bool(np.all(cams == cams[0]))
-        for k in (cams[:1] if one else np.unique(cams)):
-            sel = slice(None) if one else np.flatnonzero(cams == k)
-            A, cam = self.frames[k], self.layout.cameras[k]
-            E = cv2.Rodrigues(rot[k].reshape(3, 1))[0]
-            dn = _lens((p[sel] - C[k]) @ A, K0[k], K1[k]) @ (A.T @ E @ A).T
-            radial = np.hypot(dn[:, 0], dn[:, 1])
-            theta = np.arctan2(radial, dn[:, 2])
-            r = cam.focal_px * (theta + cam.k1 * theta ** 3)
-            safe = np.where(radial > 0, radial, 1.0)
-            raw[sel, 0] = cam.principal_point[0] + r * np.where(radial > 0, dn[:, 0] / safe, 1.0)
-            raw[sel, 1] = cam.principal_point[1] + r * np.where(radial > 0, dn[:, 1] / safe, 0.0)
+        raw[:, 0] = np.where(radial > 0, dn[:, 0] / safe, 1.0)
+        raw[:, 1] = np.where(radial > 0, dn[:, 1] / safe, 0.0)
+        raw *= r[:, None]
+        raw += k["principal"][cams]
         return raw
+
+    def _raw_constants(self):
+        """Per camera (arrays over cameras): A (its frame), M = A^T E A (its fitted rotation in that
+        frame), C, the lens mismatch K0, K1, and the layout's nominal lens and sensor; cached for the
+        current intrinsics."""
+        key = self.intrinsics.tobytes()
+        if self._cache.get("raw_key") != key:
+            rot, C, K0, K1, _ = self._unpack()
+            A = np.asarray(self.frames, dtype=np.float64)
+            E = np.array([cv2.Rodrigues(r.reshape(3, 1))[0] for r in rot])
+            cams = self.layout.cameras
+            self._cache["raw"] = {
+                "A": A, "M": np.einsum("kji,kjl,klm->kim", A, E, A), "EA": E @ A, "C": C, "K0": K0, "K1": K1,
+                "B": self.stitch_origins(),
+                "focal": np.array([c.focal_px for c in cams], float), "k1": np.array([c.k1 for c in cams], float),
+                "principal": np.array([c.principal_point for c in cams], float),
+                "sensor": np.array([c.sensor_size for c in cams], float)}
+            self._cache["raw_key"] = key
+        return self._cache["raw"]
 
     def _surely_seen_cos(self):
         """(n_cam,): cos of the angle off each camera's axis (seen from its centre) within which every
@@ -385,7 +442,7 @@ class LadybugRigModel(CameraModel):
         check = np.flatnonzero(seen & (cos_axis < self._surely_seen_cos()[cams]))
         if len(check):
             raw = self.raw_from_head(p[check], cams[check])
-            size = np.array([c.sensor_size for c in self.layout.cameras], float)[cams[check]]
+            size = self._raw_constants()["sensor"][cams[check]]
             seen[check] = np.all((raw >= -0.5) & (raw <= size - 0.5), axis=1)
         return seen
 
