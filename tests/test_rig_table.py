@@ -66,7 +66,7 @@ def test_project_points_uses_the_table_for_large_batches_only(rig, rng):
     big, _ = rig.projectPoints(p_world, jacobian=False)
     exact, _ = rig.projectPoints(p_world, jacobian=False, exact=True)
     small, _ = rig.projectPoints(p_world[:100], jacobian=False)
-    np.testing.assert_array_equal(small, exact[:100])           # small batches: exact
+    np.testing.assert_allclose(small, exact[:100], rtol=0, atol=1e-9)   # small batches: exact (to rounding; the table is ~1e-3 off)
     np.testing.assert_allclose(exact.reshape(-1, 2), rig.project_world(p_world), rtol=0, atol=1e-9)
     err = pk.geometry.wrapped_pixel_error(big.reshape(-1, 2), exact.reshape(-1, 2), rig.image_size[0])
     assert 0 < err.max() <= rig.fast_tolerance_px             # the table, within its tolerance

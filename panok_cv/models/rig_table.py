@@ -17,10 +17,11 @@ point goes through depends on its direction from the head centre and its depth: 
 the head-frame direction names, for each cell, the cameras that own any of its corners or its
 neighbours' at depths 1 / W_MAX and beyond: one (most cells), two (a seam: the model's own ownership
 rule picks one, the first in the layout's order that sees the point and owns its result, from the
-margins; the second camera's tile is read only where the first does not own the point), or more (a
+margins (within their read's error of zero, the margin computed exactly from the tabulated S); the
+second camera's tile is read only where the first does not own the point), or more (a
 junction); the cell's word also says which cameras see all of it (on their sensors), so that only
-cells a sensor edge passes near compute that. Nearer points, junctions, seam points the rule cannot
-settle within the table's error, and any point that reads a tile cell that failed its test (those
+cells a sensor edge passes near compute that. Nearer points, junctions, seam points whose margin
+is within the table's error of zero, and any point that reads a tile cell that failed its test (those
 cells are NaN in the tiles, and the bilinear read carries the NaN) take the exact projection.
 
 Tile test: in every tile cell, where cv2.remap's 1/32-cell rounding of the weights is largest, the read
@@ -39,9 +40,14 @@ CAP_LATITUDE = np.deg2rad(55.0)  # beyond it (head frame) the tiles of the pole 
 PAD = 2                   # node columns beyond each side of a tile (longitude wraps)
 _REMAP_COLS = 1024        # cv2.remap wants maps with sides < 32767
 _BUILD_BLOCK = 1 << 15    # points per block of the exact projections that build the table
-# seam margin (score difference, cosine units) of the margin tiles below which the exact path
-# picks the camera: the bilinear read is off by up to ~1.5e-3 near seams (measured; 99 % within 5.5e-4)
+# seam margin (score difference, cosine units) of the margin tiles below which the margin is computed
+# from the tabulated S instead: the bilinear read is off by up to ~1.5e-3 near seams (measured; 99 %
+# within 5.5e-4)
 TILE_SEAM_MARGIN = 2e-3
+# computed seam margins within this many times their worst error of zero go to the exact path: the
+# table's S is within 2 TABLE_TOLERANCE_PX of the exact one (tested to half that), and a seam score
+# moves by at most L = 1 / (1 - rho max |B|) per radian of S (RigTable.seam_margin)
+SEAM_MARGIN_SAFETY = 2.0
 _TWO_PI = 2.0 * np.pi
 _LOWEST_CAMERA = np.array([(m & -m).bit_length() - 1 if m else 0 for m in range(64)], np.intp)
 _HIGHEST_CAMERA = np.array([m.bit_length() - 1 if m else 0 for m in range(64)], np.intp)
@@ -81,6 +87,10 @@ class RigTable:
         self.axes = np.ascontiguousarray(model.frames[:, :, 2])
         # tile t = camera + n_cam * (pole frame) starts at column t * ncol; PAD columns lead each tile
         self._offsets = np.arange(2 * self.n_cam) * float(self.ncol) + PAD
+        rho = float(model.intrinsics[-1])
+        lipschitz = 1.0 / max(1e-6, 1.0 - rho * float(np.max(np.linalg.norm(model.stitch_origins(), axis=1))))
+        direction_error = 2.0 * tolerance_px * _TWO_PI / self.W      # rad: a pixel in u is at most this
+        self.seam_margin = SEAM_MARGIN_SAFETY * 2.0 * lipschitz * direction_error   # two scores move
         self._ownership()
         self._cells_flat = self.cells.ravel()
         # per cell, what project_block reads for every point: the first camera, the frame, and the kind
@@ -153,7 +163,7 @@ class RigTable:
         """Per camera and indexing frame: Delta at the grid nodes within the model's view_limit of its
         axis (on its sensor or not: which cameras see a point is decided apart), its central differences
         along x and y, and the seam margin (self.margins); NaN elsewhere and around cells that fail the
-        test."""
+        test (the margins alone around cells whose margin fails: those are computed from S instead)."""
         J, I = np.meshgrid(np.arange(self.ncol), np.arange(self.ny + 1))
         shape = J.shape
         lon_n = (J - PAD) / self.kx
@@ -182,25 +192,27 @@ class RigTable:
                 cols = slice(t * self.ncol, (t + 1) * self.ncol)
                 self.tiles[:, cols] = np.concatenate([delta, gx, gy], axis=2)
                 self.margins[:, cols] = margin.reshape(shape)
-                bad = self._tile_test(i, pole)
+                bad, bad_margin = self._tile_test(i, pole)
                 self.bad_cells += int(bad.sum())
                 tile, margins = self.tiles[:, cols], self.margins[:, cols]
                 for dy in (0, 1):
                     for dx in (0, 1):
                         tile[dy:dy + bad.shape[0], dx:dx + bad.shape[1]][bad] = np.nan
-                        margins[dy:dy + bad.shape[0], dx:dx + bad.shape[1]][bad] = np.nan
+                        margins[dy:dy + bad.shape[0], dx:dx + bad.shape[1]][bad | bad_margin] = np.nan
 
     def _tile_test(self, i, pole):
-        """(ny, ncol - 1) bool: tile cells whose read (as the runtime reads it) misses the exact
+        """Two (ny, ncol - 1) bool: tile cells whose read (as the runtime reads it) misses the exact
         projection through camera i by more than half the tolerance (a cell's worst point is off by
         more than its test points) at either of two test points, both where cv2.remap's rounding of the
         weights is largest (1/64 of a cell off its 1/32 steps), one near the centre, one near a corner;
-        or whose seam margin is off by more than TILE_SEAM_MARGIN / 2 where that could flip its sign."""
+        and those whose seam margin is off by more than TILE_SEAM_MARGIN / 2 where that could flip its
+        sign."""
         t = (self.n_cam if pole else 0) + i
         v = self.tiles[:, t * self.ncol:(t + 1) * self.ncol, 0]
         corners = np.isfinite(v[:-1, :-1]) & np.isfinite(v[1:, 1:]) & np.isfinite(v[1:, :-1]) & np.isfinite(v[:-1, 1:])
         valid = np.flatnonzero(corners.ravel())
         bad = np.zeros(corners.size, bool)
+        bad_margin = np.zeros(corners.size, bool)
         # near the head's poles a direction error moves u by 1 / cos(latitude): weigh each test point's
         # error by the cell's worst latitude (over its corners) against its own
         J, I = np.meshgrid(np.arange(self.ncol), np.arange(self.ny + 1))
@@ -213,7 +225,7 @@ class RigTable:
             exact, S = self.model._through_camera(self.C[i] + d, i)
             cam = np.full(len(d), i, np.intp)
             u, v, _, margin = self._through(*(np.ascontiguousarray(d[:, k]) for k in range(3)), cam,
-                                            np.full(len(d), pole), margin_rows=slice(None))
+                                            np.full(len(d), pole), margin_rows=slice(None), refine_margin=False)
             du = np.abs(u - exact[:, 0])
             err = np.hypot(np.minimum(du, self.W - du), v - exact[:, 1])
             err *= np.sqrt(1.0 - d[:, 1] ** 2) / cell_cos
@@ -221,8 +233,8 @@ class RigTable:
             # the margin tile: off by more than half TILE_SEAM_MARGIN where that could flip its sign
             m_err = np.abs(margin - self._margin(S, i))
             could_flip = ~(np.abs(margin) > 2.0 * m_err + TILE_SEAM_MARGIN)
-            bad[valid[~(m_err <= 0.5 * TILE_SEAM_MARGIN) & could_flip]] = True
-        return bad.reshape(corners.shape)
+            bad_margin[valid[~(m_err <= 0.5 * TILE_SEAM_MARGIN) & could_flip]] = True
+        return bad.reshape(corners.shape), bad_margin.reshape(corners.shape)
 
     # ---- evaluation -------------------------------------------------------------------------------
     def _pano_uv(self, X, Y, Z):
@@ -234,10 +246,12 @@ class RigTable:
         u -= self.W * (u >= self.W - 0.5)
         return u, colat * (self.H / np.pi) - 0.5
 
-    def _through(self, dX, dY, dZ, cam, pole, jacobian=False, margin_rows=None):
+    def _through(self, dX, dY, dZ, cam, pole, jacobian=False, margin_rows=None, refine_margin=True):
         """Pixels (u, v) of points d = p - C_cam (components) through camera ``cam`` (N,) from the tiles
         (NaN where they cannot say), with jacobian dq/dd (N, 2, 3), and for margin_rows (indices or a
-        slice) the seam margin of the result for that camera (its margin tile: > 0 where it owns it)."""
+        slice) the seam margin of the result for that camera (> 0 where it owns it): its margin tile's,
+        or where that is within TILE_SEAM_MARGIN of zero or NaN (and refine_margin), computed from the
+        tabulated S."""
         any_pole = bool(pole.any())
         if any_pole:
             a, b, c = dX, np.where(pole, dZ, dY), np.where(pole, dY, dZ)
@@ -283,6 +297,11 @@ class RigTable:
             Sa, Sb, Sc = cl * so, sl, cl * co      # the pole frame's (x, z, y) of S
             u[k], v[k] = self._pano_uv(Sa, Sc, Sb)
             trig = cl, sl, co, so
+        if margin is not None and refine_margin:
+            close = np.flatnonzero(~(np.abs(margin) >= TILE_SEAM_MARGIN))   # NaN too: its cell failed
+            if len(close):
+                rows = np.arange(n)[margin_rows][close]
+                margin[close] = self._tabulated_margin(lon_out, lat_out, cam, pole, rows)
         if not jacobian:
             return u, v, None, margin
         # d(lon, lat)_d / d(a, b, c) = A; all per component (small matrices per point cost numpy dearly)
@@ -318,9 +337,18 @@ class RigTable:
                 Jc[1, head_col[j], k] = P[1][0] * ga0 + P[1][1] * ga1
         return u, v, J, margin
 
+    def _tabulated_margin(self, lon_out, colat_out, cam, pole, rows):
+        """Seam margins (see _margin) of the tabulated S (its frame's longitude and colatitude) at rows."""
+        cl, sl = (t.reshape(-1) for t in cv2.polarToCart(None, colat_out[rows] - 0.5 * np.pi))
+        co, so = (t.reshape(-1) for t in cv2.polarToCart(None, lon_out[rows]))
+        a, b, c = cl * so, sl, cl * co
+        pr = pole[rows]
+        S = np.column_stack([a, np.where(pr, c, b), np.where(pr, b, c)])   # the pole frame's (x, z, y)
+        return self._margin(S, cam[rows])
+
     def _margin(self, S, cam):
-        """(N,): camera cam's seam score at the unit directions S (N, 3) less the best other camera's
-        (> 0: cam owns the direction)."""
+        """(N,): camera cam's (an index, or one per point) seam score at the unit directions S (N, 3)
+        less the best other camera's (> 0: cam owns the direction)."""
         sc = self.model._seam_scores(S, unit=True)
         rows = np.arange(len(S))
         mine = sc[rows, cam]
@@ -336,52 +364,59 @@ class RigTable:
             seen[ask] = self.model.sees(np.column_stack([X[ask], Y[ask], Z[ask]]), cams[ask])
         return seen
 
-    def _choose_of_two(self, idx, X, Y, Z, c1, c2, pole, word, u, v, J, margin):
-        """Points idx whose cell two cameras own (the seams; the model's rule, _project_by_owner's, for
-        the pair): c1's result is in u, v, J; per point of idx its seam margin in margin, the higher
-        camera in c2 and the cell's word in word. c1 if it owns its result (sees the point, and the
-        margin is positive); else through c2: c2 if that owns its own; else the one whose axis is nearer
-        (seen from its centre). A margin within
-        TILE_SEAM_MARGIN of zero, or a tile that cannot say, leaves the point to the exact path
-        (u = NaN). Writes u, v, J in place."""
-        m1 = margin
-        a = c1[idx]
-        own1 = m1 >= TILE_SEAM_MARGIN
-        own1[own1] = self._sees(X[idx[own1]], Y[idx[own1]], Z[idx[own1]], a[own1], word[own1])
-        u[idx[~(np.abs(m1) >= TILE_SEAM_MARGIN)]] = np.nan      # undecided (NaN too)
-        second = np.flatnonzero(~own1 & (np.abs(m1) >= TILE_SEAM_MARGIN))   # c1 does not own it: c2 decides
+    def _choose_of_two(self, two, X, Y, Z, a, b, word, u, v, J, margin):
+        """The model's rule (_project_by_owner's) for the points two whose cell two cameras own (the
+        seams): a (the first in the layout's order) if it owns its result (sees the point, and its seam
+        margin is positive); else b if b owns its own; else the one whose axis is nearer (seen from its
+        centre). u, v, J (and margin) hold the n points through their cell's first camera a, then the
+        points two through b (rows n + k); word the cells' words of two. A margin within seam_margin of
+        zero, or a tile that cannot say, leaves the point to the exact path (u = NaN). Writes rows
+        0..n-1 of u, v, J in place."""
+        k = len(two)
+        n = len(u) - k
+        m1, m2 = margin[:k], margin[k:]
+        own1 = m1 >= self.seam_margin
+        sure1 = np.abs(m1) >= self.seam_margin          # False for NaN too
+        own1[own1] = self._sees(X[two[own1]], Y[two[own1]], Z[two[own1]], a[own1], word[own1])
+        second = np.flatnonzero(~own1 & sure1)          # a does not own it: b decides
+        u[two[~sure1]] = np.nan
         if not len(second):
             return
-        rest = idx[second]
-        a, b, pp, wb = c1[rest], c2[second], pole[rest], word[second]
-        Xt, Yt, Zt = X[rest], Y[rest], Z[rest]
-        dXb, dYb, dZb = Xt - self.C[b, 0], Yt - self.C[b, 1], Zt - self.C[b, 2]
-        u2, v2, J2, m2 = self._through(dXb, dYb, dZb, b, pp, J is not None, margin_rows=slice(None))
-        own2 = m2 >= TILE_SEAM_MARGIN
-        own2[own2] = self._sees(Xt[own2], Yt[own2], Zt[own2], b[own2], wb[own2])
+        rest, b, m2, wb = two[second], b[second], m2[second], word[second]
+        own2 = m2 >= self.seam_margin
+        own2[own2] = self._sees(X[rest[own2]], Y[rest[own2]], Z[rest[own2]], b[own2], wb[own2])
         # neither owns: the camera whose axis is nearer, seen from its centre
-        dXa, dYa, dZa = Xt - self.C[a, 0], Yt - self.C[a, 1], Zt - self.C[a, 2]
-        ax, bx = self.axes[a], self.axes[b]
-        cos_a = (dXa * ax[:, 0] + dYa * ax[:, 1] + dZa * ax[:, 2]) / np.sqrt(dXa * dXa + dYa * dYa + dZa * dZa)
-        cos_b = (dXb * bx[:, 0] + dYb * bx[:, 1] + dZb * bx[:, 2]) / np.sqrt(dXb * dXb + dYb * dYb + dZb * dZb)
-        take2 = own2 | (cos_b > cos_a)
-        w2 = rest[take2]
-        u[w2], v[w2] = u2[take2], v2[take2]
+        take2 = own2.copy()
+        neither = np.flatnonzero(~own2)
+        if len(neither):
+            r, ca, cb = rest[neither], a[second[neither]], b[neither]
+            cos = [((X[r] - self.C[c, 0]) * self.axes[c, 0] + (Y[r] - self.C[c, 1]) * self.axes[c, 1]
+                    + (Z[r] - self.C[c, 2]) * self.axes[c, 2])
+                   / np.sqrt((X[r] - self.C[c, 0]) ** 2 + (Y[r] - self.C[c, 1]) ** 2 + (Z[r] - self.C[c, 2]) ** 2)
+                   for c in (ca, cb)]
+            take2[neither] = cos[1] > cos[0]
+        w2, from2 = rest[take2], n + second[take2]
+        u[w2], v[w2] = u[from2], v[from2]
         if J is not None:
-            J[w2] = J2[take2]
-        u[rest[~(np.abs(m2) >= TILE_SEAM_MARGIN)]] = np.nan
+            J[w2] = J[from2]
+        u[rest[~(np.abs(m2) >= self.seam_margin)]] = np.nan
 
     def project_block(self, p, jacobian=False):
         """Table projection of a block (best ~32k points): q (N, 2), dq/dp (N, 2, 3) or None, and the
         indices the exact path must redo (their rows are NaN; non-finite points stay NaN, unlisted)."""
         n = len(p)
-        X, Y, Z = (p[:, k].copy() for k in range(3))
+        # room for the seam points' second camera after the n points (one _through call for both)
+        spare = n // 8 + 16
+        X, Y, Z = (np.empty(n + spare) for _ in range(3))
+        for k, A in enumerate((X, Y, Z)):
+            A[:n] = p[:, k]
+        X0, Y0, Z0 = X[:n], Y[:n], Z[:n]
         # the ownership cell, from cv2.phase (its 2e-4 rad only matter at a cell's edge, and the cells'
         # camera sets include their neighbours')
-        h = cv2.magnitude(X, Z).reshape(-1)
-        x = cv2.phase(Z, X).reshape(-1) * self.kx + PAD
-        y = cv2.phase(-Y, h).reshape(-1) * self.ky
-        r2 = h * h + Y * Y
+        h = cv2.magnitude(X0, Z0).reshape(-1)
+        x = cv2.phase(Z0, X0).reshape(-1) * self.kx + PAD
+        y = cv2.phase(-Y0, h).reshape(-1) * self.ky
+        r2 = h * h + Y0 * Y0
         ok = (r2 > 1.0 / (self.w_max * self.w_max)) & (r2 < np.inf)   # False for NaN too
         if not ok.all():
             off = np.flatnonzero(~ok)
@@ -391,18 +426,34 @@ class RigTable:
         iy = np.minimum(y.astype(np.int32), self.ny - 1)
         cell = iy * (self.ncol - 1) + ix
         kind = self._cell_kind[cell]
-        c1, pole = self._cell_c1[cell], self._cell_pole[cell]
         # cells three or more cameras own (the junctions; 0.3 % of directions) go exact: per block they
         # are too few for a vectorised choice to pay
         ok &= kind < 2
+        two = np.flatnonzero((kind == 1) & ok)
+        k = len(two)
+        if k > spare:
+            X, Y, Z = (np.concatenate([A[:n], np.empty(k)]) for A in (X, Y, Z))
+        m = n + k
+        cam = np.empty(m, np.intp)
+        pole = np.empty(m, bool)
+        np.take(self._cell_c1, cell, out=cam[:n])
+        np.take(self._cell_pole, cell, out=pole[:n])
+        word = self._cells_flat[cell[two]]
+        cam[n:] = _HIGHEST_CAMERA[word & 63]
+        pole[n:] = pole[two]
+        for A in (X, Y, Z):
+            np.take(A, two, out=A[n:m])
+        X, Y, Z = X[:m], Y[:m], Z[:m]
         # every point goes through the table (no compaction: gathers cost more than the arithmetic);
         # those it does not hold are redone exactly below
-        Cx, Cy, Cz = self.C[:, 0], self.C[:, 1], self.C[:, 2]
-        two = np.flatnonzero((kind == 1) & ok)
-        u, v, J, margin = self._through(X - Cx[c1], Y - Cy[c1], Z - Cz[c1], c1, pole, jacobian, margin_rows=two)
-        if len(two):
-            word = self._cells_flat[cell[two]]
-            self._choose_of_two(two, X, Y, Z, c1, _HIGHEST_CAMERA[word & 63], pole, word, u, v, J, margin)
+        rows = np.concatenate([two, np.arange(n, m)])
+        u, v, J, margin = self._through(X - self.C[cam, 0], Y - self.C[cam, 1], Z - self.C[cam, 2], cam, pole,
+                                        jacobian, margin_rows=rows)
+        if k:
+            self._choose_of_two(two, X, Y, Z, cam[:n][two], cam[n:], word, u, v, J, margin)
+        u, v = u[:n], v[:n]
+        if jacobian:
+            J = J[:n]
         q = np.column_stack([u, v])
         done = ok & np.isfinite(u + v)
         if jacobian:
