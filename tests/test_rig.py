@@ -131,3 +131,27 @@ def test_points_seen_twice_match_the_stitcher():
     assert np.median(err) < 0.5 and np.median(other) > 2.0
     assert np.mean(err < other) > 0.9
     assert not m.in_domain(p_head[twice]).any()
+
+
+@pytest.mark.parametrize("head", ["ladybug2", "ladybug5p"])
+def test_sensor_margin_is_positive_exactly_where_the_camera_sees(head):
+    """The table reads whether a camera sees a point from a tabulated sensor margin: its sign must be
+    sees' (on the sensor and within the view limit), and it must measure raw pixels (so that the
+    table's 1-pixel band means what it says)."""
+    room = simulate_room(31, head=head)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", pk.PanokWarning)
+        m = LadybugRigModel.fit(room.control.p_world, room.control.q, room.image_size).model
+    rng = np.random.default_rng(8)
+    d = rng.normal(size=(40000, 3))
+    p = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0.5, 20.0, (len(d), 1))
+    for i in range(len(m.frames)):
+        margin, seen = m.sensor_margin(p, i), m.sees(p, i)
+        assert np.array_equal(margin > 0, seen)
+        assert 100 < seen.sum() < len(p) - 100
+        # near the sensor's left edge (away from its corners) the margin is the distance to it
+        raw = m.raw_from_head(p[seen], i)
+        w, h = m.layout.cameras[i].sensor_size
+        left = np.flatnonzero((raw[:, 0] + 0.5 < 5.0) & (np.abs(raw[:, 1] - h / 2) < h / 4))
+        assert len(left) > 5
+        np.testing.assert_allclose(margin[seen][left], raw[left, 0] + 0.5, atol=1e-9)

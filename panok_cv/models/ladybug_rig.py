@@ -446,6 +446,21 @@ class LadybugRigModel(CameraModel):
             seen[check] = np.all((raw >= -0.5) & (raw <= size - 0.5), axis=1)
         return seen
 
+    def sensor_margin(self, p_head, i):
+        """(N,) how far, in camera i's raw pixels (an index, or one per point), p's image lies inside what
+        the camera sees: its sensor's edge (raw_from_head), and VIEW_LIMIT (as the lens' focal length
+        times the angle to it). > 0 where ``sees``; smooth but at the sensor's corners, for tabulating."""
+        p = np.asarray(p_head, dtype=np.float64)
+        cams = np.asarray(i, np.intp)
+        k = self._raw_constants()
+        raw = self.raw_from_head(p, cams)
+        size = np.broadcast_to(k["sensor"][cams], raw.shape)
+        edge = np.minimum(np.minimum(raw[:, 0] + 0.5, size[:, 0] - 0.5 - raw[:, 0]),
+                          np.minimum(raw[:, 1] + 0.5, size[:, 1] - 0.5 - raw[:, 1]))
+        cos_axis = self._axis_cosines(p)[np.arange(len(p)), np.broadcast_to(cams, (len(p),))]
+        view = k["focal"][cams] * (VIEW_LIMIT - np.arccos(np.clip(cos_axis, -1.0, 1.0)))
+        return np.minimum(edge, view)
+
     def best_owners(self, p_head, q_obs, candidates=2):
         """For fitting: each control point's camera among the ``candidates`` whose axes are nearest its
         observed direction, the one that predicts its observed pixel best. Near a seam the owner from

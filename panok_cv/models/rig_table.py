@@ -9,23 +9,26 @@ the change of longitude and latitude:
     (lon, lat)(S_i(d)) = (lon, lat)(d) + Delta_i(d),      q = pano(S_i(d))
 
 Each camera has tiles of Delta_i (2 channels) and its derivatives along the tile's two axes (4), and
-one of the seam margin of S_i(d) (camera i's seam score there less the best other camera's, > 0 where i
-owns it, read only at seams), on a longitude/latitude grid of CELL_PX-pixel cells, read with cv2.remap
-(bilinear): one tile indexed in the head frame, one in a frame that puts the head's poles on its equator
-(the top camera's view and the bottom, where the head frame's longitude is singular). Which camera a
-point goes through depends on its direction from the head centre and its depth: an ownership grid over
-the head-frame direction names, for each cell, the cameras that own any of its corners or its
-neighbours' at depths 1 / W_MAX and beyond: one (most cells), two (a seam: the model's own ownership
-rule picks one, the first in the layout's order that sees the point and owns its result, from the
-margins (within their read's error of zero, the margin computed exactly from the tabulated S); the
-second camera's tile is read only where the first does not own the point), or more (a
-junction); the cell's word also says which cameras see all of it (on their sensors), so that only
-cells a sensor edge passes near compute that. Nearer points, junctions, seam points whose margin
-is within the table's error of zero, and any point that reads a tile cell that failed its test (those
-cells are NaN in the tiles, and the bilinear read carries the NaN) take the exact projection.
+one of two margins read only at seams: the seam margin of S_i(d) (camera i's seam score there less the
+best other camera's, > 0 where i owns it) and the sensor margin of d (model.sensor_margin: raw pixels
+inside what camera i sees, > 0 where it sees the point), on a longitude/latitude grid of CELL_PX-pixel
+cells, read with cv2.remap (bilinear): one tile indexed in the head frame, one in a frame that puts the
+head's poles on its equator (the top camera's view and the bottom, where the head frame's longitude is
+singular). Which camera a point goes through depends on its direction from the head centre and its
+depth: an ownership grid over the head-frame direction names, for each cell, the cameras that own any
+of its corners or its neighbours' at depths 1 / W_MAX and beyond: one (most cells), two (a seam), or
+more (a junction). At a seam the model's own ownership rule picks one camera, the first in the layout's
+order that sees the point and owns its result: each seam point goes through both cameras in the same
+pass, and the margins decide (a seam margin within its read's error of zero is computed exactly from
+the tabulated S; a sensor margin within SENSOR_MARGIN_PX of zero, by the model). The cell's word also
+says which cameras see all of it, so that only cells a sensor edge passes near read the sensor margin.
+Nearer points, junctions, seam points whose computed margin is within the table's error of zero, and
+any point that reads a tile cell that failed its test (those cells are NaN in the tiles, and the
+bilinear read carries the NaN) take the exact projection.
 
 Tile test: in every tile cell, where cv2.remap's 1/32-cell rounding of the weights is largest, the read
-must match the exact projection through that camera within TABLE_TOLERANCE_PX. Fits never use the table.
+must match the exact projection through that camera within TABLE_TOLERANCE_PX, and each margin its
+exact value within half its threshold where that could flip its sign. Fits never use the table.
 """
 import cv2
 import numpy as np
@@ -44,6 +47,9 @@ _BUILD_BLOCK = 1 << 15    # points per block of the exact projections that build
 # from the tabulated S instead: the bilinear read is off by up to ~1.5e-3 near seams (measured; 99 %
 # within 5.5e-4)
 TILE_SEAM_MARGIN = 2e-3
+# raw pixels of the sensor-margin tile within which whether a camera sees a point is computed exactly
+# (the tile's bilinear read; cells off by more than half of it where that could flip the sign go exact)
+SENSOR_MARGIN_PX = 1.0
 # computed seam margins within this many times their worst error of zero go to the exact path: the
 # table's S is within 2 TABLE_TOLERANCE_PX of the exact one (tested to half that), and a seam score
 # moves by at most L = 1 / (1 - rho max |B|) per radian of S (RigTable.seam_margin)
@@ -71,7 +77,7 @@ def _remap_points(table, x, y):
 
 
 class RigTable:
-    """Built once per fitted model (``LadybugRigModel.table()``, about 0.8 s); ``project_block`` answers a
+    """Built once per fitted model (``LadybugRigModel.table()``, about 1.2 s); ``project_block`` answers a
     block of points as the model's exact projection would, within the tolerance, and names those it
     leaves to it. n_exact_cells, n_seam_cells, bad_cells: how much of the grid it hands on, and why."""
 
@@ -162,14 +168,16 @@ class RigTable:
     def _tiles(self):
         """Per camera and indexing frame: Delta at the grid nodes within the model's view_limit of its
         axis (on its sensor or not: which cameras see a point is decided apart), its central differences
-        along x and y, and the seam margin (self.margins); NaN elsewhere and around cells that fail the
-        test (the margins alone around cells whose margin fails: those are computed from S instead)."""
+        along x and y, and two margins (self.margins): the seam margin and the sensor margin
+        (model.sensor_margin: > 0 where the camera sees d); NaN elsewhere and around cells that fail the
+        test (a margin alone around cells where it fails: the seam margin is then computed from S, the
+        sensor's from the model)."""
         J, I = np.meshgrid(np.arange(self.ncol), np.arange(self.ny + 1))
         shape = J.shape
         lon_n = (J - PAD) / self.kx
         lat_n = I / self.ky - 0.5 * np.pi
         self.tiles = np.full((shape[0], 2 * self.n_cam * self.ncol, 6), np.nan, np.float32)
-        self.margins = np.full((shape[0], 2 * self.n_cam * self.ncol), np.nan, np.float32)
+        self.margins = np.full((shape[0], 2 * self.n_cam * self.ncol, 2), np.nan, np.float32)
         self.bad_cells = 0
         for f, pole in enumerate((False, True)):
             dirs = self._grid_directions(J.ravel(), I.ravel(), pole)
@@ -186,33 +194,35 @@ class RigTable:
                 gy = np.full_like(delta, np.nan)
                 gx[:, 1:-1] = 0.5 * (delta[:, 2:] - delta[:, :-2])
                 gy[1:-1] = 0.5 * (delta[2:] - delta[:-2])
-                margin = np.full(len(dirs), np.nan)
-                margin[near] = self._margin(S, i)
+                margin = np.full((len(dirs), 2), np.nan)
+                margin[near, 0] = self._margin(S, i)
+                margin[near, 1] = self.model.sensor_margin(self.C[i] + dirs[near], i)
                 t = f * self.n_cam + i
                 cols = slice(t * self.ncol, (t + 1) * self.ncol)
                 self.tiles[:, cols] = np.concatenate([delta, gx, gy], axis=2)
-                self.margins[:, cols] = margin.reshape(shape)
+                self.margins[:, cols] = margin.reshape(shape + (2,))
                 bad, bad_margin = self._tile_test(i, pole)
                 self.bad_cells += int(bad.sum())
                 tile, margins = self.tiles[:, cols], self.margins[:, cols]
                 for dy in (0, 1):
                     for dx in (0, 1):
                         tile[dy:dy + bad.shape[0], dx:dx + bad.shape[1]][bad] = np.nan
-                        margins[dy:dy + bad.shape[0], dx:dx + bad.shape[1]][bad | bad_margin] = np.nan
+                        for c in (0, 1):
+                            margins[dy:dy + bad.shape[0], dx:dx + bad.shape[1], c][bad | bad_margin[..., c]] = np.nan
 
     def _tile_test(self, i, pole):
-        """Two (ny, ncol - 1) bool: tile cells whose read (as the runtime reads it) misses the exact
+        """(ny, ncol - 1) and (ny, ncol - 1, 2) bool: tile cells whose read (as the runtime reads it) misses the exact
         projection through camera i by more than half the tolerance (a cell's worst point is off by
         more than its test points) at either of two test points, both where cv2.remap's rounding of the
         weights is largest (1/64 of a cell off its 1/32 steps), one near the centre, one near a corner;
-        and those whose seam margin is off by more than TILE_SEAM_MARGIN / 2 where that could flip its
-        sign."""
+        and per margin those where it is off by more than half its threshold (TILE_SEAM_MARGIN,
+        SENSOR_MARGIN_PX) where that could flip its sign."""
         t = (self.n_cam if pole else 0) + i
         v = self.tiles[:, t * self.ncol:(t + 1) * self.ncol, 0]
         corners = np.isfinite(v[:-1, :-1]) & np.isfinite(v[1:, 1:]) & np.isfinite(v[1:, :-1]) & np.isfinite(v[:-1, 1:])
         valid = np.flatnonzero(corners.ravel())
         bad = np.zeros(corners.size, bool)
-        bad_margin = np.zeros(corners.size, bool)
+        bad_margin = np.zeros((corners.size, 2), bool)
         # near the head's poles a direction error moves u by 1 / cos(latitude): weigh each test point's
         # error by the cell's worst latitude (over its corners) against its own
         J, I = np.meshgrid(np.arange(self.ncol), np.arange(self.ny + 1))
@@ -230,11 +240,13 @@ class RigTable:
             err = np.hypot(np.minimum(du, self.W - du), v - exact[:, 1])
             err *= np.sqrt(1.0 - d[:, 1] ** 2) / cell_cos
             bad[valid[~(err <= 0.5 * self.tolerance_px)]] = True
-            # the margin tile: off by more than half TILE_SEAM_MARGIN where that could flip its sign
-            m_err = np.abs(margin - self._margin(S, i))
-            could_flip = ~(np.abs(margin) > 2.0 * m_err + TILE_SEAM_MARGIN)
-            bad_margin[valid[~(m_err <= 0.5 * TILE_SEAM_MARGIN) & could_flip]] = True
-        return bad.reshape(corners.shape), bad_margin.reshape(corners.shape)
+            # the margins: off by more than half their threshold where that could flip their sign
+            truth = (self._margin(S, i), self.model.sensor_margin(self.C[i] + d, i))
+            for c, threshold in enumerate((TILE_SEAM_MARGIN, SENSOR_MARGIN_PX)):
+                m_err = np.abs(margin[:, c] - truth[c])
+                could_flip = ~(np.abs(margin[:, c]) > 2.0 * m_err + threshold)
+                bad_margin[valid[~(m_err <= 0.5 * threshold) & could_flip], c] = True
+        return bad.reshape(corners.shape), bad_margin.reshape(corners.shape + (2,))
 
     # ---- evaluation -------------------------------------------------------------------------------
     def _pano_uv(self, X, Y, Z):
@@ -249,9 +261,9 @@ class RigTable:
     def _through(self, dX, dY, dZ, cam, pole, jacobian=False, margin_rows=None, refine_margin=True):
         """Pixels (u, v) of points d = p - C_cam (components) through camera ``cam`` (N,) from the tiles
         (NaN where they cannot say), with jacobian dq/dd (N, 2, 3), and for margin_rows (indices or a
-        slice) the seam margin of the result for that camera (> 0 where it owns it): its margin tile's,
-        or where that is within TILE_SEAM_MARGIN of zero or NaN (and refine_margin), computed from the
-        tabulated S."""
+        slice) its margins (k, 2): the seam margin of the result for that camera (> 0 where it owns it),
+        the margin tile's or, where that is within TILE_SEAM_MARGIN of zero or NaN (and refine_margin),
+        computed from the tabulated S; and the sensor margin (> 0 where the camera sees the point)."""
         any_pole = bool(pole.any())
         if any_pole:
             a, b, c = dX, np.where(pole, dZ, dY), np.where(pole, dY, dZ)
@@ -272,7 +284,7 @@ class RigTable:
         n = len(x)
         d_lon, d_lat, gx_lon, gx_lat, gy_lon, gy_lat = (t.reshape(-1)[:n] for t in cv2.split(vals))
         margin = None if margin_rows is None else \
-            _remap_points(self.margins, x32[margin_rows], y32[margin_rows]).reshape(-1)[:len(x32[margin_rows])]
+            _remap_points(self.margins, x32[margin_rows], y32[margin_rows]).reshape(-1, 2)[:len(x32[margin_rows])]
         if jacobian:
             # d(lon, lat)_out / d(lon, lat)_d = G = I + the tile's derivatives (per cell) times cells per radian
             g00, g01 = 1.0 + gx_lon * self.kx, gy_lon * self.ky
@@ -298,10 +310,10 @@ class RigTable:
             u[k], v[k] = self._pano_uv(Sa, Sc, Sb)
             trig = cl, sl, co, so
         if margin is not None and refine_margin:
-            close = np.flatnonzero(~(np.abs(margin) >= TILE_SEAM_MARGIN))   # NaN too: its cell failed
+            close = np.flatnonzero(~(np.abs(margin[:, 0]) >= TILE_SEAM_MARGIN))   # NaN too: its cell failed
             if len(close):
                 rows = np.arange(n)[margin_rows][close]
-                margin[close] = self._tabulated_margin(lon_out, lat_out, cam, pole, rows)
+                margin[close, 0] = self._tabulated_margin(lon_out, lat_out, cam, pole, rows)
         if not jacobian:
             return u, v, None, margin
         # d(lon, lat)_d / d(a, b, c) = A; all per component (small matrices per point cost numpy dearly)
@@ -355,11 +367,14 @@ class RigTable:
         sc[rows, cam] = -np.inf
         return mine - sc.max(axis=1)
 
-    def _sees(self, X, Y, Z, cams, word):
+    def _sees(self, X, Y, Z, cams, word, sensor):
         """model.sees for points (components) each with its own camera cams (N,), from their cells'
-        words where the cell says, else computed."""
+        words where the cell says, else from the sensor margins read (sensor) where they are at least
+        SENSOR_MARGIN_PX from zero, else computed."""
         seen = ((word >> (_SEEN + cams)) & 1).astype(bool)
-        ask = np.flatnonzero((word >> (_UNSURE + cams)) & 1)
+        unsure = ((word >> (_UNSURE + cams)) & 1).astype(bool)
+        seen |= unsure & (sensor >= SENSOR_MARGIN_PX)
+        ask = np.flatnonzero(unsure & ~(np.abs(sensor) >= SENSOR_MARGIN_PX))
         if len(ask):
             seen[ask] = self.model.sees(np.column_stack([X[ask], Y[ask], Z[ask]]), cams[ask])
         return seen
@@ -374,17 +389,20 @@ class RigTable:
         0..n-1 of u, v, J in place."""
         k = len(two)
         n = len(u) - k
-        m1, m2 = margin[:k], margin[k:]
+        m1, m2 = margin[:k, 0], margin[k:, 0]
+        s1, s2 = margin[:k, 1], margin[k:, 1]
         own1 = m1 >= self.seam_margin
         sure1 = np.abs(m1) >= self.seam_margin          # False for NaN too
-        own1[own1] = self._sees(X[two[own1]], Y[two[own1]], Z[two[own1]], a[own1], word[own1])
+        i1 = two[own1]
+        own1[own1] = self._sees(X[i1], Y[i1], Z[i1], a[own1], word[own1], s1[own1])
         second = np.flatnonzero(~own1 & sure1)          # a does not own it: b decides
         u[two[~sure1]] = np.nan
         if not len(second):
             return
-        rest, b, m2, wb = two[second], b[second], m2[second], word[second]
+        rest, b, m2, s2, wb = two[second], b[second], m2[second], s2[second], word[second]
         own2 = m2 >= self.seam_margin
-        own2[own2] = self._sees(X[rest[own2]], Y[rest[own2]], Z[rest[own2]], b[own2], wb[own2])
+        i2 = rest[own2]
+        own2[own2] = self._sees(X[i2], Y[i2], Z[i2], b[own2], wb[own2], s2[own2])
         # neither owns: the camera whose axis is nearer, seen from its centre
         take2 = own2.copy()
         neither = np.flatnonzero(~own2)
