@@ -58,6 +58,7 @@ _TWO_PI = 2.0 * np.pi
 _LOWEST_CAMERA = np.array([(m & -m).bit_length() - 1 if m else 0 for m in range(64)], np.intp)
 _HIGHEST_CAMERA = np.array([m.bit_length() - 1 if m else 0 for m in range(64)], np.intp)
 _CAMERAS = np.array([bin(m).count("1") for m in range(64)])
+_RANK = np.array([[bin(m & ((1 << j) - 1)).count("1") for j in range(6)] for m in range(64)], np.intp)  # of camera j in m
 _SEEN, _UNSURE = 8, 16     # cell word bits: camera k sees the whole cell (8 + k), or may not (16 + k)
 
 
@@ -97,6 +98,9 @@ class RigTable:
         lipschitz = 1.0 / max(1e-6, 1.0 - rho * float(np.max(np.linalg.norm(model.stitch_origins(), axis=1))))
         direction_error = 2.0 * tolerance_px * _TWO_PI / self.W      # rad: a pixel in u is at most this
         self.seam_margin = SEAM_MARGIN_SAFETY * 2.0 * lipschitz * direction_error   # two scores move
+        B = model.stitch_origins()
+        self._score_constants = (self.axes, rho * np.einsum("ij,ij->i", B, self.axes), rho * B,
+                                 rho * rho * np.einsum("ij,ij->i", B, B))
         self._ownership()
         self._cells_flat = self.cells.ravel()
         # per cell, what project_block reads for every point: the first camera, the frame, and the kind
@@ -104,8 +108,8 @@ class RigTable:
         cameras = self._cells_flat & 63
         self._cell_c1 = _LOWEST_CAMERA[cameras]
         self._cell_pole = (self._cells_flat & 128) != 0
-        self._cell_kind = np.where(((self._cells_flat & 64) != 0) | (_CAMERAS[cameras] > 2), 2,
-                                   np.where(_CAMERAS[cameras] == 2, 1, 0)).astype(np.int8)
+        self._cell_kind = np.where((self._cells_flat & 64) != 0, 2,
+                                   np.where(_CAMERAS[cameras] >= 2, 1, 0)).astype(np.int8)
         self._tiles()
 
     # ---- grids ------------------------------------------------------------------------------------
@@ -312,7 +316,7 @@ class RigTable:
         if margin is not None and refine_margin:
             close = np.flatnonzero(~(np.abs(margin[:, 0]) >= TILE_SEAM_MARGIN))   # NaN too: its cell failed
             if len(close):
-                rows = np.arange(n)[margin_rows][close]
+                rows = close if isinstance(margin_rows, slice) else margin_rows[close]
                 margin[close, 0] = self._tabulated_margin(lon_out, lat_out, cam, pole, rows)
         if not jacobian:
             return u, v, None, margin
@@ -360,8 +364,12 @@ class RigTable:
 
     def _margin(self, S, cam):
         """(N,): camera cam's (an index, or one per point) seam score at the unit directions S (N, 3)
-        less the best other camera's (> 0: cam owns the direction)."""
-        sc = self.model._seam_scores(S, unit=True)
+        less the best other camera's (> 0: cam owns the direction). The model's _seam_scores, its
+        constants kept (few points per call)."""
+        a, rhoBa, rhoB, rho2BB = self._score_constants
+        sc = S @ a.T
+        sc -= rhoBa
+        sc /= np.sqrt(1.0 - 2.0 * (S @ rhoB.T) + rho2BB)
         rows = np.arange(len(S))
         mine = sc[rows, cam]
         sc[rows, cam] = -np.inf
@@ -379,51 +387,67 @@ class RigTable:
             seen[ask] = self.model.sees(np.column_stack([X[ask], Y[ask], Z[ask]]), cams[ask])
         return seen
 
-    def _choose_of_two(self, two, X, Y, Z, a, b, word, u, v, J, margin):
-        """The model's rule (_project_by_owner's) for the points two whose cell two cameras own (the
-        seams): a (the first in the layout's order) if it owns its result (sees the point, and its seam
-        margin is positive); else b if b owns its own; else the one whose axis is nearer (seen from its
-        centre). u, v, J (and margin) hold the n points through their cell's first camera a, then the
-        points two through b (rows n + k); word the cells' words of two. A margin within seam_margin of
-        zero, or a tile that cannot say, leaves the point to the exact path (u = NaN). Writes rows
-        0..n-1 of u, v, J in place."""
-        k = len(two)
-        n = len(u) - k
-        m1, m2 = margin[:k, 0], margin[k:, 0]
-        s1, s2 = margin[:k, 1], margin[k:, 1]
-        own1 = m1 >= self.seam_margin
-        sure1 = np.abs(m1) >= self.seam_margin          # False for NaN too
-        i1 = two[own1]
-        own1[own1] = self._sees(X[i1], Y[i1], Z[i1], a[own1], word[own1], s1[own1])
-        second = np.flatnonzero(~own1 & sure1)          # a does not own it: b decides
-        u[two[~sure1]] = np.nan
-        if not len(second):
-            return
-        rest, b, m2, s2, wb = two[second], b[second], m2[second], s2[second], word[second]
-        own2 = m2 >= self.seam_margin
-        i2 = rest[own2]
-        own2[own2] = self._sees(X[i2], Y[i2], Z[i2], b[own2], wb[own2], s2[own2])
-        # neither owns: the camera whose axis is nearer, seen from its centre
-        take2 = own2.copy()
-        neither = np.flatnonzero(~own2)
-        if len(neither):
-            r, ca, cb = rest[neither], a[second[neither]], b[neither]
-            cos = [((X[r] - self.C[c, 0]) * self.axes[c, 0] + (Y[r] - self.C[c, 1]) * self.axes[c, 1]
-                    + (Z[r] - self.C[c, 2]) * self.axes[c, 2])
-                   / np.sqrt((X[r] - self.C[c, 0]) ** 2 + (Y[r] - self.C[c, 1]) ** 2 + (Z[r] - self.C[c, 2]) ** 2)
-                   for c in (ca, cb)]
-            take2[neither] = cos[1] > cos[0]
-        w2, from2 = rest[take2], n + second[take2]
-        u[w2], v[w2] = u[from2], v[from2]
+    def _choose_owner(self, multi, X, Y, Z, word, slot_row, slot_pos, slot_cam, u, v, J, margin):
+        """The model's rule (_project_by_owner's) for the points multi whose cell several cameras own
+        (seams, junctions): the first camera in the layout's order that owns its result (sees the point,
+        and its seam margin is positive); if none does, the one whose axis is nearest (seen from its
+        centre). Per point multi[i], its cell's cameras in the layout's order: slot_cam[i, r] (-1 past
+        the last), the row of u, v, J holding the point through it slot_row[i, r], and its row of
+        margin (k, 2) slot_pos[i, r]; word the cells' words. A camera tried before the owner that sees
+        the point but whose margin is within seam_margin of zero (or a tile that cannot say) leaves the
+        point to the exact path (u = NaN). Writes the points' own rows of u, v, J in place."""
+        k, ranks = slot_cam.shape
+        first = np.full(k, -1)           # the owner's rank, once found
+        open_ = np.ones(k, bool)         # neither an owner nor an undecided camera yet
+        for r in range(ranks):
+            has = np.flatnonzero(open_ & (slot_cam[:, r] >= 0)) if r > 1 else \
+                (np.arange(k) if r == 0 else np.flatnonzero(open_))     # every point has two cameras
+            if not len(has):
+                break
+            pos = slot_pos[has, r]
+            m_r = margin[pos, 0]
+            # a camera that does not see the point cannot own it, whatever its margin (in a stitching gap
+            # all the margins can be near zero: the cameras' scores meet at the head's nadir)
+            cand = np.flatnonzero(~(m_r <= -self.seam_margin))     # NaN too
+            if not len(cand):
+                continue
+            c, p = has[cand], multi[has[cand]]
+            seen = self._sees(X[p], Y[p], Z[p], slot_cam[c, r], word[c], margin[pos[cand], 1])
+            m_c = m_r[cand]
+            owns = seen & (m_c >= self.seam_margin)
+            first[c[owns]] = r
+            open_[c[seen & ~(np.abs(m_c) >= self.seam_margin)]] = False   # undecided
+            open_[c[owns]] = False
+        own = np.flatnonzero(first >= 0)
+        if len(own):
+            self._take_rows(multi[own], slot_row[own, first[own]], u, v, J)
+        u[multi[~open_ & (first < 0)]] = np.nan
+        # no camera owns it (a stitching gap): the camera whose axis is nearest, seen from its centre
+        gap = np.flatnonzero(open_)
+        if len(gap):
+            p = multi[gap]
+            best, best_cos = np.zeros(len(gap), np.intp), np.full(len(gap), -np.inf)
+            for r in range(ranks):
+                has = np.flatnonzero(slot_cam[gap, r] >= 0)
+                cam = slot_cam[gap[has], r]
+                dx, dy, dz = X[p[has]] - self.C[cam, 0], Y[p[has]] - self.C[cam, 1], Z[p[has]] - self.C[cam, 2]
+                cos = (dx * self.axes[cam, 0] + dy * self.axes[cam, 1] + dz * self.axes[cam, 2]) \
+                    / np.sqrt(dx * dx + dy * dy + dz * dz)
+                better = cos > best_cos[has]
+                best[has[better]], best_cos[has[better]] = r, cos[better]
+            self._take_rows(p, slot_row[gap, best], u, v, J)
+
+    @staticmethod
+    def _take_rows(to, frm, u, v, J):
+        u[to], v[to] = u[frm], v[frm]
         if J is not None:
-            J[w2] = J[from2]
-        u[rest[~(np.abs(m2) >= self.seam_margin)]] = np.nan
+            J[to] = J[frm]
 
     def project_block(self, p, jacobian=False):
         """Table projection of a block (best ~32k points): q (N, 2), dq/dp (N, 2, 3) or None, and the
         indices the exact path must redo (their rows are NaN; non-finite points stay NaN, unlisted)."""
         n = len(p)
-        # room for the seam points' second camera after the n points (one _through call for both)
+        # room for the seam points' other cameras after the n points (one _through call for all)
         spare = n // 8 + 16
         X, Y, Z = (np.empty(n + spare) for _ in range(3))
         for k, A in enumerate((X, Y, Z)):
@@ -444,31 +468,47 @@ class RigTable:
         iy = np.minimum(y.astype(np.int32), self.ny - 1)
         cell = iy * (self.ncol - 1) + ix
         kind = self._cell_kind[cell]
-        # cells three or more cameras own (the junctions; 0.3 % of directions) go exact: per block they
-        # are too few for a vectorised choice to pay
         ok &= kind < 2
-        two = np.flatnonzero((kind == 1) & ok)
-        k = len(two)
-        if k > spare:
-            X, Y, Z = (np.concatenate([A[:n], np.empty(k)]) for A in (X, Y, Z))
-        m = n + k
+        multi = np.flatnonzero((kind == 1) & ok)
+        nm = len(multi)
+        c1 = self._cell_c1[cell]
+        word = self._cells_flat[cell[multi]]
+        # the points of several cameras' cells through each of them after the n points (one _through
+        # call for all): per point its cameras by rank (their order in the layout), and where each
+        # (point, camera) is among the rows / margins
+        mask = word & 63
+        ranks = int(_CAMERAS[mask].max()) if nm else 0
+        slot_row = np.full((nm, ranks), -1)
+        slot_pos = np.full((nm, ranks), -1)
+        slot_cam = np.full((nm, ranks), -1)
+        at = np.arange(nm)
+        if nm:
+            slot_row[:, 0], slot_pos[:, 0], slot_cam[:, 0] = multi, at, c1[multi]
+        extra = [np.flatnonzero(((mask >> j) & 1).astype(bool) & (c1[multi] != j)) for j in range(self.n_cam)]
+        ep = np.concatenate(extra)
+        ec = np.repeat(np.arange(self.n_cam), [len(x) for x in extra])
+        e = len(ep)
+        rank = _RANK[mask[ep], ec]
+        slot_row[ep, rank], slot_pos[ep, rank], slot_cam[ep, rank] = n + np.arange(e), nm + np.arange(e), ec
+        if e > spare:
+            X, Y, Z = (np.concatenate([A[:n], np.empty(e)]) for A in (X, Y, Z))
+        m = n + e
         cam = np.empty(m, np.intp)
         pole = np.empty(m, bool)
-        np.take(self._cell_c1, cell, out=cam[:n])
+        cam[:n] = c1
+        cam[n:] = ec
         np.take(self._cell_pole, cell, out=pole[:n])
-        word = self._cells_flat[cell[two]]
-        cam[n:] = _HIGHEST_CAMERA[word & 63]
-        pole[n:] = pole[two]
+        pole[n:] = pole[multi[ep]]
         for A in (X, Y, Z):
-            np.take(A, two, out=A[n:m])
+            np.take(A, multi[ep], out=A[n:m])
         X, Y, Z = X[:m], Y[:m], Z[:m]
         # every point goes through the table (no compaction: gathers cost more than the arithmetic);
         # those it does not hold are redone exactly below
-        rows = np.concatenate([two, np.arange(n, m)])
+        rows = np.concatenate([multi, np.arange(n, m)])
         u, v, J, margin = self._through(X - self.C[cam, 0], Y - self.C[cam, 1], Z - self.C[cam, 2], cam, pole,
                                         jacobian, margin_rows=rows)
-        if k:
-            self._choose_of_two(two, X, Y, Z, cam[:n][two], cam[n:], word, u, v, J, margin)
+        if nm:
+            self._choose_owner(multi, X, Y, Z, word, slot_row, slot_pos, slot_cam, u, v, J, margin)
         u, v = u[:n], v[:n]
         if jacobian:
             J = J[:n]
