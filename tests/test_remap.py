@@ -143,7 +143,9 @@ def test_fast_maps_equal_exact_maps(name, models):
     for R, P, size in ((None, None, m.image_size), (view_rotation(-60.0, 35.0), K, (640, 480))):
         fast = m.initUndistortRectifyMap(R, P, size, cv2.CV_32FC1, depth=DEPTH)
         exact = m.initUndistortRectifyMap(R, P, size, cv2.CV_32FC1, depth=DEPTH, exact=True)
-        err = np.hypot(pk.geometry.wrap_du(fast[0] - exact[0], m.image_size[0]), fast[1] - exact[1])
-        assert np.nanmax(err) <= 1 / 32 + 1e-3, np.nanmax(err)
-        on_sphere = pk.geometry.sphere_pixel_error(np.dstack(fast), np.dstack(exact), m.image_size)
-        assert np.nanmax(on_sphere) <= 1 / 32, np.nanmax(on_sphere)
+        err = pk.geometry.map_pixel_error(np.dstack(fast), np.dstack(exact), m.image_size)
+        assert np.nanmax(err) <= 1 / 32, np.nanmax(err)
+        lat = ((exact[1] + 0.5) / m.image_size[1] - 0.5) * 180.0
+        plain = np.hypot(pk.geometry.wrap_du(fast[0] - exact[0], m.image_size[0]), fast[1] - exact[1])
+        assert np.nanmax(plain[np.abs(lat) <= 60.0]) <= 1 / 32          # the plain pixels, up to 60 deg
+        assert np.array_equal(np.isnan(fast[0]), np.isnan(exact[0]))

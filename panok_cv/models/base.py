@@ -104,6 +104,12 @@ class CameraModel:
             return q, J_p, np.zeros(0, np.intp)
         return self.project_head(p_head), None, np.zeros(0, np.intp)
 
+    def map_samples(self, p_head, exact=False):
+        """For maps: raw pixels (N, 2) of head-frame points, and the camera (N,) each went through
+        (None for models of one camera: nothing in their maps jumps). Models with a table answer from it
+        unless exact, within ``fast_tolerance_px`` in the maps' measure (geometry.map_pixel_error)."""
+        return self.project_head(p_head), None
+
     fast_tolerance_px = 0.0   # how far project_head_table may be from project_head
     fast_min_points = None    # calls with at least this many points use project_head_table (None: never)
 
@@ -280,15 +286,15 @@ class CameraModel:
         newCameraMatrix None: the corrected equirectangular panorama of ``size`` (w, h); a 3x3 matrix: a
         perspective view of ``size``. R rotates the output view (None = identity), as in OpenCV the output
         ray d maps to R^T d in the head frame. m1type: cv2.CV_32FC1 (map1 = u, map2 = v), CV_32FC2 or
-        CV_16SC2. Non-central models take depth= (m). The raw direction is evaluated on a grid of 8-pixel
-        cells (through the model's table, if it has one) and its difference from the output pixel's own
-        direction interpolated inside them; every cell is checked at two pixels and computed pixel by
-        pixel (with its neighbours) where that is off by more than MAP_TOLERANCE_PX / 2 (seams, the
-        image's edges), which keeps the map within MAP_TOLERANCE_PX (1/32 px, cv2.remap's own step) of
-        the exact one (tested). The check measures on the panorama's sphere (geometry.sphere_pixel_error:
-        du counts cos(latitude) of itself, the scene distance it stands for), so that the rows next to
-        the poles, where a u pixel spans next to nothing, need no pixel-by-pixel pass. exact=True
-        computes every pixel through the exact projection.
+        CV_16SC2. Non-central models take depth= (m). The raw pixel is sampled on a grid of 8-pixel
+        cells (through the model's table, if it has one) and each cell filled by bilinear interpolation
+        of the raw pixels, or of the raw direction's difference from the output pixel's own, or pixel by
+        pixel, whichever is the cheapest that its test at two pixels finds within MAP_TOLERANCE_PX / 2
+        (_interpolated_map): the map is within MAP_TOLERANCE_PX (1/32 px, cv2.remap's own step) of the
+        exact one (tested), in geometry.map_pixel_error's measure: plain pixels up to 60 deg of
+        latitude, beyond that du counting cos(latitude) / cos(60 deg) of itself (a u pixel next to a
+        pole spans next to nothing of the scene). exact=True computes every pixel through the exact
+        projection.
         """
         w, h = as_image_size(size, "size")
         if m1type not in (cv2.CV_32FC1, cv2.CV_16SC2, cv2.CV_32FC2):
@@ -296,31 +302,38 @@ class CameraModel:
         Rm = np.eye(3) if R is None else as_matrix(R, (3, 3), "R")
         Kinv = None if newCameraMatrix is None else np.linalg.inv(as_matrix(newCameraMatrix, (3, 3), "newCameraMatrix"))
         D = self._depth(depth)
-        project = self.project_head if exact or self.fast_min_points is None else self._project_head_table_all
         view = _MapView(w, h, Kinv, Rm)
 
-        def raw_of(qo):
+        def samples_of(qo):
             d = view.directions(qo)
-            return self._chunked(lambda a: project(a if D is None else D * a), d, (2,))
+            return self._chunked(lambda a: self._map_samples_or_none(a if D is None else D * a, exact), d, (2,), ())
 
         if exact or w * h <= 4 * MAP_CELL_PX ** 2:
             uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-            q = raw_of(np.column_stack([uu.ravel(), vv.ravel()]))
+            q = samples_of(np.column_stack([uu.ravel(), vv.ravel()]))[0]
             mapx, mapy = q[:, 0].reshape(h, w).astype(np.float32), q[:, 1].reshape(h, w).astype(np.float32)
         else:
-            mapx, mapy = self._interpolated_map(raw_of, view)
+            mapx, mapy = self._interpolated_map(samples_of, view)
         if m1type == cv2.CV_32FC1:
             return mapx, mapy
         if m1type == cv2.CV_32FC2:
             return np.dstack([mapx, mapy]), None
         return cv2.convertMaps(mapx, mapy, cv2.CV_16SC2)
 
-    def _interpolated_map(self, raw_of, view):
-        """The map from the raw directions S at the corners of MAP_CELL_PX cells: S - d (d the output
-        pixel's own direction, so the difference is small and smooth, also toward the poles) bilinear
-        in between (cv2.resize, float weights), d exact per pixel, the raw pixel its equirectangular
-        position. Cells that miss the exact map by more than MAP_TOLERANCE_PX / 2 (sphere_pixel_error) at
-        their centre or first pixel (seams, image edges), and their neighbours, computed pixel by pixel."""
+    def _interpolated_map(self, samples_of, view):
+        """The map from samples at the corners of MAP_CELL_PX cells (nodes), each cell filled by the
+        cheapest of three ways that its test says is within MAP_TOLERANCE_PX / 2 of the samples
+        (geometry.map_pixel_error) at two pixels:
+
+        1. bilinear in the raw pixels themselves (u unwrapped across the panorama's seam; cv2.resize,
+           float weights) between nodes refined to half cells by their curvature (_half_cell_nodes):
+           the map is smooth inside one camera's part of the panorama;
+        2. bilinear in S - d, d the output pixel's own direction and S the raw pixel's (the difference
+           is small and smooth also next to the poles, where u is not), d exact per pixel, the raw
+           pixel S's equirectangular position (per pixel of the cells that need it);
+        3. pixel by pixel, through the samples: cells that neither fits (a seam), and those whose
+           corners and test pixels went through more than one camera (whatever their test says: a
+           seam that only grazes a cell is a jump the test points may miss)."""
         c = MAP_CELL_PX
         w, h = view.w, view.h
         W, H = self.image_size
@@ -329,54 +342,120 @@ class CameraModel:
         gy = np.arange(ny) * c - c + (c - 1) / 2.0     # where cv2.resize's pixel-centre convention puts it
         GX, GY = np.meshgrid(gx, gy)
         q_node = np.column_stack([GX.ravel(), GY.ravel()])
-        node = raw_of(q_node).reshape(ny, nx, 2)
+        node, node_cam = samples_of(q_node)
+        node, node_cam = node.reshape(ny, nx, 2), node_cam.reshape(ny, nx)
+        finite = np.all(np.isfinite(node), axis=2)
+        # way 1, everywhere: the nodes refined to half cells by their curvature, then bilinear
+        U = self._unwrapped_u(np.where(finite, node[..., 0], 0.0), W)
+        s = c // 2
+        refined = np.dstack([_half_cell_nodes(U), _half_cell_nodes(np.where(finite, node[..., 1], 0.0))])
+        crop_x, crop_y = int(round(s / 2 - 0.5 - gx[0])), int(round(s / 2 - 0.5 - gy[0]))   # node 0's pixel
+        uv = cv2.resize(refined.astype(np.float32), (refined.shape[1] * s, refined.shape[0] * s),
+                        interpolation=cv2.INTER_LINEAR)[crop_y:crop_y + h, crop_x:crop_x + w]
+        mapx, mapy = np.ascontiguousarray(uv[..., 0]), np.ascontiguousarray(uv[..., 1])
+        mapx -= W * np.floor((mapx + 0.5) * (1.0 / W))        # back to [-0.5, W - 0.5)
         delta = pano.sphere_from_pano(node.reshape(-1, 2), self.image_size, radius=1.0) - view.directions(q_node)
-        delta = np.nan_to_num(delta, nan=0.0).reshape(ny, nx, 3).astype(np.float32)
-        delta = cv2.resize(delta, (nx * c, ny * c), interpolation=cv2.INTER_LINEAR)[c:c + h, c:c + w]
-        mapx = np.empty((h, w), np.float32)
-        mapy = np.empty((h, w), np.float32)
-        rows = max(1, (1 << 16) // w)
-        for r0 in range(0, h, rows):
-            S = view.row_directions(r0, min(h, r0 + rows))
-            for k in range(3):
-                S[k] += delta[r0:r0 + rows, :, k].ravel()
-            u = fast_atan2(-S[0], -S[2]) * (W / (2 * np.pi)) - 0.5     # lon + pi, so u in [-0.5, W - 0.5)
-            u -= W * (u >= W - 0.5)
-            v = fast_atan2(fast_hypot(S[0], S[2]), -S[1]) * (H / np.pi) - 0.5   # lat + pi / 2
-            mapx[r0:r0 + rows] = u.reshape(-1, w)
-            mapy[r0:r0 + rows] = v.reshape(-1, w)
-        # check every cell between nodes (pixels c k - c/2 ... c k + c/2 - 1) at its centre and its first
-        # pixel (the image's edges, seams); recompute the cells (and neighbours) that miss
+        delta = np.nan_to_num(delta, nan=0.0).reshape(ny, nx, 3)
+        # the test: every cell between nodes (pixels c k - c/2 ... c k + c/2 - 1) at its centre (way 1's
+        # refined centre node, way 2's largest error) and at the centre of its first half cell (way 1's
+        # largest bilinear error), against the samples there
         half = c // 2
         kx, ky = np.arange(nx - 1), np.arange(ny - 1)
-        bad = np.zeros((ny - 1, nx - 1), bool)
-        for off in (0, -half):
-            CX, CY = np.meshgrid(np.clip(kx * c + off, 0, w - 1), np.clip(ky * c + off, 0, h - 1))
-            truth = raw_of(np.column_stack([CX.ravel(), CY.ravel()]).astype(np.float64)).reshape(CX.shape + (2,))
-            err = pano.sphere_pixel_error(np.stack([mapx[CY, CX], mapy[CY, CX]], axis=-1), truth, (W, H))
-            bad |= ~(err <= 0.5 * MAP_TOLERANCE_PX)
-        bad |= np.any(~np.isfinite(node[:-1, :-1] + node[1:, 1:] + node[1:, :-1] + node[:-1, 1:]), axis=2)
-        bad = cv2.dilate(bad.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-        by, bx = np.nonzero(bad)
+        ok1 = finite[:-1, :-1] & finite[1:, 1:] & finite[1:, :-1] & finite[:-1, 1:]
+        ok2 = ok1.copy()
+        # the refinement's own error, from the nodes' fourth differences (u weighed as map_pixel_error
+        # weighs it), within a quarter of the tolerance: next to the poles u is far from quadratic
+        lat = ((np.where(finite, node[..., 1], 0.0) + 0.5) / H - 0.5) * np.pi
+        u_weight = np.minimum(1.0, np.cos(lat) / np.cos(pano.MAP_FULL_LATITUDE))
+        u_weight = np.maximum.reduce([u_weight[:-1, :-1], u_weight[1:, :-1], u_weight[:-1, 1:], u_weight[1:, 1:]])
+        ok1 &= np.hypot(u_weight * _refinement_error(U), _refinement_error(np.where(finite, node[..., 1], 0.0))) \
+            <= 0.25 * MAP_TOLERANCE_PX
+        # the refinement reads the 4 x 4 nodes around a cell: all finite, all through one camera
+        kernel = np.ones((4, 4), np.uint8)
+        ok1 &= cv2.erode(finite.astype(np.uint8), kernel, anchor=(1, 1), borderType=cv2.BORDER_REPLICATE)[:-1, :-1] > 0
+        cam32 = node_cam.astype(np.float32)
+        ok1 &= (cv2.erode(cam32, kernel, anchor=(1, 1), borderType=cv2.BORDER_REPLICATE)
+                == cv2.dilate(cam32, kernel, anchor=(1, 1), borderType=cv2.BORDER_REPLICATE))[:-1, :-1]
+        one_camera = (node_cam[:-1, :-1] == node_cam[1:, 1:]) & (node_cam[1:, :-1] == node_cam[:-1, 1:]) \
+            & (node_cam[:-1, :-1] == node_cam[1:, :-1])
+        for off in (0, -(c // 4)):
+            cx, cy = np.clip(kx * c + off, 0, w - 1), np.clip(ky * c + off, 0, h - 1)
+            CX, CY = np.meshgrid(cx, cy)
+            truth, cam = samples_of(np.column_stack([CX.ravel(), CY.ravel()]).astype(np.float64))
+            truth, cam = truth.reshape(CX.shape + (2,)), cam.reshape(CX.shape)
+            one_camera &= cam == node_cam[:-1, :-1]
+            ok1 &= pano.map_pixel_error(np.stack([mapx[CY, CX], mapy[CY, CX]], axis=-1), truth, (W, H)) \
+                <= 0.5 * MAP_TOLERANCE_PX
+            fx = ((cx - gx[:-1]) / c)[None, :, None]       # the test pixels' place in their cells
+            fy = ((cy - gy[:-1]) / c)[:, None, None]
+            d_cell = (1 - fy) * ((1 - fx) * delta[:-1, :-1] + fx * delta[:-1, 1:]) \
+                + fy * ((1 - fx) * delta[1:, :-1] + fx * delta[1:, 1:])
+            way2 = self._from_sphere_delta(view.directions(np.column_stack([CX.ravel(), CY.ravel()]).astype(np.float64)),
+                                           d_cell.reshape(-1, 3))
+            ok2 &= pano.map_pixel_error(way2.reshape(CX.shape + (2,)), truth, (W, H)) <= 0.5 * MAP_TOLERANCE_PX
+        ok1 &= one_camera
+        ok2 &= one_camera & ~ok1
+        # way 2 where it is needed: over whole rows of cells where they are many (next to the poles;
+        # cv2.resize of S - d over the band), else pixel by pixel from each cell's four nodes
+        dense = ok2.mean(axis=1) >= 0.25
+        for k0, k1 in _runs(np.flatnonzero(dense)):
+            r0, r1 = max(0, k0 * c - half), min(h, (k1 + 1) * c - half)
+            band = cv2.resize(delta[k0:k1 + 2].astype(np.float32), (nx * c, (k1 - k0 + 2) * c),
+                              interpolation=cv2.INTER_LINEAR)
+            first = (k0 - 1) * c                            # the band's first row: node row k0's place
+            band = band[r0 - first:r1 - first, c:c + w]
+            uv2 = self._from_sphere_delta(np.column_stack(view.row_directions(r0, r1)),
+                                          band.reshape(-1, 3).astype(np.float64))
+            top = k0 * c - half                             # the first cell row's first pixel row
+            take = np.repeat(np.repeat(ok2[k0:k1 + 1], c, axis=0), c, axis=1)[r0 - top:r1 - top, half:half + w]
+            mapx[r0:r1][take] = uv2[:, 0].reshape(r1 - r0, w)[take]
+            mapy[r0:r1][take] = uv2[:, 1].reshape(r1 - r0, w)[take]
+        by, bx = np.nonzero(ok2 & ~dense[:, None])
         if len(by):
-            offs = np.arange(c) - half
-            U = np.repeat((bx[:, None] * c + offs[None, :])[:, None, :], c, axis=1).reshape(len(by), -1)
-            V = np.repeat((by[:, None] * c + offs[None, :])[:, :, None], c, axis=2).reshape(len(by), -1)
-            keep = (U >= 0) & (U < w) & (V >= 0) & (V < h)
-            U, V = U[keep], V[keep]
-            q = raw_of(np.column_stack([U, V]).astype(np.float64))
-            mapx[V, U], mapy[V, U] = q[:, 0], q[:, 1]
+            Up, Vp = _cell_pixels(by, bx, c, w, h)
+            q = np.column_stack([Up, Vp]).astype(np.float64)
+            cell_x, cell_y = (Up + half) // c, (Vp + half) // c      # pixel -> the cell it lies in
+            fx, fy = ((Up - gx[cell_x]) / c)[:, None], ((Vp - gy[cell_y]) / c)[:, None]
+            flat = delta.reshape(-1, 3)
+            i00 = cell_y * nx + cell_x
+            d_px = (1 - fy) * ((1 - fx) * np.take(flat, i00, axis=0) + fx * np.take(flat, i00 + 1, axis=0)) \
+                + fy * ((1 - fx) * np.take(flat, i00 + nx, axis=0) + fx * np.take(flat, i00 + nx + 1, axis=0))
+            uv2 = self._from_sphere_delta(view.directions(q), d_px)
+            mapx[Vp, Up], mapy[Vp, Up] = uv2[:, 0], uv2[:, 1]
+        # way 3: the rest, pixel by pixel
+        by, bx = np.nonzero(~(ok1 | ok2))
+        if len(by):
+            Up, Vp = _cell_pixels(by, bx, c, w, h)
+            q = samples_of(np.column_stack([Up, Vp]).astype(np.float64))[0]
+            mapx[Vp, Up], mapy[Vp, Up] = q[:, 0], q[:, 1]
         return np.ascontiguousarray(mapx, dtype=np.float32), np.ascontiguousarray(mapy, dtype=np.float32)
+
+    @staticmethod
+    def _unwrapped_u(U, W):
+        """Node u (ny, nx) unwrapped across the panorama's seam: along each row, then each row shifted by
+        whole turns to follow the one above (a shift per row keeps the rows' own unwrapping)."""
+        U = np.unwrap(U, period=W, axis=1)
+        turns = np.rint(np.median(np.diff(U, axis=0), axis=1) / W)
+        return U - W * np.concatenate([[0.0], np.cumsum(turns)])[:, None]
+
+    def _from_sphere_delta(self, d, delta):
+        """Raw pixels (N, 2) of the directions d + delta (N, 3 each; the sum need not be unit)."""
+        W, H = self.image_size
+        S = d + delta
+        u = fast_atan2(-S[:, 0], -S[:, 2]) * (W / (2 * np.pi)) - 0.5     # lon + pi, so u in [-0.5, W - 0.5)
+        u -= W * (u >= W - 0.5)
+        v = fast_atan2(fast_hypot(S[:, 0], S[:, 2]), -S[:, 1]) * (H / np.pi) - 0.5   # lat + pi / 2
+        return np.column_stack([u, v])
+
+    def _map_samples_or_none(self, p_head, exact):
+        q, cam = self.map_samples(p_head, exact)
+        return q, (np.zeros(len(q)) if cam is None else cam)
 
     # ---- helpers --------------------------------------------------------------------------------
     def _depth(self, depth):
         if self.central:
             return None
         return self.default_depth() if depth is None else float(depth)
-
-    def _project_head_table_all(self, p_head):
-        """Head-frame points through the table in blocks, then the exact path for what it leaves."""
-        return self._project_world_table(p_head, np.zeros(3), np.zeros(3), False)   # the identity pose
 
     def _chunked(self, fn, p, *shapes):
         """fn over blocks of p, its results (one per shape: the per-point shape) into preallocated arrays."""
@@ -392,3 +471,55 @@ class CameraModel:
 
     def __repr__(self):
         return f"<panok_cv {self.name} model {self.image_size[0]}x{self.image_size[1]}, {self.n_intrinsics} intrinsics>"
+
+
+def _half_cell_nodes(F):
+    """Node values F (ny, nx) on a grid twice as fine (2 ny - 1, 2 nx - 1): the nodes kept, the midpoints
+    the mean of their neighbours less an eighth of the second difference there (exact for quadratics),
+    along x, then along y; bilinear interpolation between these is ~4x closer to a smooth function
+    than between the nodes (its error goes with the cell's square)."""
+    def along(F, axis):
+        F = np.moveaxis(F, axis, -1)
+        D = np.empty_like(F)
+        D[..., 1:-1] = F[..., 2:] - 2.0 * F[..., 1:-1] + F[..., :-2]
+        D[..., 0], D[..., -1] = D[..., 1], D[..., -2]
+        out = np.empty(F.shape[:-1] + (2 * F.shape[-1] - 1,))
+        out[..., ::2] = F
+        out[..., 1::2] = 0.5 * (F[..., :-1] + F[..., 1:]) - (D[..., :-1] + D[..., 1:]) / 16.0
+        return np.moveaxis(out, -1, axis)
+    return along(along(F, 1), 0)
+
+
+def _cell_pixels(by, bx, c, w, h):
+    """Pixel columns and rows (flat) of the cells (by, bx) between map nodes (cell k: pixels
+    c k - c/2 ... c k + c/2 - 1), those inside the w x h image."""
+    offs = np.arange(c) - c // 2
+    U = np.repeat((bx[:, None] * c + offs[None, :])[:, None, :], c, axis=1).reshape(len(by), -1)
+    V = np.repeat((by[:, None] * c + offs[None, :])[:, :, None], c, axis=2).reshape(len(by), -1)
+    keep = (U >= 0) & (U < w) & (V >= 0) & (V < h)
+    return U[keep], V[keep]
+
+
+def _refinement_error(F):
+    """(ny - 1, nx - 1): how far _half_cell_nodes' midpoints may be off in each cell of F (ny, nx), from
+    the fourth differences (the midpoint rule is exact for cubics; for quartics off by 3/128 of the
+    fourth difference): its edges' midpoints along x and along y, and their sum at its centre."""
+    def along(F, axis):
+        F = np.moveaxis(F, axis, -1)
+        D4 = np.zeros_like(F)
+        D4[..., 2:-2] = np.abs(F[..., 4:] - 4.0 * F[..., 3:-1] + 6.0 * F[..., 2:-2] - 4.0 * F[..., 1:-3] + F[..., :-4])
+        D4[..., :2], D4[..., -2:] = D4[..., 2:3], D4[..., -3:-2]     # the ends: their neighbours'
+        seg = (3.0 / 128.0) * np.maximum(D4[..., :-1], D4[..., 1:])   # per segment k .. k + 1
+        return np.moveaxis(seg, -1, axis)
+    ex, ey = along(F, 1), along(F, 0)            # (ny, nx - 1), (ny - 1, nx)
+    ex = np.maximum(ex[:-1], ex[1:])             # a cell's two edges along x
+    ey = np.maximum(ey[:, :-1], ey[:, 1:])
+    return ex + ey
+
+
+def _runs(idx):
+    """Runs of consecutive integers in the sorted idx: [(first, last), ...]."""
+    if not len(idx):
+        return []
+    breaks = np.flatnonzero(np.diff(idx) > 1)
+    return list(zip(idx[np.r_[0, breaks + 1]], idx[np.r_[breaks, len(idx) - 1]]))

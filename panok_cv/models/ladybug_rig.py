@@ -349,6 +349,16 @@ class LadybugRigModel(CameraModel):
     def project_head_table(self, p_head, jacobian=False):
         return self.table().project_block(p_head, jacobian)
 
+    def map_samples(self, p_head, exact=False):
+        p = np.asarray(p_head, dtype=np.float64)
+        if exact:
+            chosen, q, _ = self._project_by_owner(p)
+            return q, chosen
+        q, chosen, rest = self.table().map_block(p)
+        if len(rest):
+            chosen[rest], q[rest], _ = self._project_by_owner(p[rest])
+        return q, chosen
+
     # ---- the raw cameras (for exports) ------------------------------------------------------------
     def head_from_sensor(self, i):
         """Rotation (3,3) and centre (3,) of camera i as the fitted model places it in the head frame.

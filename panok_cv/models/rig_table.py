@@ -34,6 +34,7 @@ import cv2
 import numpy as np
 
 from ..geometry.fast_angles import fast_atan2, fast_hypot
+from ..geometry.pano import map_pixel_error
 
 CELL_PX = 8
 W_MAX = 2.0               # 1/m: the table covers points 0.5 m from the head and farther
@@ -141,6 +142,11 @@ class RigTable:
         chosen = chosen.reshape(W_SAMPLES, self.ny + 1, self.ncol)
         bits = np.bitwise_or.reduce(np.left_shift(1, chosen).astype(np.int64), axis=0)
         cell = bits[:-1, :-1] | bits[:-1, 1:] | bits[1:, :-1] | bits[1:, 1:]
+        # next to the head's poles a grid row spans all longitudes in a degree or so, where the cameras'
+        # fitted rotations (tenths of a degree) decide the nearest axis, not the longitude: the cells of
+        # the two rows at each pole take every camera that owns a node of their row
+        for r in (0, 1, -2, -1):
+            cell[r] = np.bitwise_or.reduce(cell[r])
         # a seam can cut a cell between corners that one camera owns (it runs close to an edge, or
         # curves, toward the poles): every cell takes its 4 edge neighbours' cameras as well
         up, down = np.r_[0, np.arange(cell.shape[0] - 1)], np.r_[np.arange(1, cell.shape[0]), cell.shape[0] - 1]
@@ -174,13 +180,15 @@ class RigTable:
         axis (on its sensor or not: which cameras see a point is decided apart), its central differences
         along x and y, and two margins (self.margins): the seam margin and the sensor margin
         (model.sensor_margin: > 0 where the camera sees d); NaN elsewhere and around cells that fail the
-        test (a margin alone around cells where it fails: the seam margin is then computed from S, the
-        sensor's from the model)."""
+        test (tiles_maps: in the maps' measure; the margins: where the maps' tile fails, or the margin
+        itself, when the seam margin is computed from S, the sensor's from the model; where only the
+        pixel tile fails its read is NaN anyway)."""
         J, I = np.meshgrid(np.arange(self.ncol), np.arange(self.ny + 1))
         shape = J.shape
         lon_n = (J - PAD) / self.kx
         lat_n = I / self.ky - 0.5 * np.pi
         self.tiles = np.full((shape[0], 2 * self.n_cam * self.ncol, 6), np.nan, np.float32)
+        self.tiles_maps = self.tiles.copy()
         self.margins = np.full((shape[0], 2 * self.n_cam * self.ncol, 2), np.nan, np.float32)
         self.bad_cells = 0
         for f, pole in enumerate((False, True)):
@@ -205,20 +213,24 @@ class RigTable:
                 cols = slice(t * self.ncol, (t + 1) * self.ncol)
                 self.tiles[:, cols] = np.concatenate([delta, gx, gy], axis=2)
                 self.margins[:, cols] = margin.reshape(shape + (2,))
-                bad, bad_margin = self._tile_test(i, pole)
+                self.tiles_maps[:, cols] = self.tiles[:, cols]
+                bad, bad_maps, bad_margin = self._tile_test(i, pole)
                 self.bad_cells += int(bad.sum())
-                tile, margins = self.tiles[:, cols], self.margins[:, cols]
+                tile, tile_maps, margins = self.tiles[:, cols], self.tiles_maps[:, cols], self.margins[:, cols]
                 for dy in (0, 1):
                     for dx in (0, 1):
                         tile[dy:dy + bad.shape[0], dx:dx + bad.shape[1]][bad] = np.nan
+                        tile_maps[dy:dy + bad.shape[0], dx:dx + bad.shape[1]][bad_maps] = np.nan
                         for c in (0, 1):
-                            margins[dy:dy + bad.shape[0], dx:dx + bad.shape[1], c][bad | bad_margin[..., c]] = np.nan
+                            margins[dy:dy + bad.shape[0], dx:dx + bad.shape[1], c][bad_maps | bad_margin[..., c]] = np.nan
 
     def _tile_test(self, i, pole):
-        """(ny, ncol - 1) and (ny, ncol - 1, 2) bool: tile cells whose read (as the runtime reads it) misses the exact
-        projection through camera i by more than half the tolerance (a cell's worst point is off by
-        more than its test points) at either of two test points, both where cv2.remap's rounding of the
-        weights is largest (1/64 of a cell off its 1/32 steps), one near the centre, one near a corner;
+        """(ny, ncol - 1) bool twice and (ny, ncol - 1, 2): tile cells whose read (as the runtime reads
+        it) misses the exact projection through camera i by more than half the tolerance (a cell's worst
+        point is off by more than its test points) at either of two test points, both where cv2.remap's
+        rounding of the weights is largest (1/64 of a cell off its 1/32 steps), one near the centre, one
+        near a corner: in pixels, and in the maps' measure (geometry.map_pixel_error: beyond 60 deg of
+        latitude du counts less, so cells near the poles pass);
         and per margin those where it is off by more than half its threshold (TILE_SEAM_MARGIN,
         SENSOR_MARGIN_PX) where that could flip its sign."""
         t = (self.n_cam if pole else 0) + i
@@ -226,6 +238,7 @@ class RigTable:
         corners = np.isfinite(v[:-1, :-1]) & np.isfinite(v[1:, 1:]) & np.isfinite(v[1:, :-1]) & np.isfinite(v[:-1, 1:])
         valid = np.flatnonzero(corners.ravel())
         bad = np.zeros(corners.size, bool)
+        bad_maps = np.zeros(corners.size, bool)
         bad_margin = np.zeros((corners.size, 2), bool)
         # near the head's poles a direction error moves u by 1 / cos(latitude): weigh each test point's
         # error by the cell's worst latitude (over its corners) against its own
@@ -241,16 +254,19 @@ class RigTable:
             u, v, _, margin = self._through(*(np.ascontiguousarray(d[:, k]) for k in range(3)), cam,
                                             np.full(len(d), pole), margin_rows=slice(None), refine_margin=False)
             du = np.abs(u - exact[:, 0])
-            err = np.hypot(np.minimum(du, self.W - du), v - exact[:, 1])
+            du = np.minimum(du, self.W - du)
+            err = np.hypot(du, v - exact[:, 1])
             err *= np.sqrt(1.0 - d[:, 1] ** 2) / cell_cos
             bad[valid[~(err <= 0.5 * self.tolerance_px)]] = True
+            for_maps = map_pixel_error(np.column_stack([u, v]), exact, (self.W, self.H))
+            bad_maps[valid[~(for_maps <= 0.5 * self.tolerance_px)]] = True
             # the margins: off by more than half their threshold where that could flip their sign
             truth = (self._margin(S, i), self.model.sensor_margin(self.C[i] + d, i))
             for c, threshold in enumerate((TILE_SEAM_MARGIN, SENSOR_MARGIN_PX)):
                 m_err = np.abs(margin[:, c] - truth[c])
                 could_flip = ~(np.abs(margin[:, c]) > 2.0 * m_err + threshold)
                 bad_margin[valid[~(m_err <= 0.5 * threshold) & could_flip], c] = True
-        return bad.reshape(corners.shape), bad_margin.reshape(corners.shape + (2,))
+        return bad.reshape(corners.shape), bad_maps.reshape(corners.shape), bad_margin.reshape(corners.shape + (2,))
 
     # ---- evaluation -------------------------------------------------------------------------------
     def _pano_uv(self, X, Y, Z):
@@ -262,12 +278,13 @@ class RigTable:
         u -= self.W * (u >= self.W - 0.5)
         return u, colat * (self.H / np.pi) - 0.5
 
-    def _through(self, dX, dY, dZ, cam, pole, jacobian=False, margin_rows=None, refine_margin=True):
+    def _through(self, dX, dY, dZ, cam, pole, jacobian=False, margin_rows=None, refine_margin=True, maps=False):
         """Pixels (u, v) of points d = p - C_cam (components) through camera ``cam`` (N,) from the tiles
         (NaN where they cannot say), with jacobian dq/dd (N, 2, 3), and for margin_rows (indices or a
         slice) its margins (k, 2): the seam margin of the result for that camera (> 0 where it owns it),
         the margin tile's or, where that is within TILE_SEAM_MARGIN of zero or NaN (and refine_margin),
-        computed from the tabulated S; and the sensor margin (> 0 where the camera sees the point)."""
+        computed from the tabulated S; and the sensor margin (> 0 where the camera sees the point).
+        maps: the tiles tested in the maps' measure (map_pixel_error) rather than in pixels."""
         any_pole = bool(pole.any())
         if any_pole:
             a, b, c = dX, np.where(pole, dZ, dY), np.where(pole, dY, dZ)
@@ -279,7 +296,7 @@ class RigTable:
         x = lon * self.kx + self._offsets[cam + self.n_cam * pole]
         y = colat * self.ky
         x32, y32 = x.astype(np.float32), y.astype(np.float32)
-        vals = _remap_points(self.tiles, x32, y32)
+        vals = _remap_points(self.tiles_maps if maps else self.tiles, x32, y32)
         # cv2.remap weighs at the coordinates rounded to 1/32 of a cell; the tile's derivatives take
         # the read back to the exact coordinates (which leaves bilinear interpolation's own error).
         # The correction is small: float32 holds it to 1e-9 rad.
@@ -315,6 +332,11 @@ class RigTable:
             trig = cl, sl, co, so
         if margin is not None and refine_margin:
             close = np.flatnonzero(~(np.abs(margin[:, 0]) >= TILE_SEAM_MARGIN))   # NaN too: its cell failed
+            # where the camera surely does not see the point its margin does not matter (the nadir's
+            # gap, where every margin is near zero): NaN, which the choice asks sees about
+            blind = margin[close, 1] <= -SENSOR_MARGIN_PX
+            margin[close[blind], 0] = np.nan
+            close = close[~blind]
             if len(close):
                 rows = close if isinstance(margin_rows, slice) else margin_rows[close]
                 margin[close, 0] = self._tabulated_margin(lon_out, lat_out, cam, pole, rows)
@@ -387,7 +409,7 @@ class RigTable:
             seen[ask] = self.model.sees(np.column_stack([X[ask], Y[ask], Z[ask]]), cams[ask])
         return seen
 
-    def _choose_owner(self, multi, X, Y, Z, word, slot_row, slot_pos, slot_cam, u, v, J, margin):
+    def _choose_owner(self, multi, X, Y, Z, word, slot_row, slot_pos, slot_cam, u, v, J, margin, owner=None):
         """The model's rule (_project_by_owner's) for the points multi whose cell several cameras own
         (seams, junctions): the first camera in the layout's order that owns its result (sees the point,
         and its seam margin is positive); if none does, the one whose axis is nearest (seen from its
@@ -395,7 +417,8 @@ class RigTable:
         the last), the row of u, v, J holding the point through it slot_row[i, r], and its row of
         margin (k, 2) slot_pos[i, r]; word the cells' words. A camera tried before the owner that sees
         the point but whose margin is within seam_margin of zero (or a tile that cannot say) leaves the
-        point to the exact path (u = NaN). Writes the points' own rows of u, v, J in place."""
+        point to the exact path (u = NaN). Writes the points' own rows of u, v, J (and owner, if given:
+        the camera taken) in place."""
         k, ranks = slot_cam.shape
         first = np.full(k, -1)           # the owner's rank, once found
         open_ = np.ones(k, bool)         # neither an owner nor an undecided camera yet
@@ -421,6 +444,8 @@ class RigTable:
         own = np.flatnonzero(first >= 0)
         if len(own):
             self._take_rows(multi[own], slot_row[own, first[own]], u, v, J)
+            if owner is not None:
+                owner[multi[own]] = slot_cam[own, first[own]]
         u[multi[~open_ & (first < 0)]] = np.nan
         # no camera owns it (a stitching gap): the camera whose axis is nearest, seen from its centre
         gap = np.flatnonzero(open_)
@@ -436,6 +461,8 @@ class RigTable:
                 better = cos > best_cos[has]
                 best[has[better]], best_cos[has[better]] = r, cos[better]
             self._take_rows(p, slot_row[gap, best], u, v, J)
+            if owner is not None:
+                owner[p] = slot_cam[gap, best]
 
     @staticmethod
     def _take_rows(to, frm, u, v, J):
@@ -446,6 +473,16 @@ class RigTable:
     def project_block(self, p, jacobian=False):
         """Table projection of a block (best ~32k points): q (N, 2), dq/dp (N, 2, 3) or None, and the
         indices the exact path must redo (their rows are NaN; non-finite points stay NaN, unlisted)."""
+        return self._block(p, jacobian)[:3]
+
+    def map_block(self, p):
+        """For maps: q (N, 2) within the tolerance in the maps' measure (geometry.map_pixel_error: pixels
+        but beyond 60 deg of latitude), the camera each point went through (N,), and the indices the
+        exact path must redo (as project_block)."""
+        q, _, rest, owner = self._block(p, False, maps=True, owners=True)
+        return q, owner, rest
+
+    def _block(self, p, jacobian, maps=False, owners=False):
         n = len(p)
         # room for the seam points' other cameras after the n points (one _through call for all)
         spare = n // 8 + 16
@@ -506,9 +543,10 @@ class RigTable:
         # those it does not hold are redone exactly below
         rows = np.concatenate([multi, np.arange(n, m)])
         u, v, J, margin = self._through(X - self.C[cam, 0], Y - self.C[cam, 1], Z - self.C[cam, 2], cam, pole,
-                                        jacobian, margin_rows=rows)
+                                        jacobian, margin_rows=rows, maps=maps)
+        owner = cam[:n].copy() if owners else None
         if nm:
-            self._choose_owner(multi, X, Y, Z, word, slot_row, slot_pos, slot_cam, u, v, J, margin)
+            self._choose_owner(multi, X, Y, Z, word, slot_row, slot_pos, slot_cam, u, v, J, margin, owner)
         u, v = u[:n], v[:n]
         if jacobian:
             J = J[:n]
@@ -522,4 +560,4 @@ class RigTable:
             if jacobian:
                 J[rest] = np.nan
             rest = rest[np.all(np.isfinite(p[rest]), axis=1)]
-        return q, J, rest
+        return q, J, rest, owner
