@@ -350,25 +350,25 @@ class CameraModel:
         s = c // 2
         refined = np.dstack([_half_cell_nodes(U), _half_cell_nodes(np.where(finite, node[..., 1], 0.0))])
         crop_x, crop_y = int(round(s / 2 - 0.5 - gx[0])), int(round(s / 2 - 0.5 - gy[0]))   # node 0's pixel
-        uv = cv2.resize(refined.astype(np.float32), (refined.shape[1] * s, refined.shape[0] * s),
-                        interpolation=cv2.INTER_LINEAR)[crop_y:crop_y + h, crop_x:crop_x + w]
-        mapx, mapy = np.ascontiguousarray(uv[..., 0]), np.ascontiguousarray(uv[..., 1])
-        mapx -= W * np.floor((mapx + 0.5) * (1.0 / W))        # back to [-0.5, W - 0.5)
+        mapx, mapy = (cv2.resize(np.ascontiguousarray(refined[..., k], dtype=np.float32),
+                                 (refined.shape[1] * s, refined.shape[0] * s),
+                                 interpolation=cv2.INTER_LINEAR)[crop_y:crop_y + h, crop_x:crop_x + w] for k in (0, 1))
+        _wrap_u(mapx, W)
         delta = pano.sphere_from_pano(node.reshape(-1, 2), self.image_size, radius=1.0) - view.directions(q_node)
         delta = np.nan_to_num(delta, nan=0.0).reshape(ny, nx, 3)
         # the test: every cell between nodes (pixels c k - c/2 ... c k + c/2 - 1) at its centre (way 1's
-        # refined centre node, way 2's largest error) and at the centre of its first half cell (way 1's
-        # largest bilinear error), against the samples there
+        # refined centre node, way 2's largest error) against the sample there; way 1's error between
+        # its refined nodes is bounded from the nodes' differences below
         half = c // 2
         kx, ky = np.arange(nx - 1), np.arange(ny - 1)
         ok1 = finite[:-1, :-1] & finite[1:, 1:] & finite[1:, :-1] & finite[:-1, 1:]
         ok2 = ok1.copy()
-        # the refinement's own error, from the nodes' fourth differences (u weighed as map_pixel_error
-        # weighs it), within a quarter of the tolerance: next to the poles u is far from quadratic
+        # way 1's own error, from the nodes' differences (u weighed as map_pixel_error weighs it), within a
+        # quarter of the tolerance: next to the poles u is far from quadratic
         lat = ((np.where(finite, node[..., 1], 0.0) + 0.5) / H - 0.5) * np.pi
         u_weight = np.minimum(1.0, np.cos(lat) / np.cos(pano.MAP_FULL_LATITUDE))
         u_weight = np.maximum.reduce([u_weight[:-1, :-1], u_weight[1:, :-1], u_weight[:-1, 1:], u_weight[1:, 1:]])
-        ok1 &= np.hypot(u_weight * _refinement_error(U), _refinement_error(np.where(finite, node[..., 1], 0.0))) \
+        ok1 &= np.hypot(u_weight * _way1_error(U), _way1_error(np.where(finite, node[..., 1], 0.0))) \
             <= 0.25 * MAP_TOLERANCE_PX
         # the refinement reads the 4 x 4 nodes around a cell: all finite, all through one camera
         kernel = np.ones((4, 4), np.uint8)
@@ -378,23 +378,22 @@ class CameraModel:
                 == cv2.dilate(cam32, kernel, anchor=(1, 1), borderType=cv2.BORDER_REPLICATE))[:-1, :-1]
         one_camera = (node_cam[:-1, :-1] == node_cam[1:, 1:]) & (node_cam[1:, :-1] == node_cam[:-1, 1:]) \
             & (node_cam[:-1, :-1] == node_cam[1:, :-1])
-        for off in (0, -(c // 4)):
-            cx, cy = np.clip(kx * c + off, 0, w - 1), np.clip(ky * c + off, 0, h - 1)
-            CX, CY = np.meshgrid(cx, cy)
-            truth, cam = samples_of(np.column_stack([CX.ravel(), CY.ravel()]).astype(np.float64))
-            truth, cam = truth.reshape(CX.shape + (2,)), cam.reshape(CX.shape)
-            one_camera &= cam == node_cam[:-1, :-1]
-            ok1 &= pano.map_pixel_error(np.stack([mapx[CY, CX], mapy[CY, CX]], axis=-1), truth, (W, H)) \
-                <= 0.5 * MAP_TOLERANCE_PX
-            fx = ((cx - gx[:-1]) / c)[None, :, None]       # the test pixels' place in their cells
-            fy = ((cy - gy[:-1]) / c)[:, None, None]
-            d_cell = (1 - fy) * ((1 - fx) * delta[:-1, :-1] + fx * delta[:-1, 1:]) \
-                + fy * ((1 - fx) * delta[1:, :-1] + fx * delta[1:, 1:])
-            way2 = self._from_sphere_delta(view.directions(np.column_stack([CX.ravel(), CY.ravel()]).astype(np.float64)),
-                                           d_cell.reshape(-1, 3))
-            ok2 &= pano.map_pixel_error(way2.reshape(CX.shape + (2,)), truth, (W, H)) <= 0.5 * MAP_TOLERANCE_PX
-        ok1 &= one_camera
+        cx, cy = np.clip(kx * c, 0, w - 1), np.clip(ky * c, 0, h - 1)
+        CX, CY = np.meshgrid(cx, cy)
+        truth, cam = samples_of(np.column_stack([CX.ravel(), CY.ravel()]).astype(np.float64))
+        truth, cam = truth.reshape(CX.shape + (2,)), cam.reshape(CX.shape)
+        one_camera &= cam == node_cam[:-1, :-1]
+        ok1 &= one_camera & (pano.map_pixel_error(np.stack([mapx[CY, CX], mapy[CY, CX]], axis=-1), truth, (W, H))
+                             <= 0.5 * MAP_TOLERANCE_PX)
         ok2 &= one_camera & ~ok1
+        # way 2's test, where way 1 failed: S - d bilinear at the test pixel (its place in its cell)
+        ty, tx = np.nonzero(ok2)
+        if len(ty):
+            fx, fy = ((cx[tx] - gx[tx]) / c)[:, None], ((cy[ty] - gy[ty]) / c)[:, None]
+            d_cell = (1 - fy) * ((1 - fx) * delta[ty, tx] + fx * delta[ty, tx + 1]) \
+                + fy * ((1 - fx) * delta[ty + 1, tx] + fx * delta[ty + 1, tx + 1])
+            way2 = self._from_sphere_delta(view.directions(np.column_stack([cx[tx], cy[ty]]).astype(np.float64)), d_cell)
+            ok2[ty, tx] = pano.map_pixel_error(way2, truth[ty, tx], (W, H)) <= 0.5 * MAP_TOLERANCE_PX
         # way 2 where it is needed: over whole rows of cells where they are many (next to the poles;
         # cv2.resize of S - d over the band), else pixel by pixel from each cell's four nodes
         dense = ok2.mean(axis=1) >= 0.25
@@ -436,7 +435,8 @@ class CameraModel:
         whole turns to follow the one above (a shift per row keeps the rows' own unwrapping)."""
         U = np.unwrap(U, period=W, axis=1)
         turns = np.rint(np.median(np.diff(U, axis=0), axis=1) / W)
-        return U - W * np.concatenate([[0.0], np.cumsum(turns)])[:, None]
+        U = U - W * np.concatenate([[0.0], np.cumsum(turns)])[:, None]
+        return U - W * np.floor((np.median(U) + 0.5) / W)      # most of it in [-0.5, W - 0.5), as maps are
 
     def _from_sphere_delta(self, d, delta):
         """Raw pixels (N, 2) of the directions d + delta (N, 3 each; the sum need not be unit)."""
@@ -500,16 +500,20 @@ def _cell_pixels(by, bx, c, w, h):
     return U[keep], V[keep]
 
 
-def _refinement_error(F):
-    """(ny - 1, nx - 1): how far _half_cell_nodes' midpoints may be off in each cell of F (ny, nx), from
-    the fourth differences (the midpoint rule is exact for cubics; for quartics off by 3/128 of the
-    fourth difference): its edges' midpoints along x and along y, and their sum at its centre."""
+def _way1_error(F):
+    """(ny - 1, nx - 1): a bound of way 1's error in each cell of F (ny, nx) from the nodes' differences:
+    the half-cell midpoints (_half_cell_nodes: exact for cubics, for quartics off by 3/128 of the
+    fourth difference D4), along x and along y and their sum at the centre, plus bilinear interpolation
+    between half-cell nodes (an eighth of the second difference D2 over a half cell, D2 / 32), per axis."""
     def along(F, axis):
         F = np.moveaxis(F, axis, -1)
         D4 = np.zeros_like(F)
         D4[..., 2:-2] = np.abs(F[..., 4:] - 4.0 * F[..., 3:-1] + 6.0 * F[..., 2:-2] - 4.0 * F[..., 1:-3] + F[..., :-4])
         D4[..., :2], D4[..., -2:] = D4[..., 2:3], D4[..., -3:-2]     # the ends: their neighbours'
-        seg = (3.0 / 128.0) * np.maximum(D4[..., :-1], D4[..., 1:])   # per segment k .. k + 1
+        D2 = np.zeros_like(F)
+        D2[..., 1:-1] = np.abs(F[..., 2:] - 2.0 * F[..., 1:-1] + F[..., :-2])
+        D2[..., 0], D2[..., -1] = D2[..., 1], D2[..., -2]
+        seg = (3.0 / 128.0) * np.maximum(D4[..., :-1], D4[..., 1:]) + np.maximum(D2[..., :-1], D2[..., 1:]) / 32.0
         return np.moveaxis(seg, -1, axis)
     ex, ey = along(F, 1), along(F, 0)            # (ny, nx - 1), (ny - 1, nx)
     ex = np.maximum(ex[:-1], ex[1:])             # a cell's two edges along x
@@ -523,3 +527,11 @@ def _runs(idx):
         return []
     breaks = np.flatnonzero(np.diff(idx) > 1)
     return list(zip(idx[np.r_[0, breaks + 1]], idx[np.r_[breaks, len(idx) - 1]]))
+
+
+def _wrap_u(u, W):
+    """u (float32 (h, w), in place, a view will do) back into [-0.5, W - 0.5) by whole turns, touching
+    only the pixels outside (few: the unwrapped nodes are shifted to lie mostly inside)."""
+    out = (u < -0.5) | (u >= W - 0.5)
+    if out.any():
+        u[out] -= W * np.floor((u[out] + 0.5) / W)

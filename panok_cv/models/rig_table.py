@@ -105,12 +105,15 @@ class RigTable:
         self._ownership()
         self._cells_flat = self.cells.ravel()
         # per cell, what project_block reads for every point: the first camera, the frame, and the kind
-        # (0: one camera, 1: a seam of two, 2: exact: a junction of three or more, or no camera)
         cameras = self._cells_flat & 63
         self._cell_c1 = _LOWEST_CAMERA[cameras]
         self._cell_pole = (self._cells_flat & 128) != 0
+        # (0: one camera; 1: several; 2: exact; 3: several, none of which sees any of the cell: a
+        # stitching gap, where the rule falls back to the nearest axis before any tile is read)
+        blind = (((self._cells_flat >> _SEEN) | (self._cells_flat >> _UNSURE)) & cameras) == 0
+        several = _CAMERAS[cameras] >= 2
         self._cell_kind = np.where((self._cells_flat & 64) != 0, 2,
-                                   np.where(_CAMERAS[cameras] >= 2, 1, 0)).astype(np.int8)
+                                   np.where(several & blind, 3, np.where(several, 1, 0))).astype(np.int8)
         self._tiles()
 
     # ---- grids ------------------------------------------------------------------------------------
@@ -464,6 +467,18 @@ class RigTable:
             if owner is not None:
                 owner[p] = slot_cam[gap, best]
 
+    def _nearest_axis(self, X, Y, Z, mask):
+        """(N,): of the cameras in each point's mask (bits), the one whose axis is nearest the point's
+        direction from its centre."""
+        best, best_cos = np.zeros(len(X), np.intp), np.full(len(X), -np.inf)
+        for j in range(self.n_cam):
+            has = np.flatnonzero((mask >> j) & 1)
+            dx, dy, dz = X[has] - self.C[j, 0], Y[has] - self.C[j, 1], Z[has] - self.C[j, 2]
+            cos = (dx * self.axes[j, 0] + dy * self.axes[j, 1] + dz * self.axes[j, 2]) / np.sqrt(dx * dx + dy * dy + dz * dz)
+            better = cos > best_cos[has]
+            best[has[better]], best_cos[has[better]] = j, cos[better]
+        return best
+
     @staticmethod
     def _take_rows(to, frm, u, v, J):
         u[to], v[to] = u[frm], v[frm]
@@ -505,10 +520,13 @@ class RigTable:
         iy = np.minimum(y.astype(np.int32), self.ny - 1)
         cell = iy * (self.ncol - 1) + ix
         kind = self._cell_kind[cell]
-        ok &= kind < 2
+        ok &= kind != 2
         multi = np.flatnonzero((kind == 1) & ok)
         nm = len(multi)
         c1 = self._cell_c1[cell]
+        gap = np.flatnonzero(kind == 3)
+        if len(gap):
+            c1[gap] = self._nearest_axis(X[gap], Y[gap], Z[gap], self._cells_flat[cell[gap]] & 63)
         word = self._cells_flat[cell[multi]]
         # the points of several cameras' cells through each of them after the n points (one _through
         # call for all): per point its cameras by rank (their order in the layout), and where each
