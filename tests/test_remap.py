@@ -140,7 +140,10 @@ def test_remap_command_skips_unreadable_images(tmp_path, models):
 def test_fast_maps_equal_exact_maps(name, models):
     m = models[name]
     K = perspective_matrix((640, 480), 100.0)
-    for R, P, size in ((None, None, m.image_size), (view_rotation(-60.0, 35.0), K, (640, 480))):
+    views = [(None, None, m.image_size), (view_rotation(-60.0, 35.0), K, (640, 480)),
+             (None, None, (1024, 512)),                        # upright, another size than the model's
+             (view_rotation(180.0, -20.0), K, (640, 480))]     # looking back: the panorama's seam inside
+    for R, P, size in views:
         fast = m.initUndistortRectifyMap(R, P, size, cv2.CV_32FC1, depth=DEPTH)
         exact = m.initUndistortRectifyMap(R, P, size, cv2.CV_32FC1, depth=DEPTH, exact=True)
         err = pk.geometry.map_pixel_error(np.dstack(fast), np.dstack(exact), m.image_size)

@@ -345,14 +345,25 @@ class CameraModel:
         node, node_cam = samples_of(q_node)
         node, node_cam = node.reshape(ny, nx, 2), node_cam.reshape(ny, nx)
         finite = np.all(np.isfinite(node), axis=2)
-        # way 1, everywhere: the nodes refined to half cells by their curvature, then bilinear
-        U = self._unwrapped_u(np.where(finite, node[..., 0], 0.0), W)
+        # way 1, everywhere: the nodes refined to half cells by their curvature, then bilinear. In an
+        # upright corrected panorama u is interpolated as its correction times cos(latitude), which
+        # stays smooth toward the poles (u itself does not), and divided by it per pixel row
+        upright = view.Kinv is None and np.array_equal(view.R, np.eye(3))
+        if upright:
+            u_ref = lambda x: (x + 0.5) * (W / w) - 0.5                   # the output pixel's own u
+            cos_ref = lambda y: np.maximum(np.abs(np.cos(((y + 0.5) / h - 0.5) * np.pi)), 1e-6)
+            U = np.where(finite, pano.wrap_du(node[..., 0] - u_ref(gx)[None, :], W), 0.0) * cos_ref(gy)[:, None]
+        else:
+            U = self._unwrapped_u(np.where(finite, node[..., 0], 0.0), W)
         s = c // 2
         refined = np.dstack([_half_cell_nodes(U), _half_cell_nodes(np.where(finite, node[..., 1], 0.0))])
         crop_x, crop_y = int(round(s / 2 - 0.5 - gx[0])), int(round(s / 2 - 0.5 - gy[0]))   # node 0's pixel
         mapx, mapy = (cv2.resize(np.ascontiguousarray(refined[..., k], dtype=np.float32),
                                  (refined.shape[1] * s, refined.shape[0] * s),
                                  interpolation=cv2.INTER_LINEAR)[crop_y:crop_y + h, crop_x:crop_x + w] for k in (0, 1))
+        if upright:
+            mapx = mapx * (1.0 / cos_ref(np.arange(h))).astype(np.float32)[:, None] \
+                + u_ref(np.arange(w)).astype(np.float32)[None, :]
         _wrap_u(mapx, W)
         delta = pano.sphere_from_pano(node.reshape(-1, 2), self.image_size, radius=1.0) - view.directions(q_node)
         delta = np.nan_to_num(delta, nan=0.0).reshape(ny, nx, 3)
@@ -368,14 +379,17 @@ class CameraModel:
         lat = ((np.where(finite, node[..., 1], 0.0) + 0.5) / H - 0.5) * np.pi
         u_weight = np.minimum(1.0, np.cos(lat) / np.cos(pano.MAP_FULL_LATITUDE))
         u_weight = np.maximum.reduce([u_weight[:-1, :-1], u_weight[1:, :-1], u_weight[:-1, 1:], u_weight[1:, 1:]])
+        if upright:   # U is u's correction times cos(latitude): its error in u, the largest in the cell
+            u_weight = u_weight / np.minimum(cos_ref(gy[:-1]), cos_ref(gy[1:]))[:, None]
         ok1 &= np.hypot(u_weight * _way1_error(U), _way1_error(np.where(finite, node[..., 1], 0.0))) \
             <= 0.25 * MAP_TOLERANCE_PX
         # the refinement reads the 4 x 4 nodes around a cell: all finite, all through one camera
         kernel = np.ones((4, 4), np.uint8)
         ok1 &= cv2.erode(finite.astype(np.uint8), kernel, anchor=(1, 1), borderType=cv2.BORDER_REPLICATE)[:-1, :-1] > 0
         cam32 = node_cam.astype(np.float32)
-        ok1 &= (cv2.erode(cam32, kernel, anchor=(1, 1), borderType=cv2.BORDER_REPLICATE)
-                == cv2.dilate(cam32, kernel, anchor=(1, 1), borderType=cv2.BORDER_REPLICATE))[:-1, :-1]
+        block_one_camera = (cv2.erode(cam32, kernel, anchor=(1, 1), borderType=cv2.BORDER_REPLICATE)
+                            == cv2.dilate(cam32, kernel, anchor=(1, 1), borderType=cv2.BORDER_REPLICATE))[:-1, :-1]
+        ok1 &= block_one_camera
         one_camera = (node_cam[:-1, :-1] == node_cam[1:, 1:]) & (node_cam[1:, :-1] == node_cam[:-1, 1:]) \
             & (node_cam[:-1, :-1] == node_cam[1:, :-1])
         cx, cy = np.clip(kx * c, 0, w - 1), np.clip(ky * c, 0, h - 1)
@@ -385,6 +399,17 @@ class CameraModel:
         one_camera &= cam == node_cam[:-1, :-1]
         ok1 &= one_camera & (pano.map_pixel_error(np.stack([mapx[CY, CX], mapy[CY, CX]], axis=-1), truth, (W, H))
                              <= 0.5 * MAP_TOLERANCE_PX)
+        # way 1 next to seams (its refinement and its error bound read nodes across them): bilinear
+        # between the cell's own corners, where two test pixels say so
+        near = np.flatnonzero((one_camera & ~block_one_camera & ok2).ravel())     # ok2: finite corners, so far
+        if len(near):
+            yy, xx = np.unravel_index(near, ok1.shape)
+            corners = np.stack([node[yy, xx], node[yy, xx + 1], node[yy + 1, xx], node[yy + 1, xx + 1]], axis=1)
+            corner_cams = np.stack([node_cam[yy, xx], node_cam[yy, xx + 1], node_cam[yy + 1, xx],
+                                    node_cam[yy + 1, xx + 1]], axis=1)
+            filled = self._fill_between_corners(samples_of, corners, corner_cams, xx * c - half, yy * c - half,
+                                                c, w, h, mapx, mapy)
+            ok1.ravel()[near[filled]] = True
         ok2 &= one_camera & ~ok1
         # way 2's test, where way 1 failed: S - d bilinear at the test pixel (its place in its cell)
         ty, tx = np.nonzero(ok2)
@@ -421,13 +446,51 @@ class CameraModel:
                 + fy * ((1 - fx) * np.take(flat, i00 + nx, axis=0) + fx * np.take(flat, i00 + nx + 1, axis=0))
             uv2 = self._from_sphere_delta(view.directions(q), d_px)
             mapx[Vp, Up], mapy[Vp, Up] = uv2[:, 0], uv2[:, 1]
-        # way 3: the rest, pixel by pixel
+        # way 3: the rest (seams), pixel by pixel
         by, bx = np.nonzero(~(ok1 | ok2))
         if len(by):
             Up, Vp = _cell_pixels(by, bx, c, w, h)
             q = samples_of(np.column_stack([Up, Vp]).astype(np.float64))[0]
             mapx[Vp, Up], mapy[Vp, Up] = q[:, 0], q[:, 1]
         return np.ascontiguousarray(mapx, dtype=np.float32), np.ascontiguousarray(mapy, dtype=np.float32)
+
+    def _fill_between_corners(self, samples_of, corners, corner_cams, x0, y0, size, w, h, mapx, mapy):
+        """Fill squares of size x size pixels (first pixel x0, y0) by bilinear interpolation between
+        samples at their corners (corners (n, 4, 2) raw pixels, top-left, top-right, bottom-left,
+        bottom-right, half a pixel outside the square; u unwrapped from the first) where the corners
+        went through one camera (corner_cams (n, 4)) and two test pixels (at 3/8 and 5/8 of the square
+        along both axes: bilinear's error from the curvature is 94 % of its largest there, and its
+        odd part shows in one of them) went through it too and agree within MAP_TOLERANCE_PX / 2
+        (geometry.map_pixel_error). Returns which squares it filled."""
+        W, H = self.image_size
+        corners = corners.copy()
+        corners[:, 1:, 0] = corners[:, :1, 0] + pano.wrap_du(corners[:, 1:, 0] - corners[:, :1, 0], W)
+        one = np.all(corner_cams == corner_cams[:, :1], axis=1) & np.all(np.isfinite(corners), axis=(1, 2))
+        f = (np.arange(size) + 0.5) / size
+        weights = lambda fx, fy: np.stack([(1 - fy) * (1 - fx), (1 - fy) * fx, fy * (1 - fx), fy * fx], axis=-1)
+        idx = np.flatnonzero(one)
+        filled = np.zeros(len(corners), bool)
+        if not len(idx):
+            return filled
+        tests = sorted({(size * 3) // 8, (size * 5) // 8})
+        tq, tcam = samples_of(np.concatenate([np.column_stack([x0[idx] + t, y0[idx] + t]) for t in tests]).astype(np.float64))
+        good = np.ones(len(idx), bool)
+        for j, t in enumerate(tests):
+            rows = slice(j * len(idx), (j + 1) * len(idx))
+            guess = np.einsum("k,nkd->nd", weights(f[t], f[t]), corners[idx])
+            good &= (pano.map_pixel_error(guess, tq[rows], (W, H)) <= 0.5 * MAP_TOLERANCE_PX) & (tcam[rows] == corner_cams[idx, 0])
+        fill = idx[good]
+        filled[fill] = True
+        FX, FY = np.meshgrid(f, f)
+        vals = np.einsum("pk,nkd->npd", weights(FX.ravel(), FY.ravel()), corners[fill])   # (n, size^2, 2)
+        dx, dy = np.meshgrid(np.arange(size), np.arange(size))
+        U = x0[fill][:, None] + dx.ravel()[None, :]
+        V = y0[fill][:, None] + dy.ravel()[None, :]
+        inside = (U >= 0) & (U < w) & (V >= 0) & (V < h)
+        u = vals[..., 0][inside]
+        mapx[V[inside], U[inside]] = u - W * np.floor((u + 0.5) / W)
+        mapy[V[inside], U[inside]] = vals[..., 1][inside]
+        return filled
 
     @staticmethod
     def _unwrapped_u(U, W):
@@ -493,9 +556,14 @@ def _half_cell_nodes(F):
 def _cell_pixels(by, bx, c, w, h):
     """Pixel columns and rows (flat) of the cells (by, bx) between map nodes (cell k: pixels
     c k - c/2 ... c k + c/2 - 1), those inside the w x h image."""
-    offs = np.arange(c) - c // 2
-    U = np.repeat((bx[:, None] * c + offs[None, :])[:, None, :], c, axis=1).reshape(len(by), -1)
-    V = np.repeat((by[:, None] * c + offs[None, :])[:, :, None], c, axis=2).reshape(len(by), -1)
+    return _cell_pixels_at(bx * c - c // 2, by * c - c // 2, c, w, h)
+
+
+def _cell_pixels_at(x0, y0, size, w, h):
+    """Pixel columns and rows (flat) of squares of size x size pixels from (x0, y0), inside w x h."""
+    dx, dy = np.meshgrid(np.arange(size), np.arange(size))
+    U = x0[:, None] + dx.ravel()[None, :]
+    V = y0[:, None] + dy.ravel()[None, :]
     keep = (U >= 0) & (U < w) & (V >= 0) & (V < h)
     return U[keep], V[keep]
 
