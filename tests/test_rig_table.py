@@ -35,6 +35,9 @@ def test_fast_atan2_matches_numpy(rng):
     assert err.max() <= FAST_ATAN2_ERROR_RAD
     assert got.min() > -FAST_ATAN2_ERROR_RAD and got.max() < 2 * np.pi + FAST_ATAN2_ERROR_RAD
     assert np.isnan(fast_atan2(np.array([np.nan]), np.array([1.0])))[0]
+    with_r = fast_atan2(y, x, np.hypot(x, y))       # the step's denominator given as the radius
+    err = np.abs(np.mod(with_r - want + np.pi, 2 * np.pi) - np.pi)
+    assert err.max() <= FAST_ATAN2_ERROR_RAD
 
 
 def test_table_matches_exact_projection(rig, rng):

@@ -12,9 +12,10 @@ import numpy as np
 FAST_ATAN2_ERROR_RAD = 2e-7  # bound of the error, tested
 
 
-def fast_atan2(y, x):
+def fast_atan2(y, x, r=None):
     """Angle of (x, y) in [0, 2 pi) (up to the error, so possibly just outside) for 1-D float64 arrays;
-    NaN at the origin, where the angle is undefined (np.arctan2 says 0)."""
+    NaN at the origin, where the angle is undefined (np.arctan2 says 0). r: hypot(x, y), if known: it
+    stands for the step's denominator x c + y s = r cos(theta - theta0), off by (2e-4)^2 / 2 of itself."""
     y = np.asarray(y, dtype=np.float64)
     x = np.asarray(x, dtype=np.float64)
     theta0 = cv2.phase(x.astype(np.float32), y.astype(np.float32))
@@ -23,9 +24,12 @@ def fast_atan2(y, x):
     with np.errstate(divide="ignore", invalid="ignore"):
         t = y * c
         t -= x * s
-        den = x * c
-        den += y * s
-        t /= den
+        if r is None:
+            den = x * c
+            den += y * s
+            t /= den
+        else:
+            t /= r
     t += theta0.reshape(-1)
     return t
 

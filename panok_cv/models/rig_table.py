@@ -275,8 +275,8 @@ class RigTable:
     def _pano_uv(self, X, Y, Z):
         """Panorama pixels of head-frame directions (components, any length), to ~1e-7 rad."""
         h = fast_hypot(X, Z)
-        lon = fast_atan2(-X, -Z)          # = lon + pi, in [0, 2 pi)
-        colat = fast_atan2(h, -Y)         # = lat + pi / 2, in [0, pi]
+        lon = fast_atan2(-X, -Z, h)                   # = lon + pi, in [0, 2 pi)
+        colat = fast_atan2(h, -Y, fast_hypot(h, Y))   # = lat + pi / 2, in [0, pi]
         u = lon * (self.W / _TWO_PI) - 0.5
         u -= self.W * (u >= self.W - 0.5)
         return u, colat * (self.H / np.pi) - 0.5
@@ -294,8 +294,8 @@ class RigTable:
         else:
             a, b, c = dX, dY, dZ
         h = fast_hypot(a, c)
-        lon = fast_atan2(a, c)          # [0, 2 pi)
-        colat = fast_atan2(h, -b)       # lat + pi / 2
+        lon = fast_atan2(a, c, h)                   # [0, 2 pi)
+        colat = fast_atan2(h, -b, fast_hypot(h, b))  # lat + pi / 2
         x = lon * self.kx + self._offsets[cam + self.n_cam * pole]
         y = colat * self.ky
         x32, y32 = x.astype(np.float32), y.astype(np.float32)
