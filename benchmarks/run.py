@@ -247,7 +247,10 @@ def markdown(info, rows):
               "fast_tolerance_px (0.02 px; 0.004 px measured) of the exact projection, which `exact=True` gives. "
               "Fits never use it. cv2.fisheye.projectPoints' own times are bimodal at 1e6 points (120 or 215 ns: "
               "it always allocates its 2N x 15 jacobian, 240 MB), so both the ratio of medians and the ratio "
-              "of the fastest repeats are given.", ""]
+              "of the fastest repeats are given.", "",
+              "Maps (initUndistortRectifyMap) are within 1/32 px of the exact map in geometry.map_pixel_error's "
+              "measure (plain pixels to 60 deg of latitude); the table they read is built once per model "
+              "(its own row above), not in these times.", ""]
     for what, title, cols in (("project", "Projection (ns per point; ratio to cv2.fisheye.projectPoints at the same N)",
                                ["n", "name", "ns_per_point", "ratio_to_cv2_fisheye", "ratio_of_fastest"]),
                               ("unproject", "Unprojection (ns per point; ratio to cv2.fisheye.undistortPoints)",

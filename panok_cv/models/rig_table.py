@@ -16,19 +16,23 @@ cells, read with cv2.remap (bilinear): one tile indexed in the head frame, one i
 head's poles on its equator (the top camera's view and the bottom, where the head frame's longitude is
 singular). Which camera a point goes through depends on its direction from the head centre and its
 depth: an ownership grid over the head-frame direction names, for each cell, the cameras that own any
-of its corners or its neighbours' at depths 1 / W_MAX and beyond: one (most cells), two (a seam), or
-more (a junction). At a seam the model's own ownership rule picks one camera, the first in the layout's
-order that sees the point and owns its result: each seam point goes through both cameras in the same
-pass, and the margins decide (a seam margin within its read's error of zero is computed exactly from
-the tabulated S; a sensor margin within SENSOR_MARGIN_PX of zero, by the model). The cell's word also
-says which cameras see all of it, so that only cells a sensor edge passes near read the sensor margin.
-Nearer points, junctions, seam points whose computed margin is within the table's error of zero, and
-any point that reads a tile cell that failed its test (those cells are NaN in the tiles, and the
-bilinear read carries the NaN) take the exact projection.
+of its corners or its neighbours' at depths 1 / W_MAX and beyond (the two rows at each pole: every
+camera of their row): one (most cells), or several (a seam, a junction). There the model's own
+ownership rule picks one camera, the first in the layout's order that sees the point and owns its
+result: each such point goes through all its cell's cameras in the same pass, and the margins decide
+(a seam margin within its read's error of zero is computed exactly from the tabulated S; a sensor
+margin within SENSOR_MARGIN_PX of zero, by the model); if none owns it, the camera whose axis is
+nearest. The cell's word also says which cameras see all of it (only cells a sensor edge passes near
+read the sensor margin), and a cell none of whose cameras sees any of it (a stitching gap: the nadir)
+takes the nearest axis before any tile is read. Nearer points, points whose computed margin is within
+the table's error of zero, and any point that reads a tile cell that failed its test (those cells are
+NaN in the tiles, and the bilinear read carries the NaN) take the exact projection.
 
 Tile test: in every tile cell, where cv2.remap's 1/32-cell rounding of the weights is largest, the read
-must match the exact projection through that camera within TABLE_TOLERANCE_PX, and each margin its
-exact value within half its threshold where that could flip its sign. Fits never use the table.
+must match the exact projection through that camera within TABLE_TOLERANCE_PX (in pixels for
+projectPoints; a second set of tiles in the maps' measure, geometry.map_pixel_error, for maps), and each
+margin its exact value within half its threshold where that could flip its sign. Fits never use the
+table.
 """
 import cv2
 import numpy as np
