@@ -152,3 +152,28 @@ def test_fast_maps_equal_exact_maps(name, models):
         plain = np.hypot(pk.geometry.wrap_du(fast[0] - exact[0], m.image_size[0]), fast[1] - exact[1])
         assert np.nanmax(plain[np.abs(lat) <= 60.0]) <= 1 / 32          # the plain pixels, up to 60 deg
         assert np.array_equal(np.isnan(fast[0]), np.isnan(exact[0]))
+
+
+def _assert_map_equals_exact(m, R, P, size, depth):
+    fast = m.initUndistortRectifyMap(R, P, size, cv2.CV_32FC1, depth=depth)
+    exact = m.initUndistortRectifyMap(R, P, size, cv2.CV_32FC1, depth=depth, exact=True)
+    err = pk.geometry.map_pixel_error(np.dstack(fast), np.dstack(exact), m.image_size)
+    assert np.array_equal(np.isnan(fast[0]), np.isnan(exact[0]))
+    assert np.nanmax(err) <= 1 / 32, (size, depth, np.nanmax(err))
+
+
+@pytest.mark.parametrize("head, seed, options", [("ladybug5p", 21, {}),
+                                                 ("ladybug2", 31, dict(offset_m=0.08, stitch_radius_m=5.0))])
+def test_rig_maps_equal_exact_maps_at_seams_corners_and_junctions(head, seed, options):
+    """Where a sensor's edge meets a seam the seam has a corner that can reach into a map cell between
+    its samples, and at a junction of three cameras the seam margin is not smooth: both once put map
+    pixels through the wrong camera (6-14 px off). A Ladybug5+ room and a wide-offset Ladybug2 room,
+    an upright panorama at the stitching sphere and a steep perspective view."""
+    from panok_cv.datasets import simulate_room
+    from panok_cv.models.ladybug_rig import LadybugRigModel
+    room = simulate_room(seed, head=head, **options)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", pk.PanokWarning)
+        m = LadybugRigModel.fit(room.control.p_world, room.control.q, room.image_size).model
+    _assert_map_equals_exact(m, None, None, m.image_size, None)
+    _assert_map_equals_exact(m, view_rotation(30.0, -70.0), perspective_matrix((640, 480), 100.0), (640, 480), None)

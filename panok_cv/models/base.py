@@ -19,6 +19,7 @@ _CHUNK = 1 << 16  # points per block in batch calls: memory stays constant in N
 TABLE_BLOCK = 1 << 16  # points per block through a model's table (its temporaries stay in cache)
 MAP_CELL_PX = 8           # maps are exact on this grid and bilinear inside a cell ...
 MAP_TOLERANCE_PX = 1 / 32  # ... where that is within this of the exact map (cv2.remap interpolates in 1/32 px steps)
+HALF_CELL_LATITUDE = np.deg2rad(75.0)   # seams' half cells interpolate raw pixels only this far from the equator
 
 
 class _MapView:
@@ -399,18 +400,7 @@ class CameraModel:
         one_camera &= cam == node_cam[:-1, :-1]
         ok1 &= one_camera & (pano.map_pixel_error(np.stack([mapx[CY, CX], mapy[CY, CX]], axis=-1), truth, (W, H))
                              <= 0.5 * MAP_TOLERANCE_PX)
-        # way 1 next to seams (its refinement and its error bound read nodes across them): bilinear
-        # between the cell's own corners, where two test pixels say so
-        near = np.flatnonzero((one_camera & ~block_one_camera & ok2).ravel())     # ok2: finite corners, so far
-        if len(near):
-            yy, xx = np.unravel_index(near, ok1.shape)
-            corners = np.stack([node[yy, xx], node[yy, xx + 1], node[yy + 1, xx], node[yy + 1, xx + 1]], axis=1)
-            corner_cams = np.stack([node_cam[yy, xx], node_cam[yy, xx + 1], node_cam[yy + 1, xx],
-                                    node_cam[yy + 1, xx + 1]], axis=1)
-            filled = self._fill_between_corners(samples_of, corners, corner_cams, xx * c - half, yy * c - half,
-                                                c, w, h, mapx, mapy)
-            ok1.ravel()[near[filled]] = True
-        ok2 &= one_camera & ~ok1
+        ok2 &= one_camera & block_one_camera & ~ok1      # next to a seam: way 3's half cells
         # way 2's test, where way 1 failed: S - d bilinear at the test pixel (its place in its cell)
         ty, tx = np.nonzero(ok2)
         if len(ty):
@@ -446,51 +436,68 @@ class CameraModel:
                 + fy * ((1 - fx) * np.take(flat, i00 + nx, axis=0) + fx * np.take(flat, i00 + nx + 1, axis=0))
             uv2 = self._from_sphere_delta(view.directions(q), d_px)
             mapx[Vp, Up], mapy[Vp, Up] = uv2[:, 0], uv2[:, 1]
-        # way 3: the rest (seams), pixel by pixel
+        # way 3: the rest (seams and their neighbours: a seam's corner, where a sensor's edge meets it,
+        # can reach into a cell between its corners), in half cells: bilinear between samples at their
+        # corners where these went through one camera and their test pixels agree, else pixel by pixel
         by, bx = np.nonzero(~(ok1 | ok2))
         if len(by):
-            Up, Vp = _cell_pixels(by, bx, c, w, h)
+            Up, Vp = self._half_cells(samples_of, node, node_cam, by, bx, gx, gy, c, w, h, mapx, mapy)
             q = samples_of(np.column_stack([Up, Vp]).astype(np.float64))[0]
             mapx[Vp, Up], mapy[Vp, Up] = q[:, 0], q[:, 1]
         return np.ascontiguousarray(mapx, dtype=np.float32), np.ascontiguousarray(mapy, dtype=np.float32)
 
-    def _fill_between_corners(self, samples_of, corners, corner_cams, x0, y0, size, w, h, mapx, mapy):
-        """Fill squares of size x size pixels (first pixel x0, y0) by bilinear interpolation between
-        samples at their corners (corners (n, 4, 2) raw pixels, top-left, top-right, bottom-left,
-        bottom-right, half a pixel outside the square; u unwrapped from the first) where the corners
-        went through one camera (corner_cams (n, 4)) and two test pixels (at 3/8 and 5/8 of the square
-        along both axes: bilinear's error from the curvature is 94 % of its largest there, and its
-        odd part shows in one of them) went through it too and agree within MAP_TOLERANCE_PX / 2
-        (geometry.map_pixel_error). Returns which squares it filled."""
+    def _half_cells(self, samples_of, node, node_cam, by, bx, gx, gy, c, w, h, mapx, mapy):
+        """Way 3's first step for the cells (by, bx): samples at their edges' midpoints and centres, so
+        that each cell is four half cells with sampled corners, and at a test pixel in each half cell
+        (5/8 of it along both axes: bilinear's error there is 94 % of its largest at the centre; a half
+        cell's is a quarter of a cell's); a half cell whose corners and test pixel went through one
+        camera, and whose bilinear interpolation between its corners (u unwrapped from the first) is
+        within MAP_TOLERANCE_PX / 2 of the test's sample (geometry.map_pixel_error), is filled so.
+        Returns the pixels (columns, rows) of the other half cells."""
         W, H = self.image_size
-        corners = corners.copy()
+        s = c // 2
+        t = (s * 5) // 8
+        k = len(by)
+        grid = np.empty((k, 3, 3, 2))
+        cams = np.empty((k, 3, 3))
+        for a in (0, 2):
+            for b in (0, 2):
+                grid[:, a, b] = node[by + a // 2, bx + b // 2]
+                cams[:, a, b] = node_cam[by + a // 2, bx + b // 2]
+        new = [(0, 1), (1, 0), (1, 1), (1, 2), (2, 1)]
+        quarters = [(a, b) for a in (0, 1) for b in (0, 1)]
+        x0 = np.concatenate([bx * c - c // 2 + b * s for a, b in quarters])      # half cells' first pixels
+        y0 = np.concatenate([by * c - c // 2 + a * s for a, b in quarters])
+        px = np.concatenate([gx[bx] + s * b for a, b in new] + [x0 + t])
+        py = np.concatenate([gy[by] + s * a for a, b in new] + [y0 + t])
+        q, cam = samples_of(np.column_stack([px, py]).astype(np.float64))
+        for j, (a, b) in enumerate(new):
+            grid[:, a, b], cams[:, a, b] = q[j * k:(j + 1) * k], cam[j * k:(j + 1) * k]
+        tq, tcam = q[5 * k:], cam[5 * k:]
+        corners = np.concatenate([grid[:, a:a + 2, b:b + 2].reshape(k, 4, 2) for a, b in quarters])
+        corner_cams = np.concatenate([cams[:, a:a + 2, b:b + 2].reshape(k, 4) for a, b in quarters])
         corners[:, 1:, 0] = corners[:, :1, 0] + pano.wrap_du(corners[:, 1:, 0] - corners[:, :1, 0], W)
-        one = np.all(corner_cams == corner_cams[:, :1], axis=1) & np.all(np.isfinite(corners), axis=(1, 2))
-        f = (np.arange(size) + 0.5) / size
+        f = (np.arange(s) + 0.5) / s
         weights = lambda fx, fy: np.stack([(1 - fy) * (1 - fx), (1 - fy) * fx, fy * (1 - fx), fy * fx], axis=-1)
-        idx = np.flatnonzero(one)
-        filled = np.zeros(len(corners), bool)
-        if not len(idx):
-            return filled
-        tests = sorted({(size * 3) // 8, (size * 5) // 8})
-        tq, tcam = samples_of(np.concatenate([np.column_stack([x0[idx] + t, y0[idx] + t]) for t in tests]).astype(np.float64))
-        good = np.ones(len(idx), bool)
-        for j, t in enumerate(tests):
-            rows = slice(j * len(idx), (j + 1) * len(idx))
-            guess = np.einsum("k,nkd->nd", weights(f[t], f[t]), corners[idx])
-            good &= (pano.map_pixel_error(guess, tq[rows], (W, H)) <= 0.5 * MAP_TOLERANCE_PX) & (tcam[rows] == corner_cams[idx, 0])
-        fill = idx[good]
-        filled[fill] = True
+        guess = np.einsum("k,nkd->nd", weights(f[t], f[t]), corners)
+        # not next to the poles, where u is far from bilinear (way 2's ground): within HALF_CELL_LATITUDE
+        lat = np.abs(((corners[..., 1] + 0.5) / H - 0.5) * np.pi)
+        with np.errstate(invalid="ignore"):
+            fill = np.flatnonzero(np.all(corner_cams == corner_cams[:, :1], axis=1) & (tcam == corner_cams[:, 0])
+                                  & np.all(lat <= HALF_CELL_LATITUDE, axis=1)
+                                  & (pano.map_pixel_error(guess, tq, (W, H)) <= 0.5 * MAP_TOLERANCE_PX))
         FX, FY = np.meshgrid(f, f)
-        vals = np.einsum("pk,nkd->npd", weights(FX.ravel(), FY.ravel()), corners[fill])   # (n, size^2, 2)
-        dx, dy = np.meshgrid(np.arange(size), np.arange(size))
+        vals = np.matmul(weights(FX.ravel(), FY.ravel()), corners[fill])       # (n, s^2, 2)
+        dx, dy = np.meshgrid(np.arange(s), np.arange(s))
         U = x0[fill][:, None] + dx.ravel()[None, :]
         V = y0[fill][:, None] + dy.ravel()[None, :]
         inside = (U >= 0) & (U < w) & (V >= 0) & (V < h)
         u = vals[..., 0][inside]
         mapx[V[inside], U[inside]] = u - W * np.floor((u + 0.5) / W)
         mapy[V[inside], U[inside]] = vals[..., 1][inside]
-        return filled
+        rest = np.ones(len(corners), bool)
+        rest[fill] = False
+        return _cell_pixels_at(x0[rest], y0[rest], s, w, h)
 
     @staticmethod
     def _unwrapped_u(U, W):

@@ -289,7 +289,8 @@ class RigTable:
         """Pixels (u, v) of points d = p - C_cam (components) through camera ``cam`` (N,) from the tiles
         (NaN where they cannot say), with jacobian dq/dd (N, 2, 3), and for margin_rows (indices or a
         slice) its margins (k, 2): the seam margin of the result for that camera (> 0 where it owns it),
-        the margin tile's or, where that is within TILE_SEAM_MARGIN of zero or NaN (and refine_margin),
+        the margin tile's or, where that is within TILE_SEAM_MARGIN of zero or NaN (and refine_margin;
+        an array: also at the margin rows it marks),
         computed from the tabulated S; and the sensor margin (> 0 where the camera sees the point).
         maps: the tiles tested in the maps' measure (map_pixel_error) rather than in pixels."""
         any_pole = bool(pole.any())
@@ -337,8 +338,11 @@ class RigTable:
             Sa, Sb, Sc = cl * so, sl, cl * co      # the pole frame's (x, z, y) of S
             u[k], v[k] = self._pano_uv(Sa, Sc, Sb)
             trig = cl, sl, co, so
-        if margin is not None and refine_margin:
-            close = np.flatnonzero(~(np.abs(margin[:, 0]) >= TILE_SEAM_MARGIN))   # NaN too: its cell failed
+        if margin is not None and refine_margin is not False:
+            close = ~(np.abs(margin[:, 0]) >= TILE_SEAM_MARGIN)        # NaN too: its cell failed
+            if isinstance(refine_margin, np.ndarray):
+                close |= refine_margin
+            close = np.flatnonzero(close)
             # where the camera surely does not see the point its margin does not matter (the nadir's
             # gap, where every margin is near zero): NaN, which the choice asks sees about
             blind = margin[close, 1] <= -SENSOR_MARGIN_PX
@@ -564,8 +568,12 @@ class RigTable:
         # every point goes through the table (no compaction: gathers cost more than the arithmetic);
         # those it does not hold are redone exactly below
         rows = np.concatenate([multi, np.arange(n, m)])
+        # at junctions (three or more cameras) the seam margin is not smooth (its best other camera
+        # changes): computed from S there, whatever its tile says
+        junction = _CAMERAS[mask] >= 3
         u, v, J, margin = self._through(X - self.C[cam, 0], Y - self.C[cam, 1], Z - self.C[cam, 2], cam, pole,
-                                        jacobian, margin_rows=rows, maps=maps)
+                                        jacobian, margin_rows=rows, maps=maps,
+                                        refine_margin=np.concatenate([junction, junction[ep]]))
         owner = cam[:n].copy() if owners else None
         if nm:
             self._choose_owner(multi, X, Y, Z, word, slot_row, slot_pos, slot_cam, u, v, J, margin, owner)
