@@ -191,11 +191,11 @@ class LadybugRigModel(CameraModel):
         """(N, n_cam): how near each camera's axis a_k the panorama directions v_head (N, 3; unit=True:
         already unit) lie, seen from its stitch origin: cos of the angle between a_k and S - rho B_k for
         the unit S along v_head (the stitcher's seam rule; S is the sphere point in units of R)."""
-        rho = float(self.intrinsics[-1])
-        B, a = self.stitch_origins(), self.frames[:, :, 2]
+        k = self._raw_constants()
         S = v_head if unit else v_head / np.linalg.norm(v_head, axis=1, keepdims=True)
-        num = S @ a.T - rho * np.einsum("ij,ij->i", B, a)
-        num /= np.sqrt(1.0 - 2.0 * rho * (S @ B.T) + rho * rho * np.einsum("ij,ij->i", B, B))
+        num = S @ k["axis"].T
+        num -= k["rho_B_axis"]
+        num /= np.sqrt(1.0 - 2.0 * (S @ k["rho_B"].T) + k["rho2_BB"])
         return num
 
     def _axis_cosines(self, p):
@@ -404,17 +404,19 @@ class LadybugRigModel(CameraModel):
 
     def _raw_constants(self):
         """Per camera (arrays over cameras): A (its frame), M = A^T E A (its fitted rotation in that
-        frame), C, the lens mismatch K0, K1, and the layout's nominal lens and sensor; cached for the
-        current intrinsics."""
+        frame), C, the lens mismatch K0, K1, the layout's nominal lens and sensor, and the seam scores'
+        constants (stitch origins B, axes); cached for the current intrinsics (small calls are many)."""
         key = self.intrinsics.tobytes()
         if self._cache.get("raw_key") != key:
             rot, C, K0, K1, _ = self._unpack()
             A = np.asarray(self.frames, dtype=np.float64)
+            B, axis, rho = self.stitch_origins(), np.ascontiguousarray(A[:, :, 2]), float(self.intrinsics[-1])
             E = np.array([cv2.Rodrigues(r.reshape(3, 1))[0] for r in rot])
             cams = self.layout.cameras
             self._cache["raw"] = {
                 "A": A, "M": np.einsum("kji,kjl,klm->kim", A, E, A), "EA": E @ A, "C": C, "K0": K0, "K1": K1,
-                "B": self.stitch_origins(),
+                "B": B, "axis": axis, "rho_B": rho * B, "rho_B_axis": rho * np.einsum("ij,ij->i", B, axis),
+                "rho2_BB": rho * rho * np.einsum("ij,ij->i", B, B),
                 "focal": np.array([c.focal_px for c in cams], float), "k1": np.array([c.k1 for c in cams], float),
                 "principal": np.array([c.principal_point for c in cams], float),
                 "sensor": np.array([c.sensor_size for c in cams], float)}

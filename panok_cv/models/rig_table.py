@@ -96,6 +96,7 @@ class RigTable:
         self.ncol = self.nx + 2 * PAD + 1
         self.n_cam = len(model.frames)
         self.C = np.ascontiguousarray(model._unpack()[1])
+        self._C_columns = [np.ascontiguousarray(self.C[:, k]) for k in range(3)]   # for np.take, per point
         self.axes = np.ascontiguousarray(model.frames[:, :, 2])
         # tile t = camera + n_cam * (pole frame) starts at column t * ncol; PAD columns lead each tile
         self._offsets = np.arange(2 * self.n_cam) * float(self.ncol) + PAD
@@ -103,21 +104,18 @@ class RigTable:
         lipschitz = 1.0 / max(1e-6, 1.0 - rho * float(np.max(np.linalg.norm(model.stitch_origins(), axis=1))))
         direction_error = 2.0 * tolerance_px * _TWO_PI / self.W      # rad: a pixel in u is at most this
         self.seam_margin = SEAM_MARGIN_SAFETY * 2.0 * lipschitz * direction_error   # two scores move
-        B = model.stitch_origins()
-        self._score_constants = (self.axes, rho * np.einsum("ij,ij->i", B, self.axes), rho * B,
-                                 rho * rho * np.einsum("ij,ij->i", B, B))
         self._ownership()
         self._cells_flat = self.cells.ravel()
-        # per cell, what project_block reads for every point: the first camera, the frame, and the kind
+        # per cell, what project_block reads for every point, in one byte (one gather): the kind (bits
+        # 0-1; 0: one camera; 1: several; 2: exact; 3: several, none of which sees any of the cell, a
+        # stitching gap, where the rule falls back to the nearest axis before any tile is read), the
+        # frame (bit 2: the pole frame) and the first camera (bits 3-5)
         cameras = self._cells_flat & 63
-        self._cell_c1 = _LOWEST_CAMERA[cameras]
-        self._cell_pole = (self._cells_flat & 128) != 0
-        # (0: one camera; 1: several; 2: exact; 3: several, none of which sees any of the cell: a
-        # stitching gap, where the rule falls back to the nearest axis before any tile is read)
         blind = (((self._cells_flat >> _SEEN) | (self._cells_flat >> _UNSURE)) & cameras) == 0
         several = _CAMERAS[cameras] >= 2
-        self._cell_kind = np.where((self._cells_flat & 64) != 0, 2,
-                                   np.where(several & blind, 3, np.where(several, 1, 0))).astype(np.int8)
+        kind = np.where((self._cells_flat & 64) != 0, 2, np.where(several & blind, 3, np.where(several, 1, 0)))
+        pole = (self._cells_flat & 128) != 0
+        self._cell_code = (kind | (pole << 2) | (_LOWEST_CAMERA[cameras] << 3)).astype(np.uint8)
         self._tiles()
 
     # ---- grids ------------------------------------------------------------------------------------
@@ -397,12 +395,8 @@ class RigTable:
 
     def _margin(self, S, cam):
         """(N,): camera cam's (an index, or one per point) seam score at the unit directions S (N, 3)
-        less the best other camera's (> 0: cam owns the direction). The model's _seam_scores, its
-        constants kept (few points per call)."""
-        a, rhoBa, rhoB, rho2BB = self._score_constants
-        sc = S @ a.T
-        sc -= rhoBa
-        sc /= np.sqrt(1.0 - 2.0 * (S @ rhoB.T) + rho2BB)
+        less the best other camera's (> 0: cam owns the direction)."""
+        sc = self.model._seam_scores(S, unit=True)
         rows = np.arange(len(S))
         mine = sc[rows, cam]
         sc[rows, cam] = -np.inf
@@ -461,19 +455,11 @@ class RigTable:
         # no camera owns it (a stitching gap): the camera whose axis is nearest, seen from its centre
         gap = np.flatnonzero(open_)
         if len(gap):
-            p = multi[gap]
-            best, best_cos = np.zeros(len(gap), np.intp), np.full(len(gap), -np.inf)
-            for r in range(ranks):
-                has = np.flatnonzero(slot_cam[gap, r] >= 0)
-                cam = slot_cam[gap[has], r]
-                dx, dy, dz = X[p[has]] - self.C[cam, 0], Y[p[has]] - self.C[cam, 1], Z[p[has]] - self.C[cam, 2]
-                cos = (dx * self.axes[cam, 0] + dy * self.axes[cam, 1] + dz * self.axes[cam, 2]) \
-                    / np.sqrt(dx * dx + dy * dy + dz * dz)
-                better = cos > best_cos[has]
-                best[has[better]], best_cos[has[better]] = r, cos[better]
-            self._take_rows(p, slot_row[gap, best], u, v, J)
+            p, mask = multi[gap], word[gap] & 63
+            cam = self._nearest_axis(X[p], Y[p], Z[p], mask)
+            self._take_rows(p, slot_row[gap, _RANK[mask, cam]], u, v, J)    # a camera's rank: its slot
             if owner is not None:
-                owner[p] = slot_cam[gap, best]
+                owner[p] = cam
 
     def _nearest_axis(self, X, Y, Z, mask):
         """(N,): of the cameras in each point's mask (bits), the one whose axis is nearest the point's
@@ -527,11 +513,12 @@ class RigTable:
         ix = x.astype(np.int32)
         iy = np.minimum(y.astype(np.int32), self.ny - 1)
         cell = iy * (self.ncol - 1) + ix
-        kind = self._cell_kind[cell]
+        code = self._cell_code[cell]
+        kind = code & 3
         ok &= kind != 2
         multi = np.flatnonzero((kind == 1) & ok)
         nm = len(multi)
-        c1 = self._cell_c1[cell]
+        c1 = (code >> 3).astype(np.intp)
         gap = np.flatnonzero(kind == 3)
         if len(gap):
             c1[gap] = self._nearest_axis(X[gap], Y[gap], Z[gap], self._cells_flat[cell[gap]] & 63)
@@ -547,7 +534,8 @@ class RigTable:
         at = np.arange(nm)
         if nm:
             slot_row[:, 0], slot_pos[:, 0], slot_cam[:, 0] = multi, at, c1[multi]
-        extra = [np.flatnonzero(((mask >> j) & 1).astype(bool) & (c1[multi] != j)) for j in range(self.n_cam)]
+        above_first = mask & (mask - 1)          # the cameras after the first (its lowest bit cleared)
+        extra = [np.flatnonzero((above_first >> j) & 1) for j in range(self.n_cam)]
         ep = np.concatenate(extra)
         ec = np.repeat(np.arange(self.n_cam), [len(x) for x in extra])
         e = len(ep)
@@ -560,7 +548,7 @@ class RigTable:
         pole = np.empty(m, bool)
         cam[:n] = c1
         cam[n:] = ec
-        np.take(self._cell_pole, cell, out=pole[:n])
+        np.not_equal(code & 4, 0, out=pole[:n])
         pole[n:] = pole[multi[ep]]
         for A in (X, Y, Z):
             np.take(A, multi[ep], out=A[n:m])
@@ -571,7 +559,8 @@ class RigTable:
         # at junctions (three or more cameras) the seam margin is not smooth (its best other camera
         # changes): computed from S there, whatever its tile says
         junction = _CAMERAS[mask] >= 3
-        u, v, J, margin = self._through(X - self.C[cam, 0], Y - self.C[cam, 1], Z - self.C[cam, 2], cam, pole,
+        Cx, Cy, Cz = (np.take(self._C_columns[k], cam) for k in range(3))
+        u, v, J, margin = self._through(X - Cx, Y - Cy, Z - Cz, cam, pole,
                                         jacobian, margin_rows=rows, maps=maps,
                                         refine_margin=np.concatenate([junction, junction[ep]]))
         owner = cam[:n].copy() if owners else None
