@@ -191,7 +191,7 @@ class LadybugRigModel(CameraModel):
         """(N, n_cam): how near each camera's axis a_k the panorama directions v_head (N, 3; unit=True:
         already unit) lie, seen from its stitch origin: cos of the angle between a_k and S - rho B_k for
         the unit S along v_head (the stitcher's seam rule; S is the sphere point in units of R)."""
-        k = self._raw_constants()
+        k = self._camera_constants()
         S = v_head if unit else v_head / np.linalg.norm(v_head, axis=1, keepdims=True)
         num = S @ k["axis"].T
         num -= k["rho_B_axis"]
@@ -243,11 +243,11 @@ class LadybugRigModel(CameraModel):
         per camera (there matrix products cost less than the gathers)."""
         if len(p) > _GATHER_MAX_POINTS:
             q, S = np.empty((len(p), 2)), np.empty((len(p), 3))
-            for i in np.unique(cams):
-                m = np.flatnonzero(cams == i)
-                q[m], S[m] = self._through_camera(p[m], i)
+            for cam in np.unique(cams):
+                m = np.flatnonzero(cams == cam)
+                q[m], S[m] = self._through_camera(p[m], cam)
             return q, S
-        k = self._raw_constants()
+        k = self._camera_constants()
         d = np.einsum("ni,nij->nj", p - k["C"][cams], k["A"][cams])
         w = np.einsum("nj,nkj->nk", _lens(d, k["K0"][cams], k["K1"][cams]), k["EA"][cams])
         S = _unit_sphere_hit(k["B"][cams], w, float(self.intrinsics[-1]), jacobian=False)
@@ -376,14 +376,14 @@ class LadybugRigModel(CameraModel):
         pass per camera."""
         p = np.asarray(p_head, dtype=np.float64)
         cams = np.asarray(i, np.intp)
-        k = self._raw_constants()
+        k = self._camera_constants()
         if cams.ndim:
             cams = np.broadcast_to(cams, (len(p),))
             if len(p) > _GATHER_MAX_POINTS:
                 raw = np.empty((len(p), 2))
-                for i in np.unique(cams):
-                    m = np.flatnonzero(cams == i)
-                    raw[m] = self.raw_from_head(p[m], i)
+                for cam in np.unique(cams):
+                    m = np.flatnonzero(cams == cam)
+                    raw[m] = self.raw_from_head(p[m], cam)
                 return raw
         A, M = k["A"][cams], k["M"][cams]
         if cams.ndim:   # per-point matrices
@@ -402,26 +402,26 @@ class LadybugRigModel(CameraModel):
         raw += k["principal"][cams]
         return raw
 
-    def _raw_constants(self):
+    def _camera_constants(self):
         """Per camera (arrays over cameras): A (its frame), M = A^T E A (its fitted rotation in that
         frame), C, the lens mismatch K0, K1, the layout's nominal lens and sensor, and the seam scores'
         constants (stitch origins B, axes); cached for the current intrinsics (small calls are many)."""
         key = self.intrinsics.tobytes()
-        if self._cache.get("raw_key") != key:
+        if self._cache.get("camera_constants_key") != key:
             rot, C, K0, K1, _ = self._unpack()
             A = np.asarray(self.frames, dtype=np.float64)
             B, axis, rho = self.stitch_origins(), np.ascontiguousarray(A[:, :, 2]), float(self.intrinsics[-1])
             E = np.array([cv2.Rodrigues(r.reshape(3, 1))[0] for r in rot])
             cams = self.layout.cameras
-            self._cache["raw"] = {
+            self._cache["camera_constants"] = {
                 "A": A, "M": np.einsum("kji,kjl,klm->kim", A, E, A), "EA": E @ A, "C": C, "K0": K0, "K1": K1,
                 "B": B, "axis": axis, "rho_B": rho * B, "rho_B_axis": rho * np.einsum("ij,ij->i", B, axis),
                 "rho2_BB": rho * rho * np.einsum("ij,ij->i", B, B),
                 "focal": np.array([c.focal_px for c in cams], float), "k1": np.array([c.k1 for c in cams], float),
                 "principal": np.array([c.principal_point for c in cams], float),
                 "sensor": np.array([c.sensor_size for c in cams], float)}
-            self._cache["raw_key"] = key
-        return self._cache["raw"]
+            self._cache["camera_constants_key"] = key
+        return self._cache["camera_constants"]
 
     def _surely_seen_cos(self):
         """(n_cam,): cos of the angle off each camera's axis (seen from its centre) within which every
@@ -454,7 +454,7 @@ class LadybugRigModel(CameraModel):
         check = np.flatnonzero(seen & (cos_axis < self._surely_seen_cos()[cams]))
         if len(check):
             raw = self.raw_from_head(p[check], cams[check])
-            size = self._raw_constants()["sensor"][cams[check]]
+            size = self._camera_constants()["sensor"][cams[check]]
             seen[check] = np.all((raw >= -0.5) & (raw <= size - 0.5), axis=1)
         return seen
 
@@ -464,7 +464,7 @@ class LadybugRigModel(CameraModel):
         times the angle to it). > 0 where ``sees``; smooth but at the sensor's corners, for tabulating."""
         p = np.asarray(p_head, dtype=np.float64)
         cams = np.asarray(i, np.intp)
-        k = self._raw_constants()
+        k = self._camera_constants()
         raw = self.raw_from_head(p, cams)
         size = np.broadcast_to(k["sensor"][cams], raw.shape)
         edge = np.minimum(np.minimum(raw[:, 0] + 0.5, size[:, 0] - 0.5 - raw[:, 0]),
