@@ -177,3 +177,15 @@ def test_rig_maps_equal_exact_maps_at_seams_corners_and_junctions(head, seed, op
         m = LadybugRigModel.fit(room.control.p_world, room.control.q, room.image_size).model
     _assert_map_equals_exact(m, None, None, m.image_size, None)
     _assert_map_equals_exact(m, view_rotation(30.0, -70.0), perspective_matrix((640, 480), 100.0), (640, 480), None)
+
+
+@pytest.mark.parametrize("name", ["ladybug-rig", "kmeans-grid"])
+def test_wide_steep_view_map_equals_exact_map(name):
+    """A 150 deg view pitched 80 deg: curvatures of opposite signs along the two axes, where an error
+    peaks at a cell's edges and no single test pixel sees it (a half cell was 0.26 px off, a way-2 cell
+    0.06 px, before their curvature bounds); kmeans-grid's lookup has kinks as well."""
+    room = pk.datasets.ladybug2_room()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", pk.PanokWarning)
+        m = pk.calibrate(room.control.p_world, room.control.q, room.image_size, model=name)[0]
+    _assert_map_equals_exact(m, view_rotation(-90.0, 80.0), perspective_matrix((300, 200), 150.0), (300, 200), 4.0)

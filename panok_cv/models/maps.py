@@ -135,6 +135,14 @@ def interpolated_map(image_size, samples_of, view):
     ok1 &= one_camera & (pano.map_pixel_error(np.stack([mapx[CY, CX], mapy[CY, CX]], axis=-1), truth, (W, H))
                          <= 0.5 * MAP_TOLERANCE_PX)
     ok2 &= one_camera & block_one_camera & ~ok1      # next to a seam: way 3's half cells
+    # way 2's own bound from the curvature of S - d at the nodes (its centre test misses an error that
+    # peaks at the edges, with opposite curvatures along the axes): a direction error of e rad moves a
+    # map pixel by at most e W / (2 pi) min(1 / cos(latitude), 2) in map_pixel_error's measure
+    lat_cell = np.maximum.reduce([np.abs(lat[:-1, :-1]), np.abs(lat[1:, :-1]), np.abs(lat[:-1, 1:]), np.abs(lat[1:, 1:])])
+    px_per_rad = (W / (2 * np.pi)) * np.minimum(1.0 / np.maximum(np.cos(lat_cell), 1e-6), 2.0)
+    ok2 &= _bilinear_bound(np.linalg.norm(_second_differences(delta, 1), axis=-1),
+                           np.linalg.norm(_second_differences(delta, 0), axis=-1)) * px_per_rad \
+        <= 0.25 * MAP_TOLERANCE_PX
     # way 2's test, where way 1 failed: S - d bilinear at the test pixel (its place in its cell)
     ty, tx = np.nonzero(ok2)
     if len(ty):
@@ -170,10 +178,16 @@ def interpolated_map(image_size, samples_of, view):
             + fy * ((1 - fx) * np.take(flat, i00 + nx, axis=0) + fx * np.take(flat, i00 + nx + 1, axis=0))
         uv2 = _from_sphere_delta(image_size, view.directions(q), d_px)
         mapx[Vp, Up], mapy[Vp, Up] = uv2[:, 0], uv2[:, 1]
-    # way 3: the rest, in half cells, pixel by pixel where they cannot say
-    by, bx = np.nonzero(~(ok1 | ok2))
+    # way 3: the rest; at seams and next to them in half cells, pixel by pixel where they cannot say
+    # (and where ways 1 and 2 failed for accuracy alone: a half cell would be no better)
+    by, bx = np.nonzero(~(ok1 | ok2) & ~(one_camera & block_one_camera))
     if len(by):
         Up, Vp = _half_cells(image_size, samples_of, node, node_cam, by, bx, gx, gy, c, w, h, mapx, mapy)
+        q = samples_of(np.column_stack([Up, Vp]).astype(np.float64))[0]
+        mapx[Vp, Up], mapy[Vp, Up] = q[:, 0], q[:, 1]
+    by, bx = np.nonzero(~(ok1 | ok2) & one_camera & block_one_camera)
+    if len(by):
+        Up, Vp = _cell_pixels(by, bx, c, w, h)
         q = samples_of(np.column_stack([Up, Vp]).astype(np.float64))[0]
         mapx[Vp, Up], mapy[Vp, Up] = q[:, 0], q[:, 1]
     return np.ascontiguousarray(mapx, dtype=np.float32), np.ascontiguousarray(mapy, dtype=np.float32)
@@ -182,11 +196,13 @@ def interpolated_map(image_size, samples_of, view):
 def _half_cells(image_size, samples_of, node, node_cam, by, bx, gx, gy, c, w, h, mapx, mapy):
     """Way 3's first step for the cells (by, bx): samples at their edges' midpoints and centres, so
     that each cell is four half cells with sampled corners, and at a test pixel in each half cell
-    (5/8 of it along both axes: bilinear's error there is 94 % of its largest at the centre; a half
-    cell's is a quarter of a cell's); a half cell whose corners and test pixel went through one
-    camera, and whose bilinear interpolation between its corners (u unwrapped from the first) is
-    within MAP_TOLERANCE_PX / 2 of the test's sample (geometry.map_pixel_error), is filled so.
-    Returns the pixels (columns, rows) of the other half cells."""
+    (5/8 of it along both axes). A half cell is filled by bilinear interpolation between its corners
+    (u unwrapped from the first) where its corners and test pixel went through one camera, the test
+    agrees within MAP_TOLERANCE_PX / 2 (geometry.map_pixel_error), and the curvature along each axis,
+    from the cell's samples on a line of three through one camera at its edges (second difference
+    D2: bilinear's error along that axis at most D2 / 8), bounds the error within a quarter of it:
+    with opposite curvatures along the two axes the error peaks at the edges, where no single test
+    pixel sees it. Returns the pixels (columns, rows) of the other half cells."""
     W, H = image_size
     s = c // 2
     t = (s * 5) // 8
@@ -218,7 +234,8 @@ def _half_cells(image_size, samples_of, node, node_cam, by, bx, gx, gy, c, w, h,
     with np.errstate(invalid="ignore"):
         fill = np.flatnonzero(np.all(corner_cams == corner_cams[:, :1], axis=1) & (tcam == corner_cams[:, 0])
                               & np.all(lat <= HALF_CELL_LATITUDE, axis=1)
-                              & (pano.map_pixel_error(guess, tq, (W, H)) <= 0.5 * MAP_TOLERANCE_PX))
+                              & (pano.map_pixel_error(guess, tq, (W, H)) <= 0.5 * MAP_TOLERANCE_PX)
+                              & (_half_cell_curvature_bound(grid, cams, W, H) <= 0.25 * MAP_TOLERANCE_PX))
     FX, FY = np.meshgrid(f, f)
     vals = np.matmul(weights(FX.ravel(), FY.ravel()), corners[fill])       # (n, s^2, 2)
     dx, dy = np.meshgrid(np.arange(s), np.arange(s))
@@ -250,6 +267,47 @@ def _from_sphere_delta(image_size, d, delta):
     u -= W * (u >= W - 0.5)
     v = fast_atan2(fast_hypot(S[:, 0], S[:, 2]), -S[:, 1]) * (H / np.pi) - 0.5   # lat + pi / 2
     return np.column_stack([u, v])
+
+
+def _half_cell_curvature_bound(grid, cams, W, H):
+    """(4 k,) in the order of _half_cells' quarters: a bound of bilinear interpolation's error in each
+    half cell of the cells' 3 x 3 samples grid (k, 3, 3, 2) (cams (k, 3, 3)), in map_pixel_error's
+    measure: along each axis an eighth of the largest second difference over the lines of three at the
+    half cell's two edges that went through one camera (inf where neither did), summed over the axes."""
+    def second_difference(g, axis):
+        a, b, c = (np.take(g, i, axis=axis) for i in range(3))
+        du = pano.wrap_du(a[..., 0] - b[..., 0], W) + pano.wrap_du(c[..., 0] - b[..., 0], W)
+        return np.abs(np.stack([du, a[..., 1] - 2.0 * b[..., 1] + c[..., 1]], axis=-1))
+    clean = lambda cc, axis: np.all(cc == np.take(cc, [0], axis=axis), axis=axis)
+    d2x = np.where(clean(cams, 2)[..., None], second_difference(grid, 2), np.inf)   # (k, 3 rows, 2)
+    d2y = np.where(clean(cams, 1)[..., None], second_difference(grid, 1), np.inf)   # (k, 3 columns, 2)
+    lat = ((grid[:, 1, 1, 1] + 0.5) / H - 0.5) * np.pi
+    u_weight = np.minimum(1.0, np.cos(lat) / np.cos(pano.MAP_FULL_LATITUDE))[:, None]
+    out = []
+    for a in (0, 1):
+        for b in (0, 1):
+            ex = np.minimum(d2x[:, a], d2x[:, a + 1]) / 8.0          # the cleaner of its two edge lines
+            ey = np.minimum(d2y[:, b], d2y[:, b + 1]) / 8.0
+            ex[np.isinf(ex)], ey[np.isinf(ey)] = 0.0, 0.0   # no line through one camera: the test alone
+            e = ex + ey
+            out.append(np.hypot(u_weight[:, 0] * e[:, 0], e[:, 1]))
+    return np.concatenate(out)
+
+
+def _second_differences(F, axis):
+    """F's second differences along axis (node grid, any trailing dims), the ends their neighbours'."""
+    F = np.moveaxis(F, axis, 0)
+    D = np.empty_like(F)
+    D[1:-1] = F[2:] - 2.0 * F[1:-1] + F[:-2]
+    D[0], D[-1] = D[1], D[-2]
+    return np.moveaxis(D, 0, axis)
+
+
+def _bilinear_bound(d2x, d2y):
+    """(ny - 1, nx - 1): bilinear interpolation's error bound in each cell from the second differences
+    (ny, nx) along x and y at its corners: an eighth of the largest along each axis, summed."""
+    corner_max = lambda d: np.maximum.reduce([d[:-1, :-1], d[1:, :-1], d[:-1, 1:], d[1:, 1:]])
+    return (corner_max(np.abs(d2x)) + corner_max(np.abs(d2y))) / 8.0
 
 
 def _half_cell_nodes(F):
