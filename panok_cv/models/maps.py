@@ -316,10 +316,8 @@ def _half_cell_nodes(F):
     along x, then along y; bilinear interpolation between these is ~4x closer to a smooth function
     than between the nodes (its error goes with the cell's square)."""
     def along(F, axis):
+        D = np.moveaxis(_second_differences(F, axis), axis, -1)
         F = np.moveaxis(F, axis, -1)
-        D = np.empty_like(F)
-        D[..., 1:-1] = F[..., 2:] - 2.0 * F[..., 1:-1] + F[..., :-2]
-        D[..., 0], D[..., -1] = D[..., 1], D[..., -2]
         out = np.empty(F.shape[:-1] + (2 * F.shape[-1] - 1,))
         out[..., ::2] = F
         out[..., 1::2] = 0.5 * (F[..., :-1] + F[..., 1:]) - (D[..., :-1] + D[..., 1:]) / 16.0
@@ -348,13 +346,10 @@ def _way1_error(F):
     fourth difference D4), along x and along y and their sum at the centre, plus bilinear interpolation
     between half-cell nodes (an eighth of the second difference D2 over a half cell, D2 / 32), per axis."""
     def along(F, axis):
-        F = np.moveaxis(F, axis, -1)
-        D4 = np.zeros_like(F)
-        D4[..., 2:-2] = np.abs(F[..., 4:] - 4.0 * F[..., 3:-1] + 6.0 * F[..., 2:-2] - 4.0 * F[..., 1:-3] + F[..., :-4])
+        D2 = _second_differences(F, axis)
+        D4 = np.abs(np.moveaxis(_second_differences(D2, axis), axis, -1))
+        D2 = np.abs(np.moveaxis(D2, axis, -1))
         D4[..., :2], D4[..., -2:] = D4[..., 2:3], D4[..., -3:-2]     # the ends: their neighbours'
-        D2 = np.zeros_like(F)
-        D2[..., 1:-1] = np.abs(F[..., 2:] - 2.0 * F[..., 1:-1] + F[..., :-2])
-        D2[..., 0], D2[..., -1] = D2[..., 1], D2[..., -2]
         seg = (3.0 / 128.0) * np.maximum(D4[..., :-1], D4[..., 1:]) + np.maximum(D2[..., :-1], D2[..., 1:]) / 32.0
         return np.moveaxis(seg, -1, axis)
     ex, ey = along(F, 1), along(F, 0)            # (ny, nx - 1), (ny - 1, nx)
