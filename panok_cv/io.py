@@ -155,13 +155,17 @@ def atomic_write_text(path, text):
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def format_float(x):
-    """Shortest round-trip repr of a float; '' for NaN (a point a model cannot project)."""
-    return "" if not math.isfinite(x) else repr(float(x))
+def format_float(x, decimals=None):
+    """Shortest round-trip repr of a float, or ``decimals`` fixed decimals; '' for NaN (a point a model
+    cannot project)."""
+    if not math.isfinite(x):
+        return ""
+    return repr(float(x)) if decimals is None else f"{float(x):.{decimals}f}"
 
 
-def points_csv_text(header, ids, columns, extra_comment=None):
-    """CSV text: header, one row per id; columns (N, k) floats, NaN written as empty."""
+def points_csv_text(header, ids, columns, extra_comment=None, decimals=None):
+    """CSV text: header, one row per id; columns (N, k) floats, NaN written as empty. decimals: None (the
+    shortest round-trip repr), a number of fixed decimals, or one such number per column (0: integers)."""
     out = io.StringIO()
     if extra_comment:
         for line in extra_comment.splitlines():
@@ -169,13 +173,25 @@ def points_csv_text(header, ids, columns, extra_comment=None):
     w = csv.writer(out, lineterminator="\n")
     w.writerow(header)
     cols = np.asarray(columns, dtype=np.float64)
+    per_column = decimals if isinstance(decimals, (list, tuple)) else [decimals] * cols.shape[1]
     for pid, row in zip(ids, cols):
-        w.writerow([pid] + [format_float(v) for v in row])
+        w.writerow([pid] + [format_float(v, d) for v, d in zip(row, per_column)])
     return out.getvalue()
 
 
 def write_points_csv(path, header, ids, columns, extra_comment=None):
     atomic_write_text(path, points_csv_text(header, ids, columns, extra_comment))
+
+
+def rounded(obj, decimals):
+    """``obj`` (JSON-ready: dicts, lists, numbers) with every float rounded to ``decimals`` decimals."""
+    if isinstance(obj, float):
+        return round(obj, decimals)
+    if isinstance(obj, dict):
+        return {k: rounded(v, decimals) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [rounded(v, decimals) for v in obj]
+    return obj
 
 
 def json_text(obj):

@@ -10,11 +10,41 @@ from panok_cv.heads import from_ladybug_conf, ladybug5p
 from conftest import SHARED
 
 
+def _csv_values(text):
+    rows = [ln.split(",") for ln in text.splitlines() if ln and not ln.startswith("#")]
+    return rows[0], [r[0] for r in rows[1:]], np.array([[float(x) for x in r[1:]] for r in rows[1:]])
+
+
+def _assert_json_close(a, b, path="room.json"):
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and sorted(a) == sorted(b), path
+        for k in a:
+            _assert_json_close(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, list):
+        assert isinstance(b, list) and len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            _assert_json_close(x, y, f"{path}[{i}]")
+    elif isinstance(a, float) or isinstance(b, float):
+        assert a == pytest.approx(b, rel=1e-8, abs=2e-9), path
+    else:
+        assert a == b, path
+
+
 def test_bundled_files_are_the_generator_output():
+    """The shipped room is what the generator makes, to the files' stated precision (1e-6 m and px;
+    the last digit may differ on another processor: values compared, not text)."""
     texts = room_files_text(simulate_room(DEFAULT_SEED))
     folder = resources.files("panok_cv").joinpath("datasets/data/ladybug2-room")
-    for name, text in texts.items():
-        assert folder.joinpath(name).read_text(encoding="utf-8") == text, name
+    for name in ("control.csv", "check.csv"):
+        shipped, fresh = folder.joinpath(name).read_text(encoding="utf-8"), texts[name]
+        (h1, ids1, v1), (h2, ids2, v2) = _csv_values(shipped), _csv_values(fresh)
+        assert h1 == h2 and ids1 == ids2, name
+        np.testing.assert_allclose(v1, v2, rtol=0, atol=2.000001e-6, err_msg=name)
+        # the stated precision: six decimals for every coordinate and pixel, integers for the layer
+        first = shipped.splitlines()[2].split(",")
+        assert all(len(x.split(".")[1]) == 6 for x in first[1:-1]) and "." not in first[-1], first
+    _assert_json_close(json.loads(folder.joinpath("room.json").read_text(encoding="utf-8")),
+                       json.loads(texts["room.json"]))
 
 
 def test_bundled_room_content():

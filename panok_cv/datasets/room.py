@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..io import json_text, points_csv_text, atomic_write_text, read_points_csv
+from ..io import json_text, points_csv_text, atomic_write_text, read_points_csv, rounded
 from .simulator import CameraErrors, simulated_head
 
 ROOM_MIN = np.array([-3.6, -3.0, 0.0])
@@ -178,19 +178,26 @@ def simulate_room(seed=DEFAULT_SEED, head="ladybug2", n_check=400, noise_px=0.3,
     return Room(tuple(image_size), control, check, rvec, tvec, noise_px, seed, sim, meta)
 
 
+# Room files are written at a stated precision (1e-6 m, 1e-6 px; room.json 1e-9), never in full float repr:
+# the last digits of a simulated value differ between processors, the stated ones do not.
+FILE_DECIMALS = 6
+META_DECIMALS = 9
+
+
 def room_files_text(room):
-    """{file name: text} of a room: control.csv (id,X,Y,Z,u,v,layer), check.csv (+ u_true, v_true), room.json."""
+    """{file name: text} of a room: control.csv (id,X,Y,Z,u,v,layer), check.csv (+ u_true, v_true), room.json,
+    coordinates and pixels to FILE_DECIMALS decimals."""
     c, k = room.control, room.check
     note = (f"panok_cv simulated Ladybug calibration room, seed {room.seed}, image {room.image_size[0]}x"
             f"{room.image_size[1]}, noise {room.noise_px} px per axis; room frame metres, pixels with (0,0) at "
             f"the centre of the top-left pixel")
+    d = FILE_DECIMALS
     ctrl = points_csv_text(["id", "X", "Y", "Z", "u", "v", "layer"], c.ids,
-                           np.column_stack([c.p_world, c.q, c.layer]), note)
+                           np.column_stack([c.p_world, c.q, c.layer]), note, decimals=[d] * 5 + [0])
     chk = points_csv_text(["id", "X", "Y", "Z", "u", "v", "u_true", "v_true", "layer"], k.ids,
-                          np.column_stack([k.p_world, k.q, k.q_true, k.layer]), note + "; never used for fitting")
-    ctrl = ctrl.replace(".0\n", "\n")  # layer as an integer
-    chk = chk.replace(".0\n", "\n")
-    return {"control.csv": ctrl, "check.csv": chk, "room.json": json_text(room.meta)}
+                          np.column_stack([k.p_world, k.q, k.q_true, k.layer]), note + "; never used for fitting",
+                          decimals=[d] * 7 + [0])
+    return {"control.csv": ctrl, "check.csv": chk, "room.json": json_text(rounded(room.meta, META_DECIMALS))}
 
 
 def write_room(room, folder):
