@@ -3,7 +3,6 @@ exit 3. Outputs are written atomically, so a failed run leaves no file and keeps
 import argparse
 import sys
 import warnings
-from pathlib import Path
 
 import numpy as np
 
@@ -29,7 +28,8 @@ def parse_size(text, name="--image-size"):
 
 
 def _out_folder(path):
-    p = Path(path)
+    from .io import check_output_folder
+    p = check_output_folder(path)
     try:
         p.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -40,11 +40,18 @@ def _out_folder(path):
 # ---- commands ---------------------------------------------------------------------------------------
 def cmd_calibrate(a):
     from .calibrate import calibrate, check_image_size
-    from .io import read_points_csv
+    from .io import read_points_csv, check_output_file
     from .model_io import save_model
+    clusters = a.clusters if a.clusters in (None, "auto") else _int_arg(a.clusters, "--clusters")
+    if a.list_params:
+        return list_params(a.list_params, head=a.head, clusters=clusters)
+    missing = [flag for flag, v in (("POINTS.csv", a.points), ("--image-size", a.image_size), ("-o", a.output))
+               if v is None]
+    if missing:
+        raise InputError(f"calibrate: {', '.join(missing)} required (see 'panok calibrate --help')")
+    check_output_file(a.output)
     size = check_image_size(parse_size(a.image_size))
     t = read_points_csv(a.points, ("X", "Y", "Z", "u", "v"), what="control points")
-    clusters = a.clusters if a.clusters == "auto" else _int_arg(a.clusters, "--clusters")
     fix = [f for f in (a.fix or "").split(",") if f]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", PanokWarning)
@@ -59,18 +66,34 @@ def cmd_calibrate(a):
     return 0
 
 
+def list_params(name, head=None, clusters=None):
+    from .calibrate import fit_options
+    from .models import model_class
+    cls = model_class(name)
+    opts = {k: v for k, v in (("head", head), ("clusters", clusters)) if v is not None and k in fit_options(name)}
+    names = cls.parameter_names_for(**opts)
+    print(f"{name}: {len(names)} intrinsic parameters (--fix takes these names or shell patterns such as 'cam*.k1')")
+    for n in names:
+        print(n)
+    return 0
+
+
 def format_calibration_summary(report):
     lines = [f"model: {report['model']} ({report['selection']}), {report['n_points']} control points, "
-             f"{report['n_parameters']} parameters, train RMS {report['train_rms_px']:.3f} px"]
+             f"{report['n_parameters']} parameters, fit RMS {report['train_rms_px']:.3f} px (its own control points)"]
     cv = report.get("cross_validation") or {}
     if cv:
-        lines.append(f"{'model':<14} {'held-out RMS px':>16}")
-        for n, r in sorted(cv.items(), key=lambda kv: kv[1]["heldout_rms_px"]):
+        lines.append(f"{'model':<14} {'cross-validated RMS px':>23}   ({report['folds']}-fold: each control point "
+                     "predicted by a fit without it, against its observed pixel)")
+        key = lambda kv: (kv[1]["heldout_rms_px"] is None, kv[1]["heldout_rms_px"] or 0.0)
+        for n, r in sorted(cv.items(), key=key):
             mark = "  <- chosen" if n == report["model"] else ""
-            lines.append(f"{n:<14} {r['heldout_rms_px']:>16.3f}{mark}")
-        if "equirect" in cv and "kmeans-grid" in cv:
-            e, k = cv["equirect"]["heldout_rms_px"], cv["kmeans-grid"]["heldout_rms_px"]
-            lines.append(f"kmeans-grid vs equirect (held-out): {k:.3f} vs {e:.3f} px ({100 * (1 - k / e):+.1f} %)")
+            value = f"{r['heldout_rms_px']:>23.3f}" if r["heldout_rms_px"] is not None else \
+                f"{'failed':>23}  ({r.get('failed', '')})"
+            lines.append(f"{n:<14} {value}{mark}")
+        e, k = (cv.get(n, {}).get("heldout_rms_px") for n in ("equirect", "kmeans-grid"))
+        if e and k:
+            lines.append(f"kmeans-grid vs equirect (cross-validated): {k:.3f} vs {e:.3f} px ({100 * (1 - k / e):+.1f} %)")
     if report.get("outliers"):
         lines.append("robust fit down-weighted: " + ", ".join(report["outliers"]))
     return "\n".join(lines)
@@ -84,20 +107,32 @@ def _int_arg(text, name):
 
 
 def cmd_project(a):
-    from .io import read_points_csv, write_points_csv
+    from .io import read_points_csv, write_points_csv, check_output_file
     from .model_io import load_model
+    check_output_file(a.output)
     m = load_model(a.model)
     t = read_points_csv(a.objects, ("X", "Y", "Z"), what="object points")
-    q, _ = m.projectPoints(t.array("X", "Y", "Z"), jacobian=False)
-    write_points_csv(a.output, ["id", "u", "v"], t.ids, q.reshape(-1, 2))
-    print(f"wrote {a.output} ({len(t)} points, {int(np.sum(~np.all(np.isfinite(q.reshape(-1, 2)), axis=1)))} not projectable)")
+    p = t.array("X", "Y", "Z")
+    q = m.projectPoints(p, jacobian=False)[0].reshape(-1, 2)
+    p_head = m.head_from_world(p)
+    columns, header = [q, m.in_domain(p_head)[:, None]], ["id", "u", "v", "shown"]
+    camera = m.camera_of_point(p_head)
+    if camera is not None:
+        columns.append(camera[:, None])
+        header.append("camera")
+    decimals = [None, None, 0] + ([0] if camera is not None else [])
+    write_points_csv(a.output, header, t.ids, np.hstack(columns).astype(float), decimals=decimals)
+    unprojectable = int(np.sum(~np.all(np.isfinite(q), axis=1)))
+    print(f"wrote {a.output} ({len(t)} points, {unprojectable} not projectable, "
+          f"{int(np.sum(~columns[1]))} not shown by the panorama (shown = 0))")
     return 0
 
 
 def cmd_unproject(a):
-    from .io import read_points_csv, write_points_csv
+    from .io import read_points_csv, write_points_csv, check_output_file
     from .model_io import load_model
     from .calibrate import check_pixels
+    check_output_file(a.output)
     m = load_model(a.model)
     t = read_points_csv(a.pixels, ("u", "v"), allow_blank=("u", "v"), what="pixels")
     q = t.array("u", "v")
@@ -118,8 +153,8 @@ def cmd_unproject(a):
 def cmd_evaluate(a):
     from .evaluate import evaluate_file
     summary = evaluate_file(a.model, a.check, a.output, progress=_progress)
-    print(f"{summary['n_points']} check points: RMS {summary['rms_px']:.3f} px, median {summary['median_px']:.3f} px, "
-          f"max {summary['max_px']:.3f} px (worst {summary['worst'][0]['id']})")
+    print(f"{summary['n_points']} check points, against {summary['against']}: RMS {summary['rms_px']:.3f} px, "
+          f"median {summary['median_px']:.3f} px, max {summary['max_px']:.3f} px (worst {summary['worst'][0]['id']})")
     if a.output:
         print(f"wrote {a.output}/evaluation.json and the plots")
     return 0
@@ -171,18 +206,20 @@ def cmd_demo(a):
 
 
 def cmd_export(a):
+    from .io import check_output_file, check_output_folder
     from .model_io import load_model
+    (check_output_folder if a.target == "colmap" else check_output_file)(a.output)
     m = load_model(a.model)
     if a.target == "colmap":
         from panok_adapters.colmap import write_reconstruction  # adapters load lazily, only here
-        written = write_reconstruction(m, a.output, text=a.text)
+        written, notes = write_reconstruction(m, a.output, text=a.text)
         print("wrote " + ", ".join(written))
     else:
         from panok_adapters.mrcal import write_cameramodel
-        if Path(a.output).is_dir():
-            raise InputError(f"-o: expected a .cameramodel file path, got the folder {a.output}")
-        note = write_cameramodel(m, a.output)
-        print(f"wrote {a.output} ({note})")
+        notes = [write_cameramodel(m, a.output)]
+        print(f"wrote {a.output}")
+    for note in notes:
+        print(f"panok: note: {note}", file=sys.stderr)
     return 0
 
 
@@ -190,14 +227,16 @@ def cmd_remap(a):
     from .model_io import load_model
     from .remap import remap_files
     m = load_model(a.model)
-    out = _out_folder(a.output)
     size = parse_size(a.size, "--size") if a.size else None
+    if a.seams and m.camera_of_pixel(np.zeros((1, 2))) is None:
+        raise InputError(f"--seams: the {m.name} model has no physical cameras, so its panoramas have no seams")
+    out = _out_folder(a.output)
     written, failed = remap_files(m, a.images, out, view=a.view, progress=_progress, size=size, yaw=a.yaw,
-                                  pitch=a.pitch, fov=a.fov, depth=a.depth)
+                                  pitch=a.pitch, fov=a.fov, depth=a.depth, seams=a.seams)
     for path, why in failed:
         print(f"panok: skipped {path}: {why}", file=sys.stderr)
     print(f"wrote {len(written)} image(s) to {out}; {len(failed)} of {len(a.images)} input(s) failed")
-    return 0 if not failed else 1
+    return 0 if not failed else EXIT_BAD_INPUT
 
 
 def cmd_compare(a):
@@ -227,18 +266,26 @@ def build_parser():
     c = sub.add_parser("calibrate", help="fit a model to one panorama's control points",
                        description="Fit a camera model to control points (CSV id,X,Y,Z,u,v). With --model auto "
                        "(default) every registered model is k-fold cross-validated and the lowest held-out error wins.")
-    c.add_argument("points", help="control points CSV: id,X,Y,Z,u,v (room metres, panorama pixels)")
-    c.add_argument("--image-size", required=True, help="panorama size WIDTHxHEIGHT, e.g. 2048x1024 (2:1)")
-    c.add_argument("-o", "--output", required=True, help="model file to write (JSON)")
-    c.add_argument("--model", default="auto", help="a registered model name or 'auto' (default)")
-    c.add_argument("--clusters", default="11", help="K-Means clusters for kmeans-grid: an integer (default 11, "
+    from .models import model_names
+    names = ", ".join(model_names())
+    c.add_argument("points", nargs="?", help="control points CSV: id,X,Y,Z,u,v (room metres, panorama pixels; "
+                   "header names in any case)")
+    c.add_argument("--image-size", help="panorama size WIDTHxHEIGHT, e.g. 2048x1024 (2:1); required")
+    c.add_argument("-o", "--output", help="model file to write (JSON; missing folders are created); required")
+    c.add_argument("--model", default="auto", help=f"a registered model ({names}) or 'auto' (default: every "
+                   "model cross-validated, the lowest error wins)")
+    c.add_argument("--clusters", default=None, help="kmeans-grid only: K-Means clusters, an integer (default 11, "
                    "the paper's) or 'auto' (silhouette)")
-    c.add_argument("--head", default="ladybug2", help="nominal head layout for the rig model: ladybug2 (default), "
-                   "ladybug5p, or a vendor ladybug.conf / layout .json file")
+    c.add_argument("--head", default=None, help="ladybug-rig only: the nominal head the fit starts from, "
+                   "ladybug2 (default), ladybug5p, or a vendor ladybug.conf / layout .json file")
     c.add_argument("--seed", type=int, default=0, help="seed for K-Means and the CV folds (default 0)")
-    c.add_argument("--robust", action="store_true", help="robust loss: survive gross errors, name them")
-    c.add_argument("--fix", default="", help="comma-separated parameter names held at their nominal values")
+    c.add_argument("--robust", action="store_true", help="robust loss: survive gross errors, name them "
+                   "(equirect, kmeans-grid, ladybug-rig)")
+    c.add_argument("--fix", default="", help="comma-separated parameter names (or shell patterns) held at their "
+                   "nominal values (kmeans-grid, ladybug-rig); --list-params MODEL lists them")
     c.add_argument("--noise", type=float, default=0.3, help="expected measurement noise, px per axis (default 0.3)")
+    c.add_argument("--list-params", metavar="MODEL", default=None, help="print MODEL's parameter names (with "
+                   "--head / --clusters as given) and exit")
     c.set_defaults(func=cmd_calibrate)
 
     for name, help_, description, arg, arg_help, out_help, required, func in (
@@ -268,14 +315,19 @@ def build_parser():
     rm = sub.add_parser("remap", help="apply a calibration to panorama images",
                         description="Write corrected equirectangular panoramas, perspective views in any direction, "
                         "or cube maps of each IMAGE into DIR (same names; _front, _right, ... for cube faces). Maps "
-                        "are computed once per view. Exit 0 if every image was done, 1 if some could not be read.")
+                        "are computed once per view. Exit 0 if every image was done, 2 if some could not be read "
+                        "(each named on stderr; the others are written).")
     rm.add_argument("model", help="model file (JSON)")
     rm.add_argument("images", nargs="+", help="panorama image files")
     rm.add_argument("-o", "--output", required=True, help="output folder")
     rm.add_argument("--view", default="equirect", choices=["equirect", "perspective", "cube"], help="default equirect")
-    rm.add_argument("--yaw", type=float, default=0.0, help="view direction, degrees right of the panorama centre")
-    rm.add_argument("--pitch", type=float, default=0.0, help="view direction, degrees up")
-    rm.add_argument("--fov", type=float, default=90.0, help="perspective: horizontal field of view, degrees")
+    rm.add_argument("--yaw", type=float, default=0.0, help="view direction, degrees right of the panorama centre "
+                    "(default 0)")
+    rm.add_argument("--pitch", type=float, default=0.0, help="view direction, degrees up (default 0)")
+    rm.add_argument("--fov", type=float, default=90.0, help="perspective: horizontal field of view, degrees "
+                    "(default 90)")
+    rm.add_argument("--seams", action="store_true", help="also write NAME_seams.png: the input panorama with the "
+                    "model's camera regions outlined (models with physical cameras)")
     rm.add_argument("--size", default=None, help="output WIDTHxHEIGHT (default: the panorama's, 1280x960 "
                     "perspective, 1024x1024 cube faces)")
     rm.add_argument("--depth", type=float, default=None, help="non-central models: depth (m) the correction is "

@@ -89,7 +89,7 @@ class FitResult:
     covariance: dict = None  # see parameter_covariance
 
 
-def spherical_pose(p_world, v_head):
+def spherical_pose(p_world, v_head, _flipped=False):
     """Closed-form pose of a central spherical camera: v ~ R p + t for unit bearings v (N, 3).
 
     Solves [v]_x [R | t] (p, 1) = 0 linearly (12 unknowns, SVD, points normalised), projects onto SO(3)
@@ -117,8 +117,12 @@ def spherical_pose(p_world, v_head):
     R = U @ Vt
     t_n = M[:, 3] / S.mean()
     if np.sum(np.einsum("ij,ij->i", v, X[:, :3] @ R.T + t_n)) < 0:
-        # the other sign of M is the same plane of solutions rotated by pi: refit with -v
-        return spherical_pose(p, -v) if not np.allclose(v, 0) else (None, None)
+        # the other sign of M is the same plane of solutions rotated by pi: refit with -v, once (points
+        # behind their bearings both ways: no pose, e.g. coplanar points whose solutions are not unique)
+        if _flipped or np.allclose(v, 0):
+            raise DegenerateGeometryError("pose: no pose puts the control points in front of their bearings; "
+                                          "are they coplanar, or are u and v swapped?")
+        return spherical_pose(p, -v, _flipped=True)
     t = s * t_n - R @ c
     return cv2.Rodrigues(R)[0].ravel(), t
 

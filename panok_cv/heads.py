@@ -166,6 +166,14 @@ def from_ladybug_conf(path):
     return HeadLayout(path.stem if path.stem != "ladybug" else "ladybug-conf", tuple(cams), radius, str(path))
 
 
+FACTORY_FILES = {"ladybug5p": "ladybug5p-18408834.conf"}
+
+
+def factory_file(name="ladybug5p"):
+    """Path of a real factory calibration file shipped with the package (layouts/factory/README.md)."""
+    return Path(str(resources.files("panok_cv").joinpath("layouts/factory").joinpath(FACTORY_FILES[name])))
+
+
 def ladybug5p():
     """The nominal Ladybug5+ layout shipped with the package (derived from a real factory ladybug.conf)."""
     data = resources.files("panok_cv").joinpath("layouts/ladybug5p.json").read_text(encoding="utf-8")

@@ -74,16 +74,25 @@ def read_points_csv(path, required, optional=(), allow_blank=(), what="points"):
         table = list(reader)
     except csv.Error as e:
         raise FileFormatError(f"{path}: is not valid CSV ({e})") from None
+    # header names match in any case (ID,x,y,z,U,V); the names asked for are the canonical ones
+    canonical = {c.lower(): c for c in ("id",) + tuple(required) + tuple(optional)}
     header = [h.strip() for h in table[0]]
     cols = {}
     for j, h in enumerate(header):
-        if h in cols and h in ("id",) + tuple(required) + tuple(optional):
+        name = canonical.get(h.lower(), h)
+        if name in cols and name in canonical.values():
             raise FileFormatError(f"{path}, line {rows[0][0]}: column '{h}' appears twice in the header")
-        cols.setdefault(h, j)
+        cols.setdefault(name, j)
     missing = [c for c in ("id",) + tuple(required) if c not in cols]
     if missing:
+        hint = ""
+        if len(header) == 1 and ";" in header[0]:
+            hint = " (the file looks semicolon-separated: use commas)"
+        elif len(header) == 1 and "\t" in table[0][0]:
+            hint = " (the file looks tab-separated: use commas)"
         raise FileFormatError(f"{path}, line {rows[0][0]}: missing column(s) {', '.join(missing)}; "
-                              f"expected a header with id,{','.join(required)}, got {','.join(header) or '(empty)'}")
+                              f"expected a header with id,{','.join(required)}, got {','.join(header) or '(empty)'}"
+                              f"{hint}")
     if len(table) < 2:
         raise FileFormatError(f"{path}: has a header but no {what} rows")
     wanted = list(required) + [c for c in optional if c in cols]
@@ -116,15 +125,47 @@ def read_points_csv(path, required, optional=(), allow_blank=(), what="points"):
     return PointTable(str(path), ids, {c: np.array(v, dtype=np.float64) for c, v in values.items()}, lines)
 
 
+def _first_existing_parent_is_a_file(p):
+    for parent in p.parents:
+        if parent.exists():
+            return parent if not parent.is_dir() else None
+    return None
+
+
+def check_output_file(path):
+    """The one rule for output files (-o FILE): missing folders are created when the file is written;
+    a path that is an existing folder, or under a file, is refused. Checked before any work is done."""
+    p = Path(path)
+    if p.is_dir():
+        raise FileFormatError(f"{p}: is a folder, expected a file path to write")
+    blocker = _first_existing_parent_is_a_file(p)
+    if blocker is not None:
+        raise FileFormatError(f"{p}: cannot be written, {blocker} is a file, not a folder")
+    return p
+
+
+def check_output_folder(path):
+    """The rule for output folders (-o DIR): created if missing; an existing file there is refused."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise FileFormatError(f"{p}: is a file, expected a folder to write into")
+    blocker = _first_existing_parent_is_a_file(p)
+    if blocker is not None:
+        raise FileFormatError(f"{p}: cannot be created, {blocker} is a file, not a folder")
+    return p
+
+
 def atomic_write_bytes(path, data):
     """Write ``data`` to ``path`` through a temporary file in the same folder and a rename.
 
     An existing file at ``path`` survives any failure; no half-written file is ever left.
     """
-    p = Path(path)
+    p = check_output_file(path)
     folder = p.parent if str(p.parent) else Path(".")
-    if not folder.exists():
-        raise FileFormatError(f"{p}: the folder {folder} does not exist")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise FileFormatError(f"{p}: cannot create the folder {folder} ({e.strerror})") from None
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=folder)
     except OSError as e:
@@ -179,8 +220,8 @@ def points_csv_text(header, ids, columns, extra_comment=None, decimals=None):
     return out.getvalue()
 
 
-def write_points_csv(path, header, ids, columns, extra_comment=None):
-    atomic_write_text(path, points_csv_text(header, ids, columns, extra_comment))
+def write_points_csv(path, header, ids, columns, extra_comment=None, decimals=None):
+    atomic_write_text(path, points_csv_text(header, ids, columns, extra_comment, decimals))
 
 
 def rounded(obj, decimals):

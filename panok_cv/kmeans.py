@@ -1,4 +1,4 @@
-"""K-Means segmentation of the control points (paper eqs. 6-7; method.md step 6).
+"""K-Means segmentation of the control points (paper eqs. 6-7; docs/method.md step 6).
 
 Euclidean: scikit-learn's k-means; SSE = sum of squared distances (its inertia).
 Correlation (eq. 6, MATLAB's 'correlation'): k-means on the row-centred, unit-normalised vectors; the

@@ -1,4 +1,4 @@
-"""The paper's pipeline on one panorama of a calibration room (method.md steps 1-10), both systems.
+"""The paper's pipeline on one panorama of a calibration room (docs/method.md steps 1-10), both systems.
 
 - conventional system: the control points' measured pixels in conventional photogrammetric image
   coordinates (centred, mm, y up) and, for 3-D work, the central equirectangular rays of those pixels;
@@ -16,7 +16,7 @@ import numpy as np
 from scipy.interpolate import griddata
 
 from . import geometry as g
-from .calibrate import calibrate, cross_validate
+from .calibrate import calibrate, cross_validate, options_for
 from .models import model_names
 from .models.equirect import EquirectModel
 from .models.kmeans_grid import KMeansGridModel, elliptic_features
@@ -69,7 +69,7 @@ class PaperResults:
 def _system(name, elliptic, p_world, rays_o, rays_d, depth, xy_mm):
     frame = principal_frame(elliptic)
     surf = fit_hyperbolic_paraboloid(frame.to_frame(elliptic))
-    # each system's ray of the control point at the point's distance from the head (method.md step 4)
+    # each system's ray of the control point at the point's distance from the head (docs/method.md step 4)
     aff = fit_affine_3d(g.point_on_ray_at_distance(rays_o, rays_d, depth), p_world)
     dlt = dlt_solve(p_world, xy_mm, refine=True)
     return SystemResult(
@@ -152,8 +152,9 @@ def evaluate_registered_models(room, seed=0, folds=5, progress=None, clusters=11
             progress(f"model {name}: fit, {folds}-fold cross-validation, check points")
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", PanokWarning)
-            m, rep = calibrate(p, q, size, model=name, ids=room.control.ids, seed=seed, clusters=clusters)
-            cv = cross_validate(name, p, q, size, folds=folds, seed=seed, clusters=clusters)
+            opts = options_for(name, {"clusters": clusters})
+            m, rep = calibrate(p, q, size, model=name, ids=room.control.ids, seed=seed, **opts)
+            cv = cross_validate(name, p, q, size, folds=folds, seed=seed, **opts)
         e = g.wrapped_pixel_error(m.project_world(room.check.p_world), room.check.q_true, size[0])
         e = e[np.isfinite(e)]
         held = float(np.sqrt(np.mean(e ** 2)))

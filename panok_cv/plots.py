@@ -41,11 +41,41 @@ def residual_plot(q, residuals, image_size, path, title, scale=None):
     save(fig, path)
 
 
-def scalar_map(values, image_size, path, title, label, points=None):
+def scalar_map(values, image_size, path, title, label, points=None, log=False):
+    """A scalar over the panorama. log: a logarithmic colour scale from the 1st to the 99th percentile
+    (an uncertainty map spans decades: its few huge values at the poles would blacken a linear one)."""
     fig, ax = pano_axes(image_size, title)
     w, h = image_size
-    im = ax.imshow(values, extent=(-0.5, w - 0.5, h - 0.5, -0.5), cmap="magma", interpolation="bilinear")
+    norm = None
+    if log:
+        finite = values[np.isfinite(values) & (values > 0)]
+        lo, hi = (np.percentile(finite, [1, 99]) if finite.size else (1e-3, 1.0))
+        norm = matplotlib.colors.LogNorm(vmin=max(lo, 1e-6), vmax=max(hi, 1.01 * max(lo, 1e-6)), clip=True)
+    im = ax.imshow(values, extent=(-0.5, w - 0.5, h - 0.5, -0.5), cmap="magma", interpolation="bilinear", norm=norm)
     fig.colorbar(im, ax=ax, label=label, shrink=0.7)
     if points is not None:
         ax.plot(points[:, 0], points[:, 1], "c.", ms=3)
     save(fig, path)
+
+
+def seam_map(model, path, title, points=None, errors=None, step=4):
+    """The model's camera regions over the panorama (one colour a camera, the seams where they meet), its
+    cameras' names at their regions, and optionally points coloured by their error."""
+    w, h = model.image_size
+    u, v = np.meshgrid(np.arange(0, w, step, dtype=float), np.arange(0, h, step, dtype=float))
+    cams = model.camera_of_pixel(np.column_stack([u.ravel(), v.ravel()])).reshape(u.shape)
+    fig, ax = pano_axes(model.image_size, title)
+    n = int(cams.max()) + 1
+    ax.imshow(cams, extent=(-0.5, w - 0.5, h - 0.5, -0.5), cmap="tab10", vmin=0, vmax=9, interpolation="nearest",
+              alpha=0.45)
+    ax.contour(u, v, cams, levels=np.arange(n) + 0.5, colors="k", linewidths=0.8)
+    for i in range(n):
+        m = cams == i
+        if m.any():
+            ax.text(float(np.median(u[m])), float(np.median(v[m])), str(i), ha="center", va="center", fontsize=11,
+                    weight="bold")
+    if points is not None and len(points):
+        sc = ax.scatter(points[:, 0], points[:, 1], c=errors, s=9, cmap="viridis", edgecolors="none")
+        fig.colorbar(sc, ax=ax, label="error (px)", shrink=0.7)
+    save(fig, path)
+

@@ -56,18 +56,58 @@ def remap_image(image, map1, map2):
     return cv2.remap(image, map1, map2, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
 
 
-def remap_files(model, images, out_dir, view="equirect", progress=None, **view_options):
-    """Remap each image file into out_dir (same names, a suffix per cube face). Returns (written, failed)
+def seam_overlay(image, cams):
+    """``image`` (H, W[, C], uint8 or uint16) with the boundaries of the camera-index map ``cams`` (H, W)
+    drawn in red (BGR): where a pixel's camera differs from its right or lower neighbour's."""
+    edge = np.zeros(cams.shape, bool)
+    edge[:, :-1] |= cams[:, :-1] != cams[:, 1:]
+    edge[:-1, :] |= cams[:-1, :] != cams[1:, :]
+    out = np.repeat(image[:, :, None], 3, axis=2) if image.ndim == 2 else image.copy()
+    top = np.iinfo(out.dtype).max if out.dtype.kind in "ui" else 1.0
+    red = np.zeros(out.shape[2], out.dtype)
+    red[2] = top
+    if out.shape[2] == 4:
+        red[3] = top
+    out[edge] = red
+    return out
+
+
+def panorama_cameras(model):
+    """(H, W) camera index of every pixel of the model's panorama (its seams), or None."""
+    w, h = model.image_size
+    u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+    cams = model.camera_of_pixel(np.column_stack([u.ravel(), v.ravel()]))
+    return None if cams is None else cams.reshape(h, w)
+
+
+def read_image(path):
+    """An image file as cv2 reads it, or None with the reason (OpenCV's own warning kept off stderr)."""
+    p = Path(path)
+    if not p.is_file():
+        return None, "no such file" if not p.exists() else "is not a file"
+    previous = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    try:
+        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    finally:
+        cv2.utils.logging.setLogLevel(previous)
+    return img, None if img is not None else "cannot be read as an image"
+
+
+def remap_files(model, images, out_dir, view="equirect", progress=None, seams=False, **view_options):
+    """Remap each image file into out_dir (same names, a suffix per cube face; with seams also
+    NAME_seams.png, the input with the model's camera regions outlined). Returns (written, failed)
     where failed lists (path, reason) of images that could not be read or written; the others are done."""
     out = Path(out_dir)
     maps = view_maps(model, view, **view_options)
+    cams = panorama_cameras(model) if seams else None
     written, failed = [], []
     for k, path in enumerate(images):
         if progress:
             progress(f"remapping {k + 1}/{len(images)}: {path}")
-        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        img, why = read_image(path)
         if img is None:
-            failed.append((str(path), "cannot be read as an image"))
+            failed.append((str(path), why))
             continue
         h, w = img.shape[:2]
         if (w, h) != tuple(model.image_size):
@@ -80,6 +120,11 @@ def remap_files(model, images, out_dir, view="equirect", progress=None, **view_o
                 failed.append((str(path), f"cannot be encoded as {ext}"))
                 break
             target = out / f"{stem}{suffix}{ext}"
+            atomic_write_bytes(target, data.tobytes())
+            written.append(str(target))
+        if cams is not None:
+            ok, data = cv2.imencode(".png", seam_overlay(img, cams))
+            target = out / f"{stem}_seams.png"
             atomic_write_bytes(target, data.tobytes())
             written.append(str(target))
     return written, failed

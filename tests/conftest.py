@@ -3,7 +3,6 @@ import pathlib
 import numpy as np
 import pytest
 
-SHARED = pathlib.Path(__file__).resolve().parents[1].parent / "shared"
 
 
 @pytest.fixture

@@ -7,8 +7,9 @@ import pytest
 import panok_cv as pk
 from panok_cv.cli import main
 
-pycolmap = pytest.importorskip("pycolmap")
-from panok_adapters.colmap import (colmap_from_panok_pixels, panok_from_colmap_pixels, to_reconstruction,  # noqa: E402
+import mrcal
+import pycolmap   # hard dependencies: a missing one fails these tests, it does not skip them
+from panok_adapters.colmap import (colmap_from_panok_pixels, panok_from_colmap_pixels, to_reconstruction,
                                    from_reconstruction, rig_reconstruction, write_reconstruction)
 
 
@@ -47,7 +48,22 @@ def test_written_folder_loads_with_pycolmap(tmp_path, equirect_exact, text):
     rec = pycolmap.Reconstruction(str(tmp_path))
     assert rec.num_cameras() == 1 and rec.num_images() == 1 and rec.num_rigs() == 1 and rec.num_frames() == 1
     assert rec.num_points3D() == 92
-    assert rec.compute_mean_reprojection_error() < 1e-6
+    assert rec.compute_mean_reprojection_error() < 1e-4   # noise-free points: explained exactly
+
+
+def test_exported_points_carry_their_errors(rig):
+    """The EQUIRECTANGULAR export of a non-central model stores each point's error (pycolmap used to show a
+    mean of 0: none was stored) and says what it approximates."""
+    from panok_adapters.colmap.export import central_approximation_note
+    rec = to_reconstruction(rig)
+    central = pk.model_class("equirect")(rig.image_size, rig.rvec, rig.tvec)
+    ours = pk.geometry.wrapped_pixel_error(central.project_world(rig.control["p_world"]), rig.control["q"], 2048)
+    # COLMAP weighs a spherical camera's errors its own way (away from the equator they come out a few %
+    # smaller than the plain pixel difference): the same size, not the same number
+    assert rec.compute_mean_reprojection_error() == pytest.approx(np.mean(ours), rel=0.1)
+    assert np.mean(ours) > 1.0
+    note = central_approximation_note(rig)
+    assert "central approximation" in note and "DIR/rig/" in note and f"{np.sqrt(np.mean(ours ** 2)):.2f} px" in note
 
 
 def test_pycolmap_projects_like_panok(room, equirect_exact):
@@ -123,7 +139,6 @@ def test_export_cli(tmp_path, rig):
 
 
 def test_mrcal_lonlat_round_trip(tmp_path, room, equirect_exact):
-    mrcal = pytest.importorskip("mrcal")
     from panok_adapters.mrcal import write_cameramodel, from_cameramodel
     path = tmp_path / "pano.cameramodel"
     write_cameramodel(equirect_exact, path)
@@ -140,7 +155,6 @@ def test_mrcal_lonlat_round_trip(tmp_path, room, equirect_exact):
 
 
 def test_compare_lists_panok_and_mrcal_rows_reproducibly(tmp_path):
-    pytest.importorskip("mrcal")
     room = pk.datasets.simulate_room(51, n_check=10)
     csv_path = tmp_path / "c.csv"
     pk.io.write_points_csv(csv_path, ["id", "X", "Y", "Z", "u", "v"], room.control.ids,

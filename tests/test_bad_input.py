@@ -96,16 +96,45 @@ def _case_files(tmp, room, good_model):
     cases["newer format"] = (["project", str(write("newer.json", json.dumps(newer))), str(tmp / "obj.csv"),
                               "-o", str(tmp / "px.csv")], ["format_version 99", "newer"])
     cases["unwritable output"] = (["calibrate", str(tmp / "ok1.csv"), "--image-size", "2048x1024", "-o",
-                                   str(tmp / "no" / "such" / "dir" / "m.json"), "--model", "equirect"], ["does not exist"])
-    cases["project NaN object"] = (["project", str(good_model), str(tmp / "nan.csv"), "-o", str(tmp / "px.csv")],
-                                   ["column u", "finite"])
+                                   str(tmp / "ok1.csv" / "dir" / "m.json"), "--model", "equirect"], ["is a file"])
+    # project reads X, Y, Z only: a NaN in u is no concern of it, a NaN in Z is
+    nan_z = write("nanz.csv", _rows(room, edit=lambda i, f: f if i != 2 else f[:3] + ["nan"] + f[4:]))
+    cases["project NaN object"] = (["project", str(good_model), str(nan_z), "-o", str(tmp / "px.csv")],
+                                   ["line 4", "column Z", "finite"])
+    # every control point on one plane (Z = 1.0), the default model (auto): refused before any fit
+    cases["all on one plane, auto"] = (calib(write("plane.csv", _rows(room, edit=lambda i, f: f[:3] + ["1.0"] + f[4:]))),
+                                       ["coplanar", "92"])
+    cases["impossible clusters, auto"] = (calib(tmp / "ok1.csv", "--clusters", "500"), ["--clusters 500", "at most"])
+    cases["five points, auto"] = (calib(write("five.csv", _rows(room, n=5))), ["5 control points", "at least"])
+    cases["--fix for dlt"] = (calib(tmp / "ok1.csv", "--model", "dlt", "--fix", "nope"), ["dlt does not take --fix"])
+    cases["--robust for dlt"] = (calib(tmp / "ok1.csv", "--model", "dlt", "--robust"), ["dlt does not take --robust"])
+    cases["--fix for equirect"] = (calib(tmp / "ok1.csv", "--model", "equirect", "--fix", "nope"),
+                                   ["equirect does not take --fix"])
+    cases["--fix matching nothing, auto"] = (calib(tmp / "ok1.csv", "--fix", "nope"), ["--fix", "nope", "no parameter"])
+    cases["--clusters for the rig"] = (calib(tmp / "ok1.csv", "--model", "ladybug-rig", "--clusters", "8"),
+                                       ["ladybug-rig does not take --clusters"])
+    (tmp / "folder.json").mkdir(exist_ok=True)
+    cases["calibrate -o a folder"] = (["calibrate", str(tmp / "ok1.csv"), "--image-size", "2048x1024", "-o",
+                                       str(tmp / "folder.json"), "--model", "equirect"], ["is a folder"])
+    cases["project -o a folder"] = (["project", str(good_model), str(tmp / "obj.csv"), "-o", str(tmp / "folder.json")],
+                                    ["is a folder"])
+    cases["semicolons"] = (calib(write("semi.csv", _rows(room).replace(",", ";"))), ["missing column", "semicolon"])
+    cases["calibrate without -o"] = (["calibrate", str(tmp / "ok1.csv"), "--image-size", "2048x1024"], ["-o", "required"])
     return cases
 
 
 CASE_NAMES = ["missing file", "empty file", "binary file", "non-UTF-8", "missing columns", "non-numeric", "NaN", "inf",
               "blank coordinate", "duplicate ids", "too few points", "coplanar", "malformed size", "not 2:1",
               "pixel outside", "unknown model", "too many clusters", "corrupt model", "truncated model", "newer format",
-              "unwritable output"]
+              "unwritable output", "project NaN object", "all on one plane, auto", "impossible clusters, auto",
+              "five points, auto", "--fix for dlt", "--robust for dlt", "--fix for equirect",
+              "--fix matching nothing, auto", "--clusters for the rig", "calibrate -o a folder", "project -o a folder",
+              "semicolons", "calibrate without -o"]
+
+
+def test_every_case_runs(cases):
+    """A case built but not listed never runs: the two lists are one."""
+    assert sorted(cases[1]) == sorted(CASE_NAMES)
 
 
 @pytest.fixture(scope="module")
@@ -122,8 +151,8 @@ def test_cli_bad_input(name, cases):
         (tmp / f).unlink(missing_ok=True)
     r = subprocess.run([sys.executable, "-m", "panok_cv.cli", *argv], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2, (r.returncode, r.stderr)
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and not ln.startswith("panok: cross-validating")
-             and not ln.startswith("panok: fitting")]
+    # bad input is refused before any work: not even a progress line
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1, r.stderr
     assert "Traceback" not in r.stderr
     for w in words:
@@ -237,7 +266,93 @@ def test_fuzz_csv_reader(tmp_path_factory, data):
                         ["format_version", "model", "image_size", "parameters", "rvec", "tvec", "structure",
                          "control_points", "x"]), kids, max_size=6)), max_leaves=20))
 def test_fuzz_model_loader(obj):
+    """A model file either loads as a whole, usable model or is refused with ModelFileError."""
     try:
-        model_from_dict(obj)
+        m = model_from_dict(obj)
     except pk.ModelFileError:
-        pass
+        return
+    assert isinstance(m, pk.CameraModel) and m.name == obj["model"]
+    assert len(m.image_size) == 2 and all(isinstance(x, int) and x > 0 for x in m.image_size)
+    assert m.rvec.shape == (3,) and m.tvec.shape == (3,) and np.all(np.isfinite(m.intrinsics))
+    q, _ = m.projectPoints(np.array([[0.3, -0.2, 2.0]]), jacobian=False)
+    assert q.shape == (1, 1, 2)
+
+
+def test_spherical_pose_refuses_instead_of_recursing():
+    """Bearings no pose can explain (here random, on one plane) used to recurse forever with -v."""
+    from panok_cv.fitting import spherical_pose
+    rng = np.random.default_rng(1)
+    refused = 0
+    for _ in range(120):
+        p = rng.normal(size=(20, 3))
+        p[:, 2] = 1.0
+        v = rng.normal(size=(20, 3))
+        v /= np.linalg.norm(v, axis=1, keepdims=True)
+        try:
+            rvec, tvec = spherical_pose(p, v)
+            assert np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))
+        except pk.DegenerateGeometryError as e:
+            assert "in front" in str(e)
+            refused += 1
+    assert refused > 0
+
+
+def test_uv_swapped_in_half_the_rows_is_exit_3(room, tmp_path, capsys):
+    """No model fits: exit 3 with a line that says so; no model file, no inf anywhere."""
+    q = room.control.q.copy()
+    rows = np.flatnonzero(q[:, 0] < 1023)[:44]   # swapped pixels that stay inside the image
+    q[rows] = q[rows, ::-1]
+    csv = tmp_path / "swapped.csv"
+    pk.io.write_points_csv(csv, ["id", "X", "Y", "Z", "u", "v"], room.control.ids,
+                           np.column_stack([room.control.p_world, q]))
+    assert main(["calibrate", str(csv), "--image-size", "2048x1024", "-o", str(tmp_path / "m.json")]) == 3
+    err = capsys.readouterr().err
+    assert "no model fits" in err and "swapped" in err and "Traceback" not in err
+    assert not (tmp_path / "m.json").exists()
+
+
+def test_implausible_data_is_named(room):
+    """Millimetres instead of metres, and an image size twice the panorama's, fit without error: the
+    calibration says what is likely wrong."""
+    p, q = room.control.p_world, room.control.q
+    with pytest.warns(pk.PanokWarning, match="millimetres"):
+        pk.calibrate(p * 1000.0, q, (2048, 1024), model="equirect")
+    with pytest.warns(pk.PanokWarning, match="left half of the 4096x2048 image"):
+        pk.calibrate(p, q, (4096, 2048), model="equirect")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", pk.PanokWarning)
+        pk.calibrate(p, q, (2048, 1024), model="equirect")   # the good room: no such warning
+    assert not [w for w in caught if "half of" in str(w.message) or "millimetres" in str(w.message)]
+
+
+def test_auto_gives_each_option_to_the_models_that_take_it():
+    from panok_cv.calibrate import plan_fits
+    plan = plan_fits(pk.model_names(), 92, {"robust": True, "clusters": 8, "fix": ("cam*.k1",)}, folds=5)
+    assert plan.pop("_left_out") == {}
+    assert plan["dlt"] == {} and plan["equirect"] == {"robust": True}
+    assert plan["kmeans-grid"] == {"robust": True, "clusters": 8, "fix": ()}   # no kmeans-grid parameter is cam*.k1
+    assert plan["ladybug-rig"] == {"robust": True, "fix": ("cam*.k1",)}
+    with pytest.raises(pk.InputError, match="no candidate model takes --distance"):
+        plan_fits(["equirect", "ladybug-rig"], 92, {"distance": "correlation"}, folds=5)
+    # too few points for some candidates only: those are left out and named
+    plan = plan_fits(pk.model_names(), 9, {}, folds=5)
+    assert set(plan["_left_out"]) == {"kmeans-grid"} and "too few" in plan["_left_out"]["kmeans-grid"]
+    assert set(plan) - {"_left_out"} == set(pk.model_names()) - {"kmeans-grid"}
+    with pytest.raises(pk.InputError, match="--clusters 4"):   # given, impossible: refused, not left out
+        plan_fits(pk.model_names(), 9, {"clusters": 4}, folds=5)
+    with pytest.raises(pk.DegenerateGeometryError, match="7 control points, at least 8 needed"):
+        plan_fits(pk.model_names(), 7, {}, folds=5)
+
+
+def test_outputs_one_rule(tmp_path, good_csv, good_model):
+    """-o FILE: missing folders are created; -o DIR: created too; a folder where a file is wanted, or a
+    file where a folder is wanted, is refused (exit 2) before any work."""
+    deep = tmp_path / "a" / "b" / "m.json"
+    assert main(["calibrate", str(good_csv), "--image-size", "2048x1024", "-o", str(deep), "--model", "equirect"]) == 0
+    assert deep.exists()
+    px = tmp_path / "c" / "px.csv"
+    assert main(["project", str(good_model), str(good_csv), "-o", str(px)]) == 0 and px.exists()
+    assert main(["export", "mrcal", str(good_model), "-o", str(tmp_path / "d" / "m.cameramodel")]) == 0
+    assert main(["export", "mrcal", str(good_model), "-o", str(tmp_path / "a")]) == 2
+    assert main(["export", "colmap", str(good_model), "-o", str(deep)]) == 2
+    assert main(["evaluate", str(good_model), str(good_csv), "-o", str(deep)]) == 2

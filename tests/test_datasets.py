@@ -6,8 +6,7 @@ import pytest
 
 import panok_cv as pk
 from panok_cv.datasets import simulate_room, room_files_text, ladybug2_room, DEFAULT_SEED, LAYERS
-from panok_cv.heads import from_ladybug_conf, ladybug5p
-from conftest import SHARED
+from panok_cv.heads import from_ladybug_conf, ladybug5p, factory_file
 
 
 def _csv_values(text):
@@ -79,9 +78,7 @@ def test_room_is_not_central():
 
 
 def test_ladybug5p_layout_from_the_real_factory_file():
-    conf = SHARED / "data/real/libbeam-ladybug5p/ladybug.conf"
-    if not conf.exists():
-        pytest.skip("shared data not present")
+    conf = factory_file("ladybug5p")
     h = from_ladybug_conf(conf)
     assert len(h.cameras) == 6 and h.stitch_radius_m == 20.0
     ring = [np.hypot(c.centre[0], c.centre[2]) for c in h.cameras[:5]]

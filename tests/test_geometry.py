@@ -91,7 +91,7 @@ def test_elliptic_known_values():
 
 
 def test_equirect_matches_mrcal_lonlat(rng):
-    mrcal = pytest.importorskip("mrcal")
+    import mrcal
     W, H = SIZE
     v = np.vstack([random_directions(rng, 5000), seam_and_pole_directions()])
     lat = g.lonlat_from_sphere(v)[:, 1]
@@ -106,7 +106,7 @@ def test_equirect_matches_mrcal_lonlat(rng):
 
 
 def test_equirect_matches_pycolmap(rng):
-    pycolmap = pytest.importorskip("pycolmap")
+    import pycolmap
     W, H = SIZE
     cam = pycolmap.Camera(model="EQUIRECTANGULAR", width=W, height=H, params=[W, H])  # no summary(): crashes
     v = random_directions(rng, 5000)

@@ -21,7 +21,17 @@ def test_lowest_sse_kept_and_reproducible(blobs):
     assert a.sse == pytest.approx(segmentation_sse(blobs, a.labels, a.centres, "euclidean"))
     b = kmeans_segmentation(blobs, 6, replicates=8, seed=3)
     np.testing.assert_array_equal(a.labels, b.labels)
-    assert len(set(a.replicate_sse)) >= 1
+    assert len(a.replicate_sse) == 8
+
+
+def test_replicates_are_different_starts_and_the_best_is_kept(rng):
+    """On structureless data K-Means has many local minima: eight seeded starts reach several of them
+    (so the replicates really are different starts), and the kept SSE is the lowest of them."""
+    x = rng.uniform(size=(300, 3))
+    a = kmeans_segmentation(x, 6, replicates=8, seed=5)
+    assert len({round(v, 9) for v in a.replicate_sse}) > 1
+    assert a.sse == pytest.approx(min(a.replicate_sse)) and a.sse < max(a.replicate_sse)
+    assert a.sse == pytest.approx(segmentation_sse(x, a.labels, a.centres, "euclidean"))
 
 
 def test_correlation_sse_is_eq6_computed_directly(blobs):

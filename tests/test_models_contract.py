@@ -1,4 +1,4 @@
-"""One contract test sweeping every registered model (docs/style.md): round trips over the whole sphere
+"""One contract test sweeping every registered model (the way mrcal and OpenCV test their models): round trips over the whole sphere
 incl. seam and poles, jacobians against central differences, batch == single point, shapes and dtypes,
 save/load."""
 import numpy as np

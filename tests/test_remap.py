@@ -127,7 +127,7 @@ def test_remap_command_skips_unreadable_images(tmp_path, models):
     out = tmp_path / "out"
     code = main(["remap", str(tmp_path / "m.json"), str(tmp_path / "a.png"), str(tmp_path / "broken.png"),
                  str(tmp_path / "b.png"), "-o", str(out), "--view", "cube", "--size", "256x256"])
-    assert code == 1
+    assert code == 2   # the contract's batch rule: every good image written, the bad ones named, exit 2
     names = sorted(p.name for p in out.iterdir())
     assert len(names) == 12 and "a_front.png" in names and "b_down.png" in names
     assert not any(n.startswith("broken") for n in names)

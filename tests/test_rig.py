@@ -65,7 +65,7 @@ def test_head_option_and_fix():
                             head="ladybug5p", fix=["inv_stitch_radius"])
     assert m.layout.name == "ladybug5p"
     assert m.parameters["inv_stitch_radius"] == pytest.approx(1 / 20.0)
-    with pytest.raises(pk.InputError, match="no parameter matches"):
+    with pytest.raises(pk.InputError, match="no parameter of ladybug-rig matches 'nope'"):
         pk.calibrate(room.control.p_world, room.control.q, room.image_size, model="ladybug-rig", fix=["nope"])
 
 

@@ -14,7 +14,7 @@ import scipy.optimize
 from panok_cv.errors import InputError, FileFormatError
 from panok_cv.io import atomic_write_text
 from panok_cv.models.equirect import EquirectModel
-from panok_cv.geometry import rotation
+from panok_cv.geometry import rotation, wrapped_pixel_error
 
 CAMERA = pycolmap.SensorType.CAMERA
 
@@ -81,7 +81,23 @@ def to_reconstruction(model, image_name="panorama.jpg"):
     rec.add_image(image)
     rec.register_frame(1)
     _add_points(rec, ctrl["p_world"], [[(1, i)] for i in range(len(ctrl["q"]))])
+    rec.update_point_3d_errors()   # each point's reprojection error through the EQUIRECTANGULAR camera
     return rec
+
+
+def central_approximation_note(model):
+    """What the panorama-level EQUIRECTANGULAR camera costs for this model: None for equirect (exact),
+    else its RMS from the control points against the model's own, and where the exact export is."""
+    if model.name == "equirect":
+        return None
+    ctrl = _control(model)
+    w = model.image_size[0]
+    central = EquirectModel(model.image_size, model.rvec, model.tvec)
+    rms = lambda m: float(np.sqrt(np.nanmean(wrapped_pixel_error(m.project_world(ctrl["p_world"]), ctrl["q"], w) ** 2)))
+    where = ("DIR/rig/ holds the six real cameras as a COLMAP rig (rig_config.json)" if model.name == "ladybug-rig"
+             else "no COLMAP camera model holds it exactly")
+    return (f"the panorama's EQUIRECTANGULAR camera is a central approximation of the {model.name} model: "
+            f"{rms(central):.2f} px RMS from the control points (the model itself: {rms(model):.2f} px); {where}")
 
 
 def from_reconstruction(rec, image_id=None):
@@ -193,6 +209,7 @@ def rig_reconstruction(model, frame_name="frame0000"):
         config_cams.append(entry)
     rec.register_frame(1)
     _add_points(rec, ctrl["p_world"], observations)
+    rec.update_point_3d_errors()
     info = {"fisheye_fit_max_px": errors, "note": "OPENCV_FISHEYE fitted to each camera's raw pixels as the "
             "rig model predicts them (nominal lens from the layout, fitted mismatch) over 0-70 deg off axis"}
     return rec, [{"cameras": config_cams}], info
@@ -200,7 +217,8 @@ def rig_reconstruction(model, frame_name="frame0000"):
 
 def write_reconstruction(model, folder, text=False):
     """Write ``model`` as a COLMAP reconstruction into ``folder`` (binary, or text with text=True); for a
-    ladybug-rig model also ``folder/rig/`` (the six-camera rig) and ``folder/rig_config.json``."""
+    ladybug-rig model also ``folder/rig/`` (the six-camera rig) and ``folder/rig_config.json``.
+    Returns (written paths, notes): what the export approximates, for the user to read."""
     folder = Path(folder)
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -216,4 +234,5 @@ def write_reconstruction(model, folder, text=False):
         atomic_write_text(folder / "rig_config.json", json.dumps(config, indent=1) + "\n")
         atomic_write_text(folder / "rig" / "export_info.json", json.dumps(info, indent=1) + "\n")
         written += [str(folder / "rig"), str(folder / "rig_config.json")]
-    return written
+    note = central_approximation_note(model)
+    return written, [note] if note else []

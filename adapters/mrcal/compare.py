@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from panok_cv import geometry as g
-from panok_cv.calibrate import fold_indices, fit_model, DEFAULT_FOLDS
+from panok_cv.calibrate import fold_indices, fit_model, options_for, DEFAULT_FOLDS
 from panok_cv.errors import PanokWarning, CalibrationError, DegenerateGeometryError, InputError
 from panok_cv.io import atomic_write_text
 from panok_cv.models import model_names
@@ -35,7 +35,8 @@ def _mrcal_fitter(cls):
 
 def compare(p_world, q, image_size, folds=DEFAULT_FOLDS, seed=0, progress=None, clusters=11, head="ladybug2"):
     """Rows {model, n_parameters, train_rms_px, heldout_rms_px, fit_seconds} on the same k-fold splits."""
-    fitters = [(n, _panok_fitter(n, seed=seed, clusters=clusters, head=head)) for n in model_names()]
+    options = dict(seed=seed, clusters=clusters, head=head, covariance=False)
+    fitters = [(n, _panok_fitter(n, **options_for(n, options))) for n in model_names()]
     fitters += [(cls.name, _mrcal_fitter(cls)) for cls in BASELINES]
     splits = fold_indices(len(p_world), folds, seed)
     rows = []

@@ -1,4 +1,4 @@
-"""Elliptic (prolate spheroidal) coordinates of head-frame points (paper eqs. 1-3; method.md step 2).
+"""Elliptic (prolate spheroidal) coordinates of head-frame points (paper eqs. 1-3; docs/method.md step 2).
 
 The focal axis is the head's zenith axis. In the head frame (y down) zenith is -y, so points are first
 expressed in the zenith frame (x_e, y_e, z_e) = (x, z, -y) (right-handed, z_e up), and then, with the
@@ -10,7 +10,7 @@ foci at z_e = -f and z_e = +f (f the focal half-distance; f = R/2 in the paper's
 
 nu > 0 above the head's equator (towards the zenith). phi = 0 on the focal axis, where it is undefined.
 The paper prints Z = -(1/2) R mu nu and mu = (r1 + r2)/2; this normalised form is the one whose round
-trip holds (method.md). Near the focal axis nu -> +-1 carries the distance from the axis only to
+trip holds (docs/method.md). Near the focal axis nu -> +-1 carries the distance from the axis only to
 sqrt(eps): see docs/conventions.md.
 """
 import numpy as np

@@ -1,4 +1,4 @@
-"""The paper's conventional image coordinate systems (method.md step 9; docs/conventions.md).
+"""The paper's conventional image coordinate systems (docs/method.md step 9; docs/conventions.md).
 
 - Photogrammetric image coordinates: origin at the image centre ((W-1)/2, (H-1)/2), x right, y UP, mm,
   with the Ladybug2 pixel size 0.00465 mm:  x = (u - (W-1)/2) s,  y = -(v - (H-1)/2) s.

@@ -58,6 +58,16 @@ class CameraModel:
         """(N,) bool: points whose pixel unprojects to a ray pointing at them (all, for most models)."""
         return np.all(np.isfinite(p_head), axis=-1)
 
+    def camera_of_point(self, p_head):
+        """(N,) index of the physical camera each head-frame point reaches the panorama through, or None
+        for a model without physical cameras."""
+        return None
+
+    def camera_of_pixel(self, q):
+        """(N,) index of the physical camera whose region of the panorama holds each pixel (N, 2) (the
+        seams), or None for a model without physical cameras."""
+        return None
+
     def project_head_table(self, p_head, jacobian=False):
         """A model with a tabulated projection (within ``fast_tolerance_px`` of project_head) answers a
         block of points from it: q (N, 2), dq/dp (N, 2, 3) if jacobian (else None), and the indices of
@@ -87,6 +97,17 @@ class CameraModel:
     def default_depth(self):
         """Depth (m) used by undistortPoints / maps of non-central models when none is given."""
         return None
+
+    # ---- fitting: each model's ``fit(p_world, q, image_size, **options)`` names the options it takes ----
+    @classmethod
+    def check_options(cls, n_points, **options):
+        """Raise InputError for options this model cannot honour with n_points control points (before
+        any fit). The default: nothing to check beyond min_points (calibrate checks that)."""
+
+    @classmethod
+    def parameter_names_for(cls, **options):
+        """The intrinsic parameter names a fit with these options has (for --fix and --list-params)."""
+        return cls((2, 1)).intrinsic_names()
 
     # ---- common core --------------------------------------------------------------------------------
     @property

@@ -59,7 +59,7 @@ class DLTModel(CameraModel):
         return p_head[..., 2] > 0
 
     @classmethod
-    def fit(cls, p_world, q, image_size, **_):
+    def fit(cls, p_world, q, image_size, covariance=True):
         fit = dlt_solve(p_world, q, refine=True)
         K, R, C = dlt_decompose(fit.L)
         rvec = cv2.Rodrigues(R)[0].ravel()
@@ -68,4 +68,4 @@ class DLTModel(CameraModel):
         res = model.residuals(p_world, q)
         rms = float(np.sqrt(np.mean(np.sum(res ** 2, axis=1))))
         return FitResult(model, res, rms, 0.5 * float(np.sum(res ** 2)), 0, np.zeros(len(q), bool),
-                         parameter_covariance(model, p_world, q))
+                         parameter_covariance(model, p_world, q) if covariance else None)

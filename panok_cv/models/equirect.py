@@ -28,7 +28,7 @@ class EquirectModel(CameraModel):
         return np.zeros_like(d), d
 
     @classmethod
-    def fit(cls, p_world, q, image_size, robust=False, noise_px=0.3, covariance=True, **_):
+    def fit(cls, p_world, q, image_size, robust=False, noise_px=0.3, covariance=True):
         v = pano.sphere_from_pano(q, image_size, radius=1.0)
         rvec, tvec = spherical_pose(p_world, v)
         return refine(cls(image_size, rvec, tvec), p_world, q, robust=robust, noise_px=noise_px, covariance=covariance)

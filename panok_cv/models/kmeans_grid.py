@@ -1,6 +1,6 @@
 """``kmeans-grid``: the paper's non-uniform image coordinate system as a lookup-and-interpolate model.
 
-Nodes: the non-uniform grid of the paper (method.md steps 3, 5-7, Fig. 9b): K-Means clusters the
+Nodes: the non-uniform grid of the paper (docs/method.md steps 3, 5-7, Fig. 9b): K-Means clusters the
 control points' SVD-normalised elliptic coordinates, each cluster centre sits at the mean direction of
 its members, and the grid lines through the centres (their longitudes and latitudes) cross at the nodes
 (k^2 of them, fewer where lines nearly coincide). ``grid="clusters"`` keeps the k centres alone. At
@@ -21,7 +21,7 @@ import numpy as np
 from ..errors import InputError
 from ..fitting import refine, free_mask
 from ..geometry import pano, elliptic_from_sphere, lonlat_from_sphere, sphere_from_lonlat
-from ..kmeans import kmeans_segmentation, choose_k
+from ..kmeans import kmeans_segmentation, choose_k, DISTANCES
 from ..photogrammetry import principal_frame
 from .base import CameraModel
 from .equirect import EquirectModel
@@ -41,7 +41,7 @@ FIXED_POINT_TOL = 1e-13    # rad: projection and unprojection iterate to this (3
 
 
 def elliptic_features(p_head, focal_half_distance):
-    """SVD-normalised elliptic coordinates (N, 3) of head-frame points (method.md steps 2-3, 6)."""
+    """SVD-normalised elliptic coordinates (N, 3) of head-frame points (docs/method.md steps 2-3, 6)."""
     e = elliptic_from_sphere(p_head, focal_half_distance)
     frame = principal_frame(e)
     return frame.normalised(e), e, frame
@@ -167,25 +167,39 @@ class KMeansGridModel(CameraModel):
 
     # ---- fit --------------------------------------------------------------------------------------
     @classmethod
+    def check_options(cls, n_points, clusters=11, distance="euclidean", grid="lines", **_):
+        """clusters: 'auto' or an integer from 1 to n_points // 3 (a node has 6 parameters, a point gives 2
+        observations); distance and grid: the names kmeans and GRIDS know."""
+        if clusters != "auto":
+            if isinstance(clusters, bool) or not isinstance(clusters, (int, np.integer)):
+                raise InputError(f"--clusters: expected an integer or 'auto', got {clusters!r}")
+            k = int(clusters)
+            if not 1 <= k <= max(n_points // 3, 1):
+                raise InputError(f"--clusters {k}: kmeans-grid needs 3 control points a cluster (6 parameters a "
+                                 f"node, 2 observations a point): at most {max(n_points // 3, 1)} with {n_points} "
+                                 "points in each fit")
+        if distance not in DISTANCES:
+            raise InputError(f"--distance: expected one of {', '.join(DISTANCES)}, got {distance!r}")
+        if grid not in GRIDS:
+            raise InputError(f"grid: expected one of {', '.join(GRIDS)}, got {grid!r}")
+
+    @classmethod
+    def parameter_names_for(cls, clusters=11, **_):
+        """Node parameters n<j>.<tx|ty|tz|ox|oy|oz>, j up to k^2 - 1 (the grid has at most k^2 nodes)."""
+        k = 20 if clusters == "auto" else int(clusters)   # choose_k tries at most 20
+        return [f"n{j}.{p}" for j in range(k * k) for p in PER_NODE]
+
+    @classmethod
     def fit(cls, p_world, q, image_size, clusters=11, distance="euclidean", seed=0, robust=False,
-            noise_px=0.3, replicates=10, fix=(), grid="lines", covariance=True, **_):
+            noise_px=0.3, replicates=10, fix=(), grid="lines", covariance=True):
         """The paper's pipeline as a model fit: equirect pose, elliptic coordinates, K-Means, grid fit."""
         base = EquirectModel.fit(p_world, q, image_size, robust=robust, noise_px=noise_px).model
         p_head = base.head_from_world(p_world)
         depth = np.linalg.norm(p_head, axis=1)
         f = 0.5 * float(np.median(depth))
         feats, _, _ = elliptic_features(p_head, f)
-        if clusters == "auto":
-            k, _ = choose_k(feats, seed=seed, distance=distance)
-        else:
-            k = int(clusters)
-        max_k = len(p_world) // 3
-        if k > max_k:
-            raise InputError(f"clusters: {k} clusters need at least {3 * k} control points "
-                             f"(6 parameters a node, 2 observations a point), got {len(p_world)}; "
-                             f"use at most {max(max_k, 1)}")
-        if grid not in GRIDS:
-            raise InputError(f"grid: expected one of {', '.join(GRIDS)}, got {grid!r}")
+        cls.check_options(len(p_world), clusters=clusters, distance=distance, grid=grid)
+        k = choose_k(feats, seed=seed, distance=distance)[0] if clusters == "auto" else int(clusters)
         seg = kmeans_segmentation(feats, k, distance, replicates=replicates, seed=seed)
         v = p_head / depth[:, None]
         centres, centre_depth = [], []

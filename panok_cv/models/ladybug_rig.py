@@ -209,6 +209,12 @@ class LadybugRigModel(CameraModel):
         """Camera index owning each panorama direction (N,3): nearest axis seen from the stitch origin."""
         return np.argmax(self._seam_scores(v_head), axis=1)
 
+    def camera_of_point(self, p_head):
+        return self._project_by_owner(np.asarray(p_head, dtype=np.float64))[0]
+
+    def camera_of_pixel(self, q):
+        return self.owner(pano.sphere_from_pano(np.asarray(q, dtype=np.float64), self.image_size, radius=1.0))
+
     # ---- core ---------------------------------------------------------------------------------------
     def _through_camera(self, p, i, jacobian=False):
         rot, C, K0, K1, _ = self._unpack()
@@ -552,7 +558,16 @@ class LadybugRigModel(CameraModel):
 
     # ---- fit --------------------------------------------------------------------------------------
     @classmethod
-    def fit(cls, p_world, q, image_size, head="ladybug2", robust=False, noise_px=0.3, fix=(), covariance=True, **_):
+    def check_options(cls, n_points, head="ladybug2", **_):
+        """The head must load (a registered name, a layout JSON or a factory calibration file)."""
+        load_head(head)
+
+    @classmethod
+    def parameter_names_for(cls, head="ladybug2", **_):
+        return cls((2, 1), layout=load_head(head)).intrinsic_names()
+
+    @classmethod
+    def fit(cls, p_world, q, image_size, head="ladybug2", robust=False, noise_px=0.3, fix=(), covariance=True):
         layout = load_head(head)
         base = EquirectModel.fit(p_world, q, image_size, robust=robust, noise_px=noise_px).model
         model = cls(image_size, base.rvec, base.tvec, None, layout)

@@ -48,7 +48,7 @@ def fit_affine(src, dst):
 
 
 def fit_affine_2d(src, dst):
-    """2-D affine (6 parameters): conventional -> non-uniform image coordinates (method.md step 8)."""
+    """2-D affine (6 parameters): conventional -> non-uniform image coordinates (docs/method.md step 8)."""
     return fit_affine(src, dst)
 
 

@@ -1,4 +1,4 @@
-"""11-parameter Direct Linear Transformation with IOP and EOP (method.md step 9; paper Tables 3-6).
+"""11-parameter Direct Linear Transformation with IOP and EOP (docs/method.md step 9; paper Tables 3-6).
 
     x = (L1 X + L2 Y + L3 Z + L4) / (L9 X + L10 Y + L11 Z + 1)
     y = (L5 X + L6 Y + L7 Z + L8) / (L9 X + L10 Y + L11 Z + 1)
