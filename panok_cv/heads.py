@@ -10,18 +10,18 @@ x along raw columns, y along raw rows. Lenses are equidistant fisheyes r = f (th
   (NCLT's Ladybug3 extrinsics: ring 4.17-4.19 cm, top camera 6.24 cm up). The lens (f = 2.15 mm, 462
   px/rad equidistant) is chosen so that every camera covers its nearest-axis part of the sphere with a
   margin of a few degrees; the paper does not give the lens. FLIR's default stitching sphere: 20 m.
-- ``ladybug5p``: a real Ladybug5+ (serial 18408834), from its factory ladybug.conf (MIT-licensed, see
-  NOTICE): side cameras on a 6.1 cm ring, top camera 7.5 cm up, 2464 x 2048 sensors, equidistant lenses
-  of about 1235 px/rad (fitted to the file's DistortedSpline warps), 20 m stitching sphere.
+- ``ladybug5p``: a real Ladybug5+ (serial 18408834), from its factory ladybug.conf (shipped,
+  layouts/factory; MIT-licensed, see NOTICE): side cameras on a 6.1 cm ring, top camera 7.5 cm up, the
+  raw frame of 2464 x 2048, equidistant lenses of about 1232 px/rad fitted to the file's real lenses about
+  the raw image of each axis, 20 m stitching sphere. layouts/ladybug5p.json is ``from_ladybug_conf`` of
+  that file (scripts/make_ladybug5p_layout.py).
 """
 import json
-import re
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
-from scipy.interpolate import bisplev
 
 from .errors import FileFormatError, InputError
 
@@ -86,84 +86,18 @@ def ladybug2():
     return HeadLayout("ladybug2", tuple(cams), 20.0, "nominal Ladybug2 (panok_cv.heads docstring)")
 
 
-# Ladybug's own head frame (x along camera 0, z up, y left) -> panok head frame (x right, y down, z forward)
-_PANOK_FROM_LADYBUG = np.array([[0.0, -1, 0], [0, 0, -1], [1, 0, 0]])
-
-
-def _euler_zyx(rx, ry, rz):
-    cx, sx, cy, sy, cz, sz = np.cos(rx), np.sin(rx), np.cos(ry), np.sin(ry), np.cos(rz), np.sin(rz)
-    Rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
-    Ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
-    Rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
-    return Rz @ Ry @ Rx
-
-
-def _fit_lens(warp_u, warp_v, f_rect, centre_uv, size):
-    """Equidistant lens r = f (theta + k1 theta^3) from a DistortedSpline (raw -> rectified) pair."""
-    w, h = size
-    grid = np.linspace(0.15, 0.85, 25)
-    uu, vv = np.meshgrid(grid, grid, indexing="ij")
-    ru = bisplev(grid, grid, warp_u)
-    rv = bisplev(grid, grid, warp_v)
-    x = (ru - centre_uv[0]) / f_rect[0]
-    y = (rv - centre_uv[1]) / f_rect[1]
-    theta = np.arctan(np.hypot(x, y)).ravel()
-    r = np.hypot((uu - centre_uv[0]) * w, (vv - centre_uv[1]) * h).ravel()
-    A = np.column_stack([theta, theta ** 3])
-    (f, fk1), *_ = np.linalg.lstsq(A, r, rcond=None)
-    return float(f), float(fk1 / f)
-
-
 def from_ladybug_conf(path):
-    """Parse a vendor ``ladybug.conf`` (Ladybug SDK calibration file) into a :class:`HeadLayout`.
-
-    Reads each camera's CamToLadybugEulerZYX pose (X_head = Rz Ry Rx X_cam + T), its Center (principal
-    point), the Resolution, SurfaceParameter (stitching radius) and fits the lens to DistortedSpline.
-    """
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise FileFormatError(f"{path}: no such head file") from None
-    except (UnicodeDecodeError, IsADirectoryError, PermissionError) as e:
-        raise FileFormatError(f"{path}: cannot read a ladybug.conf text file ({e.__class__.__name__})") from None
-
-    def need(pattern, block, what):
-        m = re.search(r"(?m)^[ \t]*" + pattern, block)  # at a line's start: '#' comment lines name the fields too
-        if not m:
-            raise FileFormatError(f"{path}: expected {what} in a ladybug.conf, found none")
-        return m
-
-    w, h = (int(v) for v in need(r"Resolution\s+(\d+)\s+(\d+)", text, "'Resolution W H'").groups())
-    radius = float(need(r"SurfaceParameter\s+(\S+)", text, "'SurfaceParameter R'").group(1))
-    warps = {}
-    for m in re.finditer(r"BeginWarp(.*?)EndWarp", text, re.S):
-        b = m.group(1)
-        try:
-            wid = int(re.search(r"Id\s+(\d+)", b).group(1))
-            kx = np.array(re.search(r"KnotsX([^\n]*)", b).group(1).split(), float)
-            ky = np.array(re.search(r"KnotsY([^\n]*)", b).group(1).split(), float)
-            coefs = np.array(b[b.index("Coefs", b.index("NumberCoefs") + 11) + 5:].split(), float)
-        except (AttributeError, ValueError) as e:
-            raise FileFormatError(f"{path}: malformed BeginWarp block ({e})") from None
-        warps[wid] = (kx, ky, coefs, 3, 3)
+    """A vendor factory calibration (``ladybug.conf`` / ``*.cal``) as a :class:`HeadLayout`: each camera's
+    pose, and the equidistant lens r = f (theta + k1 theta^3) fitted to its real lens about the raw image
+    of its axis (FactoryCamera.equidistant_lens); the raw frame's size; the file's stitching radius."""
+    from .factory import read_ladybug_calibration
+    cal = read_ladybug_calibration(path)
     cams = []
-    for block in re.findall(r"BeginCamera(.*?)EndCamera", text, re.S):
-        cid = int(need(r"Id\s+(\d+)", block, "camera 'Id'").group(1))
-        e = [float(v) for v in need(r"CamToLadybugEulerZYX" + r"\s+(\S+)" * 6, block, "CamToLadybugEulerZYX").groups()]
-        centre = [float(v) for v in need(r"Center" + r"\s+(\S+)" * 5, block, "Center").groups()]
-        f_rect = [float(v) for v in need(r"focalLength\s+(\S+)\s+(\S+)", block, "focalLength").groups()]
-        du, dv = (int(v) for v in need(r"DistortedSpline\s+(\d+)\s+(\d+)", block, "DistortedSpline").groups())
-        R = _PANOK_FROM_LADYBUG @ _euler_zyx(*e[:3])
-        c = _PANOK_FROM_LADYBUG @ np.array(e[3:])
-        if du not in warps or dv not in warps:
-            raise FileFormatError(f"{path}: camera {cid} names warps {du}, {dv} that the file does not hold")
-        f, k1 = _fit_lens(warps[du], warps[dv], f_rect, centre[3:5], (w, h))
-        pp = (centre[3] * w - 0.5, centre[4] * h - 0.5)
-        cams.append(CameraSpec(f"cam{cid}", R, c, f, pp, (w, h), k1))
-    if len(cams) < 2:
-        raise FileFormatError(f"{path}: expected BeginCamera ... EndCamera blocks, found {len(cams)}")
-    return HeadLayout(path.stem if path.stem != "ladybug" else "ladybug-conf", tuple(cams), radius, str(path))
+    for c in cal.cameras:
+        f, k1, pp = c.equidistant_lens()
+        cams.append(CameraSpec(f"cam{c.index}", c.head_from_camera, c.centre, f, pp, c.raw_size, k1))
+    stem = Path(path).stem
+    return HeadLayout(stem if stem != "ladybug" else "ladybug-conf", tuple(cams), cal.stitch_radius_m, str(path))
 
 
 FACTORY_FILES = {"ladybug5p": "ladybug5p-18408834.conf"}

@@ -41,17 +41,21 @@ def residual_plot(q, residuals, image_size, path, title, scale=None):
     save(fig, path)
 
 
+def colour_norm(values, percentiles=(1, 99)):
+    """A logarithmic colour scale from the 1st to the 99th percentile of the positive finite values."""
+    finite = values[np.isfinite(values) & (values > 0)]
+    lo, hi = np.percentile(finite, percentiles) if finite.size else (1e-3, 1.0)
+    lo = max(float(lo), 1e-6)
+    return matplotlib.colors.LogNorm(vmin=lo, vmax=max(float(hi), 1.01 * lo), clip=True)
+
+
 def scalar_map(values, image_size, path, title, label, points=None, log=False):
     """A scalar over the panorama. log: a logarithmic colour scale from the 1st to the 99th percentile
     (an uncertainty map spans decades: its few huge values at the poles would blacken a linear one)."""
     fig, ax = pano_axes(image_size, title)
     w, h = image_size
-    norm = None
-    if log:
-        finite = values[np.isfinite(values) & (values > 0)]
-        lo, hi = (np.percentile(finite, [1, 99]) if finite.size else (1e-3, 1.0))
-        norm = matplotlib.colors.LogNorm(vmin=max(lo, 1e-6), vmax=max(hi, 1.01 * max(lo, 1e-6)), clip=True)
-    im = ax.imshow(values, extent=(-0.5, w - 0.5, h - 0.5, -0.5), cmap="magma", interpolation="bilinear", norm=norm)
+    im = ax.imshow(values, extent=(-0.5, w - 0.5, h - 0.5, -0.5), cmap="magma", interpolation="bilinear",
+                   norm=colour_norm(values) if log else None)
     fig.colorbar(im, ax=ax, label=label, shrink=0.7)
     if points is not None:
         ax.plot(points[:, 0], points[:, 1], "c.", ms=3)

@@ -233,7 +233,7 @@ def test_robust_survives_gross_errors_and_names_them(room):
     assert np.sqrt(np.mean(e ** 2)) < 0.6
     with pytest.warns(pk.PanokWarning, match="far above the expected noise") as rec:
         pk.calibrate(room.control.p_world, q, (2048, 1024), model="ladybug-rig", ids=ids)
-    worst = str(rec[0].message)
+    worst = next(str(w.message) for w in rec if "far above the expected noise" in str(w.message))
     assert any(ids[i] in worst for i in bad)
 
 

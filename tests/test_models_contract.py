@@ -44,8 +44,9 @@ def test_round_trip_over_sphere(name, fitted, rng):
         dom = m.in_domain(p)
         q = m.project_head(p)
         ok = dom & np.all(np.isfinite(q), axis=1)
-        # a DLT sees half the sphere; a non-central rig loses near points in seam gaps (8 % at 0.8 m)
-        assert ok.mean() > {"dlt": 0.45, "ladybug-rig": 0.85}.get(name, 0.97), (name, ok.mean())
+        # a DLT sees half the sphere; a non-central rig loses near points in seam gaps and at the nadir,
+        # where no camera sees (15-18 % at 0.8 m since the seam rule ranks only the cameras that see a point)
+        assert ok.mean() > {"dlt": 0.45, "ladybug-rig": 0.80}.get(name, 0.97), (name, ok.mean())
         o, d = m.unproject_head(q[ok])
         np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-12)
         rel = p[ok] - o

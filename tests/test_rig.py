@@ -35,9 +35,15 @@ def test_ladybug5p_room_converges_from_default_prior():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", pk.PanokWarning)
         m, rep = pk.calibrate(room.control.p_world, room.control.q, room.image_size, model="ladybug-rig")
+        assert m.info["head_choice"]["ladybug5p"] < m.info["head_choice"]["ladybug2"]   # the data choose
     assert rep["train_rms_px"] < 0.6
     assert _heldout(m, room) < 0.5
-    assert m.parameters["centre_scale"] == pytest.approx(0.061 / 0.042, rel=0.15)  # the head's real size
+    ring = np.median([np.hypot(c[0], c[2]) for c in m._unpack()[1][:5]])
+    assert ring == pytest.approx(0.061, rel=0.1)                          # the head's real size
+    # from the Ladybug2 prior alone it converges too (its head scale finds the size)
+    m2, _ = pk.calibrate(room.control.p_world, room.control.q, room.image_size, model="ladybug-rig", head="ladybug2")
+    assert _heldout(m2, room) < 0.5
+    assert m2.parameters["centre_scale"] == pytest.approx(0.061 / 0.042, rel=0.15)
 
 
 def test_one_depth_warns_and_holds_offsets():
@@ -143,7 +149,7 @@ def test_sensor_margin_is_positive_exactly_where_the_camera_sees(head):
         warnings.simplefilter("ignore", pk.PanokWarning)
         m = LadybugRigModel.fit(room.control.p_world, room.control.q, room.image_size).model
     rng = np.random.default_rng(8)
-    d = rng.normal(size=(40000, 3))
+    d = rng.normal(size=(120000, 3))
     p = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0.5, 20.0, (len(d), 1))
     for i in range(len(m.frames)):
         margin, seen = m.sensor_margin(p, i), m.sees(p, i)

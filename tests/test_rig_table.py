@@ -51,7 +51,9 @@ def test_table_matches_exact_projection(rig, rng):
     assert err.max() <= rig.fast_tolerance_px
     assert np.quantile(err, 0.999) <= TABLE_TOLERANCE_PX
     near = np.mean(np.linalg.norm(p, axis=1) < 1.0 / W_MAX)    # 10 % of these points
-    assert len(left) / len(p) < near + 0.04                       # the table does the rest but 1-3 %
+    # the table does the rest but 2-6 %: points at seams within the table's error of them, and in cells a
+    # sensor edge crosses where another camera can take over (the seam rule ranks only seeing cameras)
+    assert len(left) / len(p) < near + 0.07
 
 
 def test_table_pose_jacobian_matches_exact(rig, rng):

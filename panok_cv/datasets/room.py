@@ -16,6 +16,8 @@ from scipy.spatial.transform import Rotation
 
 from ..io import json_text, points_csv_text, atomic_write_text, read_points_csv, rounded
 from .simulator import CameraErrors, simulated_head
+from .factory_head import factory_head, Drift
+from ..heads import factory_file
 
 ROOM_MIN = np.array([-3.6, -3.0, 0.0])
 ROOM_MAX = np.array([4.4, 3.4, 3.0])
@@ -110,16 +112,31 @@ def _visible(head, R, t, p_world):
     return q, np.all(np.isfinite(q), axis=1)
 
 
+FACTORY_HEADS = {"ladybug5p-factory": "ladybug5p"}   # a real factory file shipped with panok_cv
+
+
+def _is_factory(head):
+    return isinstance(head, str) and (head in FACTORY_HEADS or head.endswith((".conf", ".cal")))
+
+
 def simulate_room(seed=DEFAULT_SEED, head="ladybug2", n_check=400, noise_px=0.3, stitch_radius_m=None,
-                  offset_m=None, errors=CameraErrors(), image_size=(2048, 1024), control_per_layer=None):
+                  offset_m=None, errors=CameraErrors(), image_size=(2048, 1024), control_per_layer=None,
+                  drift=None, seam_origin="head"):
     """Simulate one panorama of the room: control and check points with observed pixels.
 
-    head: 'ladybug2', 'ladybug5p' or a layout/ladybug.conf path (the nominal head the stitcher assumes);
-    offset_m: ring radius of the camera centres (default: the layout's); stitch_radius_m: the stitcher's
-    sphere (default: the layout's, 20 m); noise_px: measurement noise sigma per axis.
+    head: 'ladybug2', 'ladybug5p' or a layout .json path (the nominal head the stitcher assumes, the truth
+    that head with random ``errors``), or a REAL factory calibration ('ladybug5p-factory', or a
+    ladybug.conf / .cal path: its real lenses and domains, the truth drifted by ``drift``, a
+    datasets.Drift; seams seen from ``seam_origin``, 'head' or 'camera'). offset_m: ring radius of the
+    camera centres (default: the layout's; not for factory heads); stitch_radius_m: the stitcher's
+    sphere (default: the layout's or file's, 20 m); noise_px: measurement noise sigma per axis.
     """
     rng = np.random.default_rng(seed)
-    sim = simulated_head(rng, head, stitch_radius_m, offset_m, errors, image_size)
+    if _is_factory(head):
+        path = factory_file(FACTORY_HEADS[head]) if head in FACTORY_HEADS else head
+        sim = factory_head(rng, path, drift or Drift(), image_size, stitch_radius_m, seam_origin)
+    else:
+        sim = simulated_head(rng, head, stitch_radius_m, offset_m, errors, image_size)
     rvec, tvec, centre = head_pose(rng)
     R = Rotation.from_rotvec(rvec).as_matrix()
     counts = CONTROL_PER_LAYER if control_per_layer is None else control_per_layer
@@ -171,10 +188,7 @@ def simulate_room(seed=DEFAULT_SEED, head="ladybug2", n_check=400, noise_px=0.3,
             "noise_px": noise_px, "stitch_radius_m": sim.stitch_radius_m, "image_size": list(image_size),
             "layers": [l[0] for l in LAYERS] + ["tripod (check points only)"],
             "truth": {"rvec": rvec.tolist(), "tvec": tvec.tolist(), "head_centre_world": centre.tolist(),
-                      "cameras": [{"name": c.name, "centre": np.asarray(c.centre).tolist(),
-                                   "head_from_camera": np.asarray(c.head_from_camera).tolist(),
-                                   "focal_px": c.focal_px, "k1": c.k1,
-                                   "principal_point": list(c.principal_point)} for c in sim.true_cameras]}}
+                      "cameras": [_camera_truth(c) for c in sim.true_cameras]}}
     return Room(tuple(image_size), control, check, rvec, tvec, noise_px, seed, sim, meta)
 
 
@@ -182,6 +196,16 @@ def simulate_room(seed=DEFAULT_SEED, head="ladybug2", n_check=400, noise_px=0.3,
 # the last digits of a simulated value differ between processors, the stated ones do not.
 FILE_DECIMALS = 6
 META_DECIMALS = 9
+
+
+def _camera_truth(c):
+    out = {"centre": np.asarray(c.centre).tolist(), "head_from_camera": np.asarray(c.head_from_camera).tolist()}
+    for key in ("name", "focal_px", "k1", "lens_scale"):
+        if hasattr(c, key):
+            out[key] = getattr(c, key)
+    if hasattr(c, "principal_point"):
+        out["principal_point"] = list(c.principal_point)
+    return out
 
 
 def room_files_text(room):

@@ -95,13 +95,21 @@ class SimulatedHead:
     max_theta: float = np.deg2rad(100.0)
 
     def owner(self, v_head):
-        """The camera each panorama direction (N, 3) belongs to: the nearest nominal axis (step 3)."""
+        """The camera each panorama direction (N, 3) belongs to (step 3): of the cameras whose raw image (as
+        the stitcher knows them: nominal) holds its sphere point, the nearest nominal axis; the nearest
+        of all where none does."""
         S = self.stitch_radius_m * v_head
-        scores = []
+        scores, seen = [], []
         for cam in self.nominal.cameras:
             d = S - cam.centre
             scores.append(np.einsum("ij,j->i", d, cam.axis) / np.linalg.norm(d, axis=1))
-        return np.argmax(np.array(scores), axis=0)
+            raw, theta = _raw_from_direction(cam, d @ cam.head_from_camera)
+            w, h = cam.sensor_size
+            seen.append((theta < self.max_theta) & (raw[:, 0] >= -0.5) & (raw[:, 0] <= w - 0.5) &
+                        (raw[:, 1] >= -0.5) & (raw[:, 1] <= h - 0.5))
+        scores, seen = np.array(scores), np.array(seen)
+        visible = np.where(seen, scores, -np.inf)
+        return np.where(seen.any(axis=0), np.argmax(visible, axis=0), np.argmax(scores, axis=0))
 
     def pano_from_head(self, p_head):
         """(N, 3) head-frame points -> (N, 2) panorama pixels; NaN where no camera's image holds it."""

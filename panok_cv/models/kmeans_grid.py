@@ -29,11 +29,12 @@ from .registry import register
 
 PER_NODE = ("tx", "ty", "tz", "ox", "oy", "oz")
 # Weak Gaussian priors about zero: a few px of correction, ray offsets of the size of a head (cm), and the
-# kernel width. Chosen by held-out error on simulated rooms (seeds 2024, 1-4) among 0.003-0.012 rad,
-# 0.5-2 cm, widths 1-3 (grid lines); checked on seeds 5-9 (gain over equirect 21-28 %) and three
-# Ladybug5+ rooms (16-42 %). With the k cluster centres alone the best was 4-24 % (docs/paper-reproduction.md).
+# kernel width. Chosen by held-out error on simulated rooms (seeds 2024, 1-4, 7) among 0.012-0.015 rad and
+# kernel widths 1.75-2.5, with the seam rule that ranks only the cameras that see a point; checked on
+# seeds 5, 6, 8, 9, three rooms of the real Ladybug5+ factory file and two nominal Ladybug5+ rooms (gain
+# over equirect 22-42 %; docs/paper-reproduction.md).
 PRIOR_SIGMA = {"tx": 0.012, "ty": 0.012, "tz": 0.012, "ox": 0.015, "oy": 0.015, "oz": 0.015}  # rad (0.01 ~ 3 px), m
-KERNEL_WIDTH_FACTOR = 1.75  # kernel width s = factor x median angle to the nearest node
+KERNEL_WIDTH_FACTOR = 2.25  # kernel width s = factor x median angle to the nearest node
 GRIDS = ("lines", "clusters")
 MERGE_ANGLE = 0.05          # rad: grid-line crossings nearer than this to a kept node are dropped
 BACKGROUND_WIDTHS = 2.0    # the correction fades beyond this many kernel widths from every node

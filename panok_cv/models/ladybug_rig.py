@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 
 from ..errors import PanokWarning, CalibrationError
-from ..fitting import refine, free_mask, OUTLIER_SIGMAS
+from ..fitting import refine, free_mask, OUTLIER_SIGMAS, MIN_NOISE_PX
 from ..geometry import pano, rotation
 from ..heads import load_head, HeadLayout
 from .base import CameraModel
@@ -47,6 +47,7 @@ PRIOR_SIGMA = {"rx": np.deg2rad(0.5), "ry": np.deg2rad(0.5), "rz": np.deg2rad(0.
                "x": 0.005, "y": 0.005, "z": 0.005, "k0": 0.01, "k1": 0.03}
 GLOBAL = ("centre_scale", "inv_stitch_radius")
 MIN_POINTS_PER_CAMERA = 4
+DEFAULT_HEADS = ("ladybug2", "ladybug5p")   # the nominal heads a fit without --head starts from
 HEAD_SCALE_STARTS = (0.6, 1.0, 1.5, 2.2)
 # 1/R is nearly interchangeable with the lens scale k0 (for a side camera the stitch term is a radial
 # scaling); a weak prior (0.1/m about the nominal 1/R) keeps it from wandering without fixing it.
@@ -54,6 +55,11 @@ INV_RADIUS_SIGMA = 0.1
 # A camera sees no farther than this off its axis (Ladybug lenses about 100 deg): it owns no point beyond.
 VIEW_LIMIT = np.deg2rad(110.0)
 _GATHER_MAX_POINTS = 8192   # below it, per-point cameras go in one gathered pass, above it per camera
+# a control point this far off a fit (the larger of: px; times the Euclidean noise) says the fit is wrong there
+WRONG_BASIN_MIN_PX, WRONG_BASIN_SIGMAS = 2.0, 8.0
+NOT_SEEN = -3.0             # the seam score of a camera that does not see a point (scores are cosines >= -1)
+COVERAGE_EDGE_RAD = 0.06   # map samples this near a camera's coverage limit are not interpolated across (maps)
+FAR_SPHERE_M = 1e4          # a stitching sphere at infinity is taken at this radius for what a camera sees
 
 
 def _unit_sphere_hit(b, w, rho, jacobian=True):
@@ -205,9 +211,52 @@ class LadybugRigModel(CameraModel):
         pp = np.einsum("ij,ij->i", p, p)[:, None]
         return (p @ a.T - np.einsum("ij,ij->i", C, a)) / np.sqrt(pp - 2.0 * (p @ C.T) + np.einsum("ij,ij->i", C, C))
 
+    def visible_seam_scores(self, v_head, cams=None, unit=False):
+        """_seam_scores with every camera that does not see the stitching-sphere point of v_head (its raw
+        image does not hold it: ``sees``) set to NOT_SEEN, as far as needed: for each point the best
+        camera that sees its point, and, with cams (N,), that camera and the best other one that sees it.
+        The stitcher's seam rule (docs/conventions.md) ranks only the cameras that see the point."""
+        S = v_head if unit else v_head / np.linalg.norm(v_head, axis=1, keepdims=True)
+        sc = self._seam_scores(S, unit=True)
+        rho = max(float(self.intrinsics[-1]), 1.0 / FAR_SPHERE_M)
+        P = S / rho                                   # the sphere points (m, head frame)
+        rows = np.arange(len(S))
+        resolved = np.zeros(sc.shape, bool)
+
+        def mark(idx, cam):
+            seen = self.sees(P[idx], cam)
+            resolved[idx, cam] = True
+            sc[idx[~seen], cam[~seen]] = NOT_SEEN
+
+        def resolve(exclude=None):
+            while True:
+                cand = sc.copy()
+                if exclude is not None:
+                    cand[rows, exclude] = -np.inf
+                best = np.argmax(cand, axis=1)
+                todo = np.flatnonzero(~resolved[rows, best] & (cand[rows, best] > NOT_SEEN))
+                if not len(todo):
+                    return
+                mark(todo, best[todo])
+
+        if cams is not None:
+            cams = np.broadcast_to(np.asarray(cams, np.intp), (len(S),))
+            mark(rows, cams)
+        resolve()
+        if cams is not None:
+            resolve(exclude=cams)
+        return sc
+
     def owner(self, v_head):
-        """Camera index owning each panorama direction (N,3): nearest axis seen from the stitch origin."""
-        return np.argmax(self._seam_scores(v_head), axis=1)
+        """Camera index owning each panorama direction (N,3): of the cameras that see its stitching-sphere
+        point, the one whose axis is nearest, seen from its stitch origin; where none sees it (a gap:
+        the nadir), the nearest axis of all."""
+        sc = self.visible_seam_scores(v_head)
+        best = np.argmax(sc, axis=1)
+        gap = sc[np.arange(len(sc)), best] <= NOT_SEEN
+        if gap.any():
+            best[gap] = np.argmax(self._seam_scores(v_head[gap]), axis=1)
+        return best
 
     def camera_of_point(self, p_head):
         return self._project_by_owner(np.asarray(p_head, dtype=np.float64))[0]
@@ -295,9 +344,16 @@ class LadybugRigModel(CameraModel):
         reach *= theta
         reach += centre
         reach += np.linalg.norm(rot, axis=1) + stitch
+        delta = reach.copy()
         reach *= 2.0 / max(1e-6, 1.0 - rho * float(np.max(np.linalg.norm(B, axis=1))))
         score = self._seam_scores(p / r[:, None], unit=True)
-        return (score.max(axis=1, keepdims=True) - score <= reach + 1e-12) & (cos_axis > np.cos(VIEW_LIMIT))
+        # the seam rule ranks only cameras that see the sphere point: the best score to beat is that of a
+        # camera that surely sees every image of p (its angle off that camera's axis, plus how far the
+        # image and its sphere point can move, within the camera's inscribed circle); none: every camera
+        surely = np.arccos(self._surely_seen_cos())[None, :]
+        safe = theta + 2.0 * delta.max(axis=1, keepdims=True) + 2.0 * centre < surely
+        best = np.where(safe, score, -np.inf).max(axis=1, keepdims=True)
+        return (best - score <= reach + 1e-12) & (cos_axis > np.cos(VIEW_LIMIT))
 
     def _project_by_owner(self, p, count_owners=False):
         """(owner (N,), pixels (N, 2), consistent (N,) or None) by the stitcher's seam rule.
@@ -356,6 +412,11 @@ class LadybugRigModel(CameraModel):
         return self.table().project_block(p_head, jacobian)
 
     def map_samples(self, p_head, exact=False):
+        """Raw pixels of head-frame points for maps, and the camera each went through; a sample near a
+        camera's coverage limit (its own, or that of the nearest-axis camera at its sphere point, within
+        COVERAGE_EDGE_RAD: there the seam rule hands the point to another camera, in slivers narrower
+        than a map cell) gets a code of its own (negative, never repeated), so that no map cell
+        interpolates across it."""
         p = np.asarray(p_head, dtype=np.float64)
         if exact:
             chosen, q, _ = self._project_by_owner(p)
@@ -363,6 +424,18 @@ class LadybugRigModel(CameraModel):
         q, chosen, rest = self.table().map_block(p)
         if len(rest):
             chosen[rest], q[rest], _ = self._project_by_owner(p[rest])
+        ok = np.flatnonzero(np.all(np.isfinite(q), axis=1))
+        S = pano.sphere_from_pano(q[ok], self.image_size, radius=1.0)
+        nearest = np.argmax(self._seam_scores(S, unit=True), axis=1)
+        rho = max(float(self.intrinsics[-1]), 1.0 / FAR_SPHERE_M)
+        limit = COVERAGE_EDGE_RAD * self._camera_constants()["focal"]
+        edge = (np.abs(self.sensor_margin(S / rho, nearest)) < limit[nearest]) | \
+            (self.sensor_margin(p[ok], chosen[ok]) < limit[chosen[ok]])
+        if edge.any():
+            start = self._cache.get("edge_codes", 0)
+            self._cache["edge_codes"] = start + int(edge.sum())
+            chosen = chosen.astype(np.int64)
+            chosen[ok[edge]] = -1 - start - np.arange(int(edge.sum()))
         return q, chosen
 
     # ---- the raw cameras (for exports) ------------------------------------------------------------
@@ -558,16 +631,70 @@ class LadybugRigModel(CameraModel):
 
     # ---- fit --------------------------------------------------------------------------------------
     @classmethod
-    def check_options(cls, n_points, head="ladybug2", **_):
+    def _fit_best_head(cls, p_world, q, image_size, **options):
+        tried = []
+        for h in DEFAULT_HEADS:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", PanokWarning)
+                try:
+                    fit = cls.fit(p_world, q, image_size, head=h, **options)
+                except CalibrationError as e:
+                    tried.append((np.inf, h, e, []))
+                    continue
+            tried.append((cls.map_cost(fit, options["noise_px"]), h, fit, caught))
+        cost, head, fit, caught = min(tried, key=lambda t: t[0])
+        if not np.isfinite(cost):
+            raise fit
+        for w in caught:
+            warnings.warn(w.message, PanokWarning, stacklevel=4)
+        fit.model.info["head_choice"] = {h: (float(c) if np.isfinite(c) else None) for c, h, _, _ in tried}
+        return fit
+
+    @staticmethod
+    def map_cost(fit, noise_px):
+        """The MAP objective at a fit: 0.5 sum (residual / noise)^2 over the control points' residuals by the
+        model's own seam rule, plus 0.5 sum ((theta - prior mean) / prior sigma)^2 over its intrinsics."""
+        m = fit.model
+        sigma = m.prior_sigma()
+        has = np.isfinite(sigma)
+        r = fit.residuals / max(float(noise_px), MIN_NOISE_PX)
+        prior = (m.intrinsics[has] - m.nominal_parameters()[has]) / sigma[has]
+        return 0.5 * float(np.sum(r * r) + np.sum(prior * prior))
+
+    @classmethod
+    def _settle(cls, model, p_world, q, noise_px, robust, covariance, opts, candidates):
+        """From ``model``: a robust fit at 1 px noise, each control point's camera chosen by residual among
+        the ``candidates`` cameras nearest its observed direction, then the fit at the real noise;
+        residuals and RMS by the fitted model's own ownership rule."""
+        fit = refine(model, p_world, q, robust=True, noise_px=max(noise_px, 1.0), covariance=False, **opts)
+        m = fit.model
+        m.owner_hint = m.best_owners(m.head_from_world(p_world), q, candidates=candidates)
+        fit = refine(m, p_world, q, robust=robust, noise_px=noise_px, covariance=covariance, **opts)
+        fit.model.owner_hint = None
+        fit.residuals = fit.model.residuals(p_world, q)
+        fit.rms_px = float(np.sqrt(np.mean(np.sum(fit.residuals ** 2, axis=1))))
+        return fit
+
+    @classmethod
+    def check_options(cls, n_points, head=None, **_):
         """The head must load (a registered name, a layout JSON or a factory calibration file)."""
-        load_head(head)
+        for h in (DEFAULT_HEADS if head is None else (head,)):
+            load_head(h)
 
     @classmethod
-    def parameter_names_for(cls, head="ladybug2", **_):
-        return cls((2, 1), layout=load_head(head)).intrinsic_names()
+    def parameter_names_for(cls, head=None, **_):
+        return cls((2, 1), layout=load_head(DEFAULT_HEADS[0] if head is None else head)).intrinsic_names()
 
     @classmethod
-    def fit(cls, p_world, q, image_size, head="ladybug2", robust=False, noise_px=0.3, fix=(), covariance=True):
+    def fit(cls, p_world, q, image_size, head=None, robust=False, noise_px=0.3, fix=(), covariance=True):
+        """Fit to control points from the nominal ``head`` (a name, a layout JSON, a factory file); None:
+        from each built-in head (DEFAULT_HEADS), keeping the fit of highest posterior (lowest MAP cost:
+        the residuals by the model's own seam rule plus its priors). The heads' layouts differ in what
+        each camera's sensor covers, which decides the seams near the coverage limits (junctions with the
+        top camera), and in the top camera's height: the data choose."""
+        if head is None:
+            return cls._fit_best_head(p_world, q, image_size, robust=robust, noise_px=noise_px, fix=fix,
+                                      covariance=covariance)
         layout = load_head(head)
         base = EquirectModel.fit(p_world, q, image_size, robust=robust, noise_px=noise_px).model
         model = cls(image_size, base.rvec, base.tvec, None, layout)
@@ -614,17 +741,28 @@ class LadybugRigModel(CameraModel):
         # continuation: a well-conditioned, robust first fit (residuals weighted as 1 px noise, Cauchy so
         # that a seam point given the wrong camera cannot drag it), each control point's camera re-chosen
         # from it by residual, then the MAP fit at the real noise
-        fit = refine(model, p_world, q, free=free, prior_sigma=sigma, prior_mean=mean, robust=True,
-                     noise_px=max(noise_px, 1.0), bounds=bounds, covariance=False)
-        m = fit.model
-        m.owner_hint = m.best_owners(m.head_from_world(p_world), q)
-        fit = refine(m, p_world, q, free=free, prior_sigma=sigma, prior_mean=mean, robust=robust, noise_px=noise_px,
-                     bounds=bounds, covariance=covariance)
-        fit.model.owner_hint = None
+        opts = dict(free=free, prior_sigma=sigma, prior_mean=mean, bounds=bounds)
+        fit = cls._settle(model, p_world, q, noise_px, robust, covariance, opts, candidates=2)
+        limit = max(WRONG_BASIN_MIN_PX, WRONG_BASIN_SIGMAS * noise_px * np.sqrt(2))
+        off = np.hypot(*fit.residuals.T) > limit
+        if off.any():
+            # a second chance: every point's camera among three, from a robust fit of the first result (a
+            # point given the wrong camera, or a camera pulled into a wrong basin by one, shows as residuals
+            # far above the noise); kept if fewer points are that far off
+            retry = cls._settle(fit.model, p_world, q, noise_px, robust, covariance, opts, candidates=3)
+            if np.sum(np.hypot(*retry.residuals.T) > limit) < off.sum():
+                fit = retry
+        err = np.hypot(*fit.residuals.T)
+        off = np.flatnonzero(err > limit)
+        if len(off) and not robust:
+            cams = fit.model.camera_of_point(fit.model.head_from_world(p_world[off]))
+            msg = (f"ladybug-rig: {len(off)} control point(s) are more than {limit:.1f} px off the fitted model "
+                   f"(worst {err[off].max():.1f} px, through {', '.join(sorted({layout.cameras[c].name for c in cams}))}):"
+                   " the fit may have settled in a wrong basin there, or those points are mismeasured; look at the "
+                   "residual map (panok evaluate MODEL CONTROL.csv -o DIR) and try --robust")
+            warnings.warn(msg, PanokWarning, stacklevel=3)
+            warn.append(msg)
         fit.model.info["warnings"] = warn
-        fit.residuals = fit.model.residuals(p_world, q)
-        err = np.hypot(fit.residuals[:, 0], fit.residuals[:, 1])
-        fit.rms_px = float(np.sqrt(np.mean(err ** 2)))
         if robust:
             fit.outliers = err > OUTLIER_SIGMAS * max(noise_px, 1e-6) * np.sqrt(2)
         return fit

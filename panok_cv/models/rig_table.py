@@ -166,6 +166,7 @@ class RigTable:
         # SEEN + k), or a sensor edge near it (bit UNSURE + k: also its 4 neighbours'), where sees decides
         seen_bits = np.zeros(cell.shape, np.int64)
         unsure_bits = np.zeros(cell.shape, np.int64)
+        edge_of_own, sees_some = [], []
         for i in range(self.n_cam):
             seen = seen_all[:, i].reshape(W_SAMPLES, self.ny + 1, self.ncol)
             all_seen, any_seen = seen.all(axis=0), seen.any(axis=0)
@@ -175,6 +176,18 @@ class RigTable:
             unsure = unsure | unsure[up] | unsure[down] | np.roll(unsure, 1, axis=1) | np.roll(unsure, -1, axis=1)
             seen_bits |= all_c.astype(np.int64) << (_SEEN + i)
             unsure_bits |= unsure.astype(np.int64) << (_UNSURE + i)
+            edge_of_own.append(unsure & (((cell >> i) & 1) != 0))
+            sees_some.append(any_c | unsure)
+        # where a sensor edge of one of its cameras passes near a cell that another camera sees some of, the
+        # seam rule can hand a point to a camera the cell's samples never saw own anything (a sliver
+        # between that edge and the seam): such cells take the exact projection (at the nadir gap's edge
+        # no other camera sees anything, and the table's own rule holds)
+        for i in range(self.n_cam):
+            others = np.zeros(cell.shape, bool)
+            for j in range(self.n_cam):
+                if j != i:
+                    others |= sees_some[j]
+            exact |= edge_of_own[i] & others
         self.cells = (cell | (exact.astype(np.int64) << 6) | (pole.astype(np.int64) << 7) | seen_bits
                       | unsure_bits).astype(np.uint32)
         self.n_exact_cells = int(exact[:, PAD:PAD + self.nx].sum())
@@ -395,8 +408,8 @@ class RigTable:
 
     def _margin(self, S, cam):
         """(N,): camera cam's (an index, or one per point) seam score at the unit directions S (N, 3)
-        less the best other camera's (> 0: cam owns the direction)."""
-        sc = self.model._seam_scores(S, unit=True)
+        less the best other camera's, of those that see its sphere point (> 0: cam owns the direction)."""
+        sc = self.model.visible_seam_scores(S, cam, unit=True)
         rows = np.arange(len(S))
         mine = sc[rows, cam]
         sc[rows, cam] = -np.inf

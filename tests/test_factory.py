@@ -1,0 +1,148 @@
+"""The open reader of Ladybug factory calibration files, checked against the file's own 3-D lookup, and
+the rig model on rooms simulated from the REAL Ladybug5+ factory file (drifted)."""
+import warnings
+
+import numpy as np
+import pytest
+
+import panok_cv as pk
+from panok_cv.datasets import simulate_room, Drift
+from panok_cv.factory import read_ladybug_calibration
+from panok_cv.heads import factory_file, from_ladybug_conf, ladybug5p
+from panok_cv.models.ladybug_rig import LadybugRigModel
+from panok_cv.rig_accuracy import FACTORY_GRID, heldout_errors
+
+CONF = factory_file("ladybug5p")
+
+
+@pytest.fixture(scope="module")
+def cal():
+    return read_ladybug_calibration(CONF)
+
+
+def _raw_samples(cam, n=4000, seed=0):
+    w, h = cam.raw_size
+    return np.random.default_rng(seed).uniform([-0.4, -0.4], [w - 0.6, h - 0.6], (n, 2))
+
+
+def test_the_real_file_reads(cal):
+    assert CONF.read_bytes().endswith(b"\0")                  # the SDK's trailing NUL
+    assert len(cal.cameras) == 6 and cal.stitch_radius_m == 20.0 and cal.max_blending_width_px == 100
+    assert cal.serial == "18408834" and all(c.raw_size == (2464, 2048) for c in cal.cameras)
+    ring = [np.hypot(c.centre[0], c.centre[2]) for c in cal.cameras[:5]]
+    np.testing.assert_allclose(ring, 0.061, atol=0.0005)
+    np.testing.assert_allclose(cal.cameras[0].axis, [0, 0, 1], atol=1e-3)    # camera 0 looks forward
+    np.testing.assert_allclose(cal.cameras[5].axis, [0, -1, 0], atol=3e-3)   # camera 5 up (y down)
+
+
+def test_rays_agree_with_the_files_own_surface_lookup(cal):
+    """DistortedSpline then the pinhole ray from the camera centre onto the 20 m sphere equals the file's
+    3DSurfaceSpline (raw -> sphere point) to 0.0002 deg median, 0.003 deg at most."""
+    for cam in cal.cameras:
+        uv = _raw_samples(cam)
+        o, d = cam.unproject_raw(uv)
+        b = np.einsum("ij,ij->i", o, d)
+        P = o + (-b + np.sqrt(b * b - np.einsum("ij,ij->i", o, o) + cal.stitch_radius_m ** 2))[:, None] * d
+        S = cam.surface_point(uv)
+        cos = np.einsum("ij,ij->i", P, S) / np.linalg.norm(P, axis=1) / np.linalg.norm(S, axis=1)
+        angle = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+        assert np.median(angle) < 5e-4 and np.max(angle) < 5e-3, (cam.index, np.median(angle), np.max(angle))
+        np.testing.assert_allclose(np.linalg.norm(S, axis=1), 20.0, rtol=2e-3)
+
+
+def test_the_two_splines_invert_each_other(cal):
+    """raw -> ray (DistortedSpline) -> raw (RectifiedSpline) within 0.16 px inside both domains."""
+    for cam in cal.cameras:
+        uv = _raw_samples(cam, seed=cam.index)
+        o, d = cam.unproject_raw(uv)
+        back = cam.project_raw(o + 3.0 * d)
+        ok = np.all(np.isfinite(back), axis=1)
+        assert ok.mean() > 0.99
+        assert np.max(np.linalg.norm(back[ok] - uv[ok], axis=1)) < 0.16
+        # off the sensor and behind the camera: nothing
+        assert np.all(np.isnan(cam.unproject_raw(np.array([[-50.0, 10.0], [10.0, 2100.0]]))[1]))
+        assert np.all(np.isnan(cam.project_raw(cam.centre - cam.axis)))
+
+
+def test_layout_is_the_file_and_its_principal_points_are_the_axes_raw_images(cal):
+    """The nominal ladybug5p layout is read from the file; each camera's principal point is where its axis
+    lands in its raw image (it was once taken from the rectified Center row: 39 px off for camera 3, and
+    the seams near its sensor edges went through the wrong camera)."""
+    shipped, fresh = ladybug5p(), from_ladybug_conf(CONF)
+    for a, b, cam in zip(shipped.cameras, fresh.cameras, cal.cameras):
+        np.testing.assert_allclose(a.head_from_camera, b.head_from_camera, atol=1e-12)
+        np.testing.assert_allclose(a.principal_point, b.principal_point, atol=1e-6)
+        axis_raw = cam.project_raw(cam.centre + cam.axis)[0]
+        np.testing.assert_allclose(a.principal_point, axis_raw, atol=1e-6)
+        assert a.focal_px == pytest.approx(1232, abs=6) and abs(a.k1) < 2e-3
+        # the equidistant lens reproduces the real one within a few raw pixels over the sensor
+        uv = _raw_samples(cam, 500)
+        _, d = cam.unproject_raw(uv)
+        dc = d @ cam.head_from_camera
+        theta = np.arccos(dc[:, 2])
+        r = a.focal_px * (theta + a.k1 * theta ** 3)
+        e = np.hypot(dc[:, 0], dc[:, 1])
+        model_uv = np.asarray(a.principal_point) + r[:, None] * dc[:, :2] / e[:, None]
+        assert np.percentile(np.linalg.norm(model_uv - uv, axis=1), 95) < 3.0
+
+
+@pytest.mark.parametrize("edit, words", [
+    (lambda t: t[: len(t) // 2], ["ends inside", "truncated"]),
+    (lambda t: t.replace("focalLength 0.183942 0.221305", "focalLength nan 0.221305"), ["line 14", "finite"]),
+    (lambda t: t.replace("NumberCoefs 23 23", "NumberCoefs 23 22", 1), ["NumberCoefs", "line"]),
+    (lambda t: t.replace("NumCameras 6", "NumCameras 7"), ["NumCameras 7", "6 camera blocks"]),
+    (lambda t: t.replace("DistortedSpline 2 3", "DistortedSpline 2 999"), ["warp 999"]),
+    (lambda t: t.replace("CamToLadybugEulerZYX 1.900436 1.569641", "CamToLadybugEulerZYX 1.900436"), ["line 20", "6 number"]),
+    (lambda t: "hello\n", ["Resolution"]),
+])
+def test_malformed_files_are_refused_naming_the_line(tmp_path, edit, words):
+    text = CONF.read_bytes().rstrip(b"\0").decode()
+    bad = tmp_path / "bad.conf"
+    bad.write_text(edit(text))
+    with pytest.raises(pk.FileFormatError) as e:
+        read_ladybug_calibration(bad)
+    for w in words:
+        assert w.lower() in str(e.value).lower(), (w, str(e.value))
+
+
+def test_the_rig_fits_every_room_of_the_factory_stress_grid():
+    """Rooms simulated from the real file (its lenses, domains, poses; drifted; seams from the head origin
+    or the cameras' centres; stitching radii 5-20 m): within 0.5 px held-out (against the nearest image of
+    each check point), from the default start and from --head ladybug5p. benchmarks/RIG_ACCURACY.md has
+    the whole grid; here four of its rooms."""
+    for seed, drift, radius, origin in FACTORY_GRID[1:5]:
+        room = simulate_room(seed, head="ladybug5p-factory", drift=drift, stitch_radius_m=radius, seam_origin=origin,
+                             n_check=300)
+        for head in (None, "ladybug5p"):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", pk.PanokWarning)
+                fit = LadybugRigModel.fit(room.control.p_world, room.control.q, room.image_size, head=head)
+            e = heldout_errors(room, fit.model)
+            e = e[np.isfinite(e)]
+            assert len(e) > 250 and np.sqrt(np.mean(e ** 2)) <= 0.5, (seed, head, np.sqrt(np.mean(e ** 2)))
+
+
+def test_the_simulated_panorama_shows_seam_points_twice_or_not_at_all():
+    room = simulate_room(3, head="ladybug5p-factory", n_check=50)
+    rng = np.random.default_rng(0)
+    v = rng.normal(size=(20000, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    near = np.all(np.isfinite(room.head.images_from_head(1.2 * v)), axis=2).sum(axis=1)
+    far = np.all(np.isfinite(room.head.images_from_head(60.0 * v)), axis=2).sum(axis=1)
+    lat_down = np.degrees(np.arcsin(v[:, 1]))
+    # the nadir is the stitching gap: nothing below about 55 deg down
+    assert np.all(near[lat_down > 60] == 0) and np.all(far[lat_down > 60] == 0)
+    up = lat_down < 50
+    # inside the sphere (1.2 m) the cameras' rays diverge: seam gaps; beyond it (60 m) they cross: doubles
+    assert (near[up] == 0).sum() > 2 * (far[up] == 0).sum() > 0 and not (near == 2).any() and (far == 2).any()
+    assert np.mean(near[up] == 1) > 0.85
+
+
+def test_a_fit_in_a_wrong_basin_warns():
+    """One control point 25 px off (a mislabelled target): the fit says which points are far off and
+    through which camera, instead of settling silently."""
+    room = simulate_room(501, head="ladybug5p-factory", n_check=10, drift=Drift())
+    q = room.control.q.copy()
+    q[10, 0] += 25.0
+    with pytest.warns(pk.PanokWarning, match=r"control point\(s\) are more than .* px off .* wrong basin"):
+        LadybugRigModel.fit(room.control.p_world, q, room.image_size)
