@@ -2,10 +2,11 @@
 
 Run: .venv/bin/python benchmarks/rig_accuracy.py   (writes benchmarks/RIG_ACCURACY.md)
 
-Three tables: the six rooms of the demo report, a stress grid of both heads x ring offsets 3 and
-8 cm x stitching radii 5 and 20 m x the bundled and larger per-camera errors, and 24 rooms drawn at
-random over the same ranges. Always fitted from the
-default Ladybug2 prior; 92 control points; 0.3 px noise per axis; target <= 0.5 px held-out.
+Four tables: the six rooms of the demo report, a stress grid of both heads x ring offsets 3 and
+8 cm x stitching radii 5 and 20 m x the bundled and larger per-camera errors, 24 rooms drawn at
+random over the same ranges, and the stress grid of the REAL Ladybug5+ factory file (drifted; from the
+default start and from --head ladybug5p). Fitted from the default start (no --head) unless said;
+92 control points; 0.3 px noise per axis; target <= 0.5 px held-out.
 """
 import itertools
 import sys
@@ -14,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from panok_cv.datasets import CameraErrors
-from panok_cv.rig_accuracy import ROOMS, OTHER_ERRORS, rig_accuracy_table, rig_accuracy_markdown
+from panok_cv.rig_accuracy import (ROOMS, OTHER_ERRORS, rig_accuracy_table, rig_accuracy_markdown, factory_grid_table,
+                                   factory_grid_markdown)
 
 LARGE = CameraErrors(rotation_deg=0.4, centre_m=0.004, focal_rel=0.01, k1=0.02, principal_px=2.0)
 
@@ -33,6 +35,17 @@ def random_rooms(n=24, seed=99):
                (CameraErrors(), OTHER_ERRORS, LARGE)[k % 3])
 
 
+def processor():
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    import platform
+    return platform.processor() or platform.machine()
+
+
 def main():
     say = lambda m: print(m, file=sys.stderr, flush=True)
     demo = rig_accuracy_table(ROOMS, progress=say)
@@ -40,14 +53,15 @@ def main():
     n_ok = sum(r["rig_heldout_px"] <= 0.5 for r in stress)
     drawn = rig_accuracy_table(list(random_rooms()), progress=say)
     heldout = np.array([r["rig_heldout_px"] for r in drawn])
-    text = ["# Rig model accuracy on simulated rooms", "", rig_accuracy_markdown(demo),
+    factory = factory_grid_table(progress=say)
+    text = ["# Rig model accuracy on simulated rooms", "", f"One run of benchmarks/rig_accuracy.py on {processor()}.", "", rig_accuracy_markdown(demo),
             rig_accuracy_markdown(stress).replace("## The non-central rig model on other simulated rooms",
                                                   "## Stress grid ('other' = larger per-camera errors: 0.4 deg, 4 mm, 1 %, 0.02, 2 px)"),
             f"Stress grid: {n_ok} of {len(stress)} rooms within 0.5 px held-out.", "",
             rig_accuracy_markdown(drawn).replace("## The non-central rig model on other simulated rooms",
                                                  "## 24 rooms drawn at random (offsets 3-8 cm, radii 5-20 m, the three error sets)"),
             f"Random rooms: {int(np.sum(heldout <= 0.5))} of {len(drawn)} within 0.5 px held-out; mean {heldout.mean():.3f} px, "
-            f"worst {heldout.max():.3f} px.", ""]
+            f"worst {heldout.max():.3f} px.", "", factory_grid_markdown(factory)]
     out = Path(__file__).resolve().parent / "RIG_ACCURACY.md"
     out.write_text("\n".join(text))
     print("\n".join(text))

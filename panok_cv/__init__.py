@@ -12,3 +12,5 @@ from .calibrate import calibrate
 from .api import projectPoints, undistortPoints, initUndistortRectifyMap
 from .uncertainty import projection_uncertainty
 from . import datasets, geometry, photogrammetry, heads, io
+from .factory import read_ladybug_calibration
+from . import remap

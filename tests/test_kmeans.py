@@ -62,7 +62,7 @@ def test_bad_k():
 @pytest.mark.parametrize("seed", [2024, 7])
 def test_kmeans_grid_earns_its_place(seed):
     """The paper's non-uniform grid (default k = 11) cuts the central model's held-out error by >= 20 %
-    (measured 21.5 % on the bundled room, 21-28 % on nine others)."""
+    (measured 21.8 % on the bundled room, 22-29 % on nine others)."""
     room = pk.datasets.simulate_room(seed)
     errs = {}
     with warnings.catch_warnings():

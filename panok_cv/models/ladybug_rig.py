@@ -48,6 +48,7 @@ PRIOR_SIGMA = {"rx": np.deg2rad(0.5), "ry": np.deg2rad(0.5), "rz": np.deg2rad(0.
 GLOBAL = ("centre_scale", "inv_stitch_radius")
 MIN_POINTS_PER_CAMERA = 4
 DEFAULT_HEADS = ("ladybug2", "ladybug5p")   # the nominal heads a fit without --head starts from
+HEAD_SIZE_SIGMA = 0.1   # choosing among DEFAULT_HEADS: a nominal head's size is known to 10 %
 HEAD_SCALE_STARTS = (0.6, 1.0, 1.5, 2.2)
 # 1/R is nearly interchangeable with the lens scale k0 (for a side camera the stitch term is a radial
 # scaling); a weak prior (0.1/m about the nominal 1/R) keeps it from wandering without fixing it.
@@ -641,7 +642,7 @@ class LadybugRigModel(CameraModel):
                 except CalibrationError as e:
                     tried.append((np.inf, h, e, []))
                     continue
-            tried.append((cls.map_cost(fit, options["noise_px"]), h, fit, caught))
+            tried.append((cls.map_cost(fit, options["noise_px"]) + cls.size_cost(fit), h, fit, caught))
         cost, head, fit, caught = min(tried, key=lambda t: t[0])
         if not np.isfinite(cost):
             raise fit
@@ -649,6 +650,12 @@ class LadybugRigModel(CameraModel):
             warnings.warn(w.message, PanokWarning, stacklevel=4)
         fit.model.info["head_choice"] = {h: (float(c) if np.isfinite(c) else None) for c, h, _, _ in tried}
         return fit
+
+    @staticmethod
+    def size_cost(fit):
+        """0.5 (log s / HEAD_SIZE_SIGMA)^2: how far the fitted head scale s is from the nominal head's size
+        (the fit leaves s free; choosing between nominal heads, the one whose size the data confirm wins)."""
+        return 0.5 * (np.log(float(fit.model.intrinsics[-2])) / HEAD_SIZE_SIGMA) ** 2
 
     @staticmethod
     def map_cost(fit, noise_px):
@@ -688,10 +695,11 @@ class LadybugRigModel(CameraModel):
     @classmethod
     def fit(cls, p_world, q, image_size, head=None, robust=False, noise_px=0.3, fix=(), covariance=True):
         """Fit to control points from the nominal ``head`` (a name, a layout JSON, a factory file); None:
-        from each built-in head (DEFAULT_HEADS), keeping the fit of highest posterior (lowest MAP cost:
-        the residuals by the model's own seam rule plus its priors). The heads' layouts differ in what
-        each camera's sensor covers, which decides the seams near the coverage limits (junctions with the
-        top camera), and in the top camera's height: the data choose."""
+        from each built-in head (DEFAULT_HEADS), keeping the fit of highest posterior: the lowest MAP cost
+        (the residuals by the model's own seam rule plus its priors) plus size_cost (the head scale s is
+        free in a fit; here a nominal head's size counts as known to 10 %). The heads differ in size
+        (rings of 4.2 and 6.1 cm), in what each camera's sensor covers (which decides the seams near the
+        coverage limits: the junctions with the top camera), and in the top camera's height."""
         if head is None:
             return cls._fit_best_head(p_world, q, image_size, robust=robust, noise_px=noise_px, fix=fix,
                                       covariance=covariance)
