@@ -7,9 +7,13 @@ x along raw columns, y along raw rows. Lenses are equidistant fisheyes r = f (th
 - ``ladybug2``: FLIR/Point Grey Ladybug2. Five side cameras 72 deg apart and one zenith camera, Sony
   ICX204AK 1024 x 768 sensors (side cameras portrait), 0.00465 mm pixels. The ring radius (4.2 cm) and
   the top camera's height (6.2 cm) are those of the Ladybug3 head the Ladybug2 shares its housing with
-  (NCLT's Ladybug3 extrinsics: ring 4.17-4.19 cm, top camera 6.24 cm up). The lens (f = 2.15 mm, 462
-  px/rad equidistant) is chosen so that every camera covers its nearest-axis part of the sphere with a
-  margin of a few degrees; the paper does not give the lens. FLIR's default stitching sphere: 20 m.
+  (NCLT's Ladybug3 extrinsics: ring 4.17-4.19 cm, top camera 6.24 cm up). The paper does not give the
+  lenses; ours are chosen so that every camera covers its nearest-axis part of the sphere with a margin
+  of a few degrees (the seam rule ranks only the cameras that see a point, so a camera that does not
+  cover its part would leave it to a neighbour): the side cameras f = 2.15 mm (462 px/rad equidistant),
+  the top camera f = 1.86 mm (F_TOP, 400 px/rad): between two side cameras its part reaches 51 deg from
+  the zenith, which the 768-pixel side of its sensor must cover (55 deg). FLIR's default stitching
+  sphere: 20 m.
 - ``ladybug5p``: a real Ladybug5+ (serial 18408834), from its factory ladybug.conf (shipped,
   layouts/factory; MIT-licensed, see NOTICE): side cameras on a 6.1 cm ring, top camera 7.5 cm up, the
   raw frame of 2464 x 2048, equidistant lenses of about 1232 px/rad fitted to the file's real lenses about
@@ -74,6 +78,9 @@ def _side_camera_frame(azimuth):
     return np.column_stack([np.cross(y, z), y, z])
 
 
+F_TOP = 400.0   # px/rad: the top camera's 768-pixel side must reach 51 deg from the zenith (see the docstring)
+
+
 def ladybug2():
     """The nominal Ladybug2 layout (values and their sources in the module docstring)."""
     f, ring, top = 462.0, 0.042, 0.062
@@ -82,7 +89,7 @@ def ladybug2():
         R = _side_camera_frame(np.deg2rad(72.0 * k))
         cams.append(CameraSpec(f"cam{k}", R, ring * R[:, 2], f, (383.5, 511.5), (768, 1024)))
     R_top = np.column_stack([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # x right, y forward, z up
-    cams.append(CameraSpec("cam5", R_top, np.array([0.0, -top, 0.0]), f, (511.5, 383.5), (1024, 768)))
+    cams.append(CameraSpec("cam5", R_top, np.array([0.0, -top, 0.0]), F_TOP, (511.5, 383.5), (1024, 768)))
     return HeadLayout("ladybug2", tuple(cams), 20.0, "nominal Ladybug2 (panok_cv.heads docstring)")
 
 

@@ -4,7 +4,7 @@ Rooms with other seeds, camera offsets of 3-8 cm, stitching radii of 5-20 m and 
 a real Ladybug5+ geometry among them; 92 control points with 0.3 px noise per axis; the held-out RMS is
 measured on the check points against their noise-free positions: against the nearest of the images the
 stitched panorama shows of each (near a seam parallax can show a point twice), points in a stitching gap
-left out. The fit starts from the default (no --head: each built-in head, the data choose) unless said.
+left out. The fit starts from the default head (ladybug2) unless said.
 Factory rooms: the REAL Ladybug5+ factory file (its lenses, domains and poses) drifted at random.
 """
 import time
@@ -56,7 +56,7 @@ def heldout_errors(room, model):
     return err
 
 
-def factory_grid_table(grid=FACTORY_GRID, heads=(None, "ladybug5p"), noise_px=0.3, progress=None):
+def factory_grid_table(grid=FACTORY_GRID, heads=("ladybug2", "ladybug5p"), noise_px=0.3, progress=None):
     """Rows of the rig model on the factory-file stress grid, one per room and starting head."""
     rows = []
     for k, (seed, drift, radius, origin) in enumerate(grid):
@@ -72,7 +72,7 @@ def factory_grid_table(grid=FACTORY_GRID, heads=(None, "ladybug5p"), noise_px=0.
             e = heldout_errors(room, fit.model)
             e = e[np.isfinite(e)]
             rows.append({"seed": seed, "drift": drift, "stitch_radius_m": room.head.stitch_radius_m, "seams": origin,
-                         "head": head or "default", "rig_train_px": fit.rms_px,
+                         "head": head, "rig_train_px": fit.rms_px,
                          "rig_heldout_px": float(np.sqrt(np.mean(e ** 2))), "max_px": float(np.max(e)),
                          "warnings": len(caught)})
     return rows
@@ -121,7 +121,7 @@ def rig_accuracy_table(rooms=ROOMS, noise_px=0.3, progress=None):
 
 def rig_accuracy_markdown(rows, fmt=lambda x: f"{x:.3f}"):
     lines = ["## The non-central rig model on other simulated rooms", "",
-             "Fitted from the default start (no --head); 92 control points, 0.3 px noise per axis; held-out RMS on "
+             "Fitted from the default head (ladybug2); 92 control points, 0.3 px noise per axis; held-out RMS on "
              "check points against their noise-free positions (target <= 0.5 px).", "",
              "| seed | head | ring offset (m) | stitch radius (m) | camera errors | rig train (px) | rig held-out (px) | "
              "rig p99 (px) | equirect held-out (px) |", "|---|---|---|---|---|---|---|---|---|"]

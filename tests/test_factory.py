@@ -108,12 +108,12 @@ def test_malformed_files_are_refused_naming_the_line(tmp_path, edit, words):
 def test_the_rig_fits_every_room_of_the_factory_stress_grid():
     """Rooms simulated from the real file (its lenses, domains, poses; drifted; seams from the head origin
     or the cameras' centres; stitching radii 5-20 m): within 0.5 px held-out (against the nearest image of
-    each check point), from the default start and from --head ladybug5p. benchmarks/RIG_ACCURACY.md has
+    each check point), from the default head (ladybug2) and from --head ladybug5p. benchmarks/RIG_ACCURACY.md has
     the whole grid; here four of its rooms."""
     for seed, drift, radius, origin in FACTORY_GRID[1:5]:
         room = simulate_room(seed, head="ladybug5p-factory", drift=drift, stitch_radius_m=radius, seam_origin=origin,
                              n_check=300)
-        for head in (None, "ladybug5p"):
+        for head in ("ladybug2", "ladybug5p"):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", pk.PanokWarning)
                 fit = LadybugRigModel.fit(room.control.p_world, room.control.q, room.image_size, head=head)

@@ -14,7 +14,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..factory import read_ladybug_calibration
-from ..heads import factory_file, HeadLayout, CameraSpec
+from ..heads import HeadLayout, CameraSpec, factory_file
+from .simulator import _sphere_hit, _pixel_from_direction as _pixel
 
 
 @dataclass(frozen=True)
@@ -31,18 +32,6 @@ class TrueCamera:
     head_from_camera: np.ndarray
     centre: np.ndarray
     lens_scale: float    # theta_true = theta (1 + lens_scale): the radial change
-
-
-def _sphere_hit(origin, w, radius):
-    b = w @ origin
-    return origin + (-b + np.sqrt(b * b - origin @ origin + radius * radius))[:, None] * w
-
-
-def _pixel(v, size):
-    w, h = size
-    lon = np.arctan2(v[:, 0], v[:, 2])
-    lat = np.arctan2(v[:, 1], np.hypot(v[:, 0], v[:, 2]))
-    return np.column_stack([w * (lon / (2 * np.pi) + 0.5) - 0.5, h * (lat / np.pi + 0.5) - 0.5])
 
 
 @dataclass

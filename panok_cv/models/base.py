@@ -189,7 +189,8 @@ class CameraModel:
         return (q, J) if pose_jacobian else q
 
     def unproject_world(self, q):
-        """Pixels -> rays in the room frame: origins (N, 3), unit directions (N, 3)."""
+        """Pixels (N, 2) -> rays in the ROOM frame (the calibrated pose applied): origins (N, 3), unit
+        directions (N, 3). unprojectPoints gives them in the head frame."""
         o, d = self.unproject_head(q)
         R = cv2.Rodrigues(self.rvec.reshape(3, 1))[0]
         return (o - self.tvec) @ R, d @ R
@@ -238,7 +239,9 @@ class CameraModel:
         return (not exact) and self.fast_min_points is not None and n >= self.fast_min_points
 
     def unprojectPoints(self, imagePoints):
-        """Pixels (N,2)/(N,1,2)/(1,N,2) -> (origins (N,3), directions (N,3) unit), head frame."""
+        """Pixels (N,2)/(N,1,2)/(1,N,2) -> (origins (N,3), directions (N,3) unit) in the HEAD frame (as
+        OpenCV's undistortPoints answers in the camera's frame); ``unproject_world`` (and ``panok
+        unproject``) give the same rays in the room frame."""
         q = as_points(imagePoints, 2, "imagePoints")
         o, d = self.unproject_head(q)
         return o, d

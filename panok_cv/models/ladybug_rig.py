@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 
 from ..errors import PanokWarning, CalibrationError
-from ..fitting import refine, free_mask, OUTLIER_SIGMAS, MIN_NOISE_PX
+from ..fitting import refine, free_mask, OUTLIER_SIGMAS
 from ..geometry import pano, rotation
 from ..heads import load_head, HeadLayout
 from .base import CameraModel
@@ -47,8 +47,6 @@ PRIOR_SIGMA = {"rx": np.deg2rad(0.5), "ry": np.deg2rad(0.5), "rz": np.deg2rad(0.
                "x": 0.005, "y": 0.005, "z": 0.005, "k0": 0.01, "k1": 0.03}
 GLOBAL = ("centre_scale", "inv_stitch_radius")
 MIN_POINTS_PER_CAMERA = 4
-DEFAULT_HEADS = ("ladybug2", "ladybug5p")   # the nominal heads a fit without --head starts from
-HEAD_SIZE_SIGMA = 0.1   # choosing among DEFAULT_HEADS: a nominal head's size is known to 10 %
 HEAD_SCALE_STARTS = (0.6, 1.0, 1.5, 2.2)
 # 1/R is nearly interchangeable with the lens scale k0 (for a side camera the stitch term is a radial
 # scaling); a weak prior (0.1/m about the nominal 1/R) keeps it from wandering without fixing it.
@@ -362,8 +360,10 @@ class LadybugRigModel(CameraModel):
         Each point goes through every camera that could own it (_reachable); a camera owns the point
         when it sees it (sees: on its sensor) and its image lands in that camera's region of the
         panorama. A point near a seam can land in both cameras' regions (it appears twice: each is where
-        that camera's pixels put it): the first owning camera in the layout's order is returned. A point no camera owns (a stitching gap) takes
-        the camera whose axis is nearest its direction from that camera's centre.
+        that camera's pixels put it): the first owning camera in the layout's order is returned. A point
+        no camera owns (a stitching gap) takes the camera that sees it whose image comes nearest to its
+        own region (_gap_owners); one no camera sees, the axis nearest its direction from that camera's
+        centre.
         count_owners: also flag the points that exactly one camera owns."""
         n_cam = len(self.frames)
         cos = self._axis_cosines(p)
@@ -394,8 +394,32 @@ class LadybugRigModel(CameraModel):
             first = np.r_[True, pi[1:] != pi[:-1]] if len(pi) else np.zeros(0, bool)
             chosen[pi[first]] = ci[first]
             q[pi[first]] = qi[first]
-        chosen = np.where(chosen == n_cam, nearest, chosen)
+        gap = np.flatnonzero(chosen == n_cam)
+        chosen[gap] = nearest[gap]
+        if len(gap):
+            self._gap_owners(p, gap, cos, chosen, q)
         return chosen, q, (n_owning == 1) if count_owners else None
+
+    def _gap_owners(self, p, gap, cos, chosen, q):
+        """Points no camera owns (a stitching gap; parallax at a seam): of the cameras that see the point,
+        the one whose image comes nearest to lying in its own region (the largest seam margin: its
+        score at its image less the best other camera's that sees it there); where none sees it, the
+        nearest axis (chosen, q hold that already). Writes chosen and q in place."""
+        pi, ci = np.nonzero(cos[gap] > np.cos(VIEW_LIMIT))
+        pi = gap[pi]
+        seen = self.sees(p[pi], ci, cos[pi, ci])
+        pi, ci = pi[seen], ci[seen]
+        if not len(pi):
+            return
+        qi, Si = self._through_cameras(p[pi], ci)
+        sc = self.visible_seam_scores(Si, ci, unit=True)
+        rows = np.arange(len(pi))
+        mine = sc[rows, ci].copy()
+        sc[rows, ci] = -np.inf
+        margin = mine - sc.max(axis=1)
+        order = np.lexsort((-margin, pi))              # by point, best margin first
+        first = order[np.r_[True, pi[order][1:] != pi[order][:-1]]]
+        chosen[pi[first]], q[pi[first]] = ci[first], qi[first]
 
     # ---- the tabulated projection (large batches, maps) --------------------------------------------
     view_limit = VIEW_LIMIT
@@ -528,8 +552,10 @@ class LadybugRigModel(CameraModel):
         point it does not see. cos_axis: the points' cosines off that camera's axis, if known."""
         p = np.asarray(p_head, dtype=np.float64)
         cams = np.broadcast_to(np.asarray(i, np.intp), (len(p),))
-        if cos_axis is None:
-            cos_axis = self._axis_cosines(p)[np.arange(len(p)), cams]
+        if cos_axis is None:   # only each point's own camera
+            k = self._camera_constants()
+            d = p - k["C"][cams]
+            cos_axis = np.einsum("ij,ij->i", d, k["axis"][cams]) / _rownorm(d)
         seen = cos_axis > np.cos(VIEW_LIMIT)
         check = np.flatnonzero(seen & (cos_axis < self._surely_seen_cos()[cams]))
         if len(check):
@@ -632,43 +658,6 @@ class LadybugRigModel(CameraModel):
 
     # ---- fit --------------------------------------------------------------------------------------
     @classmethod
-    def _fit_best_head(cls, p_world, q, image_size, **options):
-        tried = []
-        for h in DEFAULT_HEADS:
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always", PanokWarning)
-                try:
-                    fit = cls.fit(p_world, q, image_size, head=h, **options)
-                except CalibrationError as e:
-                    tried.append((np.inf, h, e, []))
-                    continue
-            tried.append((cls.map_cost(fit, options["noise_px"]) + cls.size_cost(fit), h, fit, caught))
-        cost, head, fit, caught = min(tried, key=lambda t: t[0])
-        if not np.isfinite(cost):
-            raise fit
-        for w in caught:
-            warnings.warn(w.message, PanokWarning, stacklevel=4)
-        fit.model.info["head_choice"] = {h: (float(c) if np.isfinite(c) else None) for c, h, _, _ in tried}
-        return fit
-
-    @staticmethod
-    def size_cost(fit):
-        """0.5 (log s / HEAD_SIZE_SIGMA)^2: how far the fitted head scale s is from the nominal head's size
-        (the fit leaves s free; choosing between nominal heads, the one whose size the data confirm wins)."""
-        return 0.5 * (np.log(float(fit.model.intrinsics[-2])) / HEAD_SIZE_SIGMA) ** 2
-
-    @staticmethod
-    def map_cost(fit, noise_px):
-        """The MAP objective at a fit: 0.5 sum (residual / noise)^2 over the control points' residuals by the
-        model's own seam rule, plus 0.5 sum ((theta - prior mean) / prior sigma)^2 over its intrinsics."""
-        m = fit.model
-        sigma = m.prior_sigma()
-        has = np.isfinite(sigma)
-        r = fit.residuals / max(float(noise_px), MIN_NOISE_PX)
-        prior = (m.intrinsics[has] - m.nominal_parameters()[has]) / sigma[has]
-        return 0.5 * float(np.sum(r * r) + np.sum(prior * prior))
-
-    @classmethod
     def _settle(cls, model, p_world, q, noise_px, robust, covariance, opts, candidates):
         """From ``model``: a robust fit at 1 px noise, each control point's camera chosen by residual among
         the ``candidates`` cameras nearest its observed direction, then the fit at the real noise;
@@ -683,26 +672,17 @@ class LadybugRigModel(CameraModel):
         return fit
 
     @classmethod
-    def check_options(cls, n_points, head=None, **_):
+    def check_options(cls, n_points, head="ladybug2", **_):
         """The head must load (a registered name, a layout JSON or a factory calibration file)."""
-        for h in (DEFAULT_HEADS if head is None else (head,)):
-            load_head(h)
+        load_head(head)
 
     @classmethod
-    def parameter_names_for(cls, head=None, **_):
-        return cls((2, 1), layout=load_head(DEFAULT_HEADS[0] if head is None else head)).intrinsic_names()
+    def parameter_names_for(cls, head="ladybug2", **_):
+        return cls((2, 1), layout=load_head(head)).intrinsic_names()
 
     @classmethod
-    def fit(cls, p_world, q, image_size, head=None, robust=False, noise_px=0.3, fix=(), covariance=True):
-        """Fit to control points from the nominal ``head`` (a name, a layout JSON, a factory file); None:
-        from each built-in head (DEFAULT_HEADS), keeping the fit of highest posterior: the lowest MAP cost
-        (the residuals by the model's own seam rule plus its priors) plus size_cost (the head scale s is
-        free in a fit; here a nominal head's size counts as known to 10 %). The heads differ in size
-        (rings of 4.2 and 6.1 cm), in what each camera's sensor covers (which decides the seams near the
-        coverage limits: the junctions with the top camera), and in the top camera's height."""
-        if head is None:
-            return cls._fit_best_head(p_world, q, image_size, robust=robust, noise_px=noise_px, fix=fix,
-                                      covariance=covariance)
+    def fit(cls, p_world, q, image_size, head="ladybug2", robust=False, noise_px=0.3, fix=(), covariance=True):
+        """Fit to control points from the nominal ``head``: a name, a layout JSON or a factory file."""
         layout = load_head(head)
         base = EquirectModel.fit(p_world, q, image_size, robust=robust, noise_px=noise_px).model
         model = cls(image_size, base.rvec, base.tvec, None, layout)

@@ -430,8 +430,7 @@ class RigTable:
     def _choose_owner(self, multi, X, Y, Z, word, slot_row, slot_pos, slot_cam, u, v, J, margin, owner=None):
         """The model's rule (_project_by_owner's) for the points multi whose cell several cameras own
         (seams, junctions): the first camera in the layout's order that owns its result (sees the point,
-        and its seam margin is positive); if none does, the one whose axis is nearest (seen from its
-        centre). Per point multi[i], its cell's cameras in the layout's order: slot_cam[i, r] (-1 past
+        and its seam margin is positive); if none does (a stitching gap), the exact path. Per point multi[i], its cell's cameras in the layout's order: slot_cam[i, r] (-1 past
         the last), the row of u, v, J holding the point through it slot_row[i, r], and its row of
         margin (k, 2) slot_pos[i, r]; word the cells' words. A camera tried before the owner that sees
         the point but whose margin is within seam_margin of zero (or a tile that cannot say) leaves the
@@ -464,15 +463,9 @@ class RigTable:
             self._take_rows(multi[own], slot_row[own, first[own]], u, v, J)
             if owner is not None:
                 owner[multi[own]] = slot_cam[own, first[own]]
-        u[multi[~open_ & (first < 0)]] = np.nan
-        # no camera owns it (a stitching gap): the camera whose axis is nearest, seen from its centre
-        gap = np.flatnonzero(open_)
-        if len(gap):
-            p, mask = multi[gap], word[gap] & 63
-            cam = self._nearest_axis(X[p], Y[p], Z[p], mask)
-            self._take_rows(p, slot_row[gap, _RANK[mask, cam]], u, v, J)    # a camera's rank: its slot
-            if owner is not None:
-                owner[p] = cam
+        # undecided, or no camera owns it (a stitching gap, where the model's rule compares the seeing
+        # cameras' margins): the exact path
+        u[multi[first < 0]] = np.nan
 
     def _nearest_axis(self, X, Y, Z, mask):
         """(N,): of the cameras in each point's mask (bits), the one whose axis is nearest the point's
