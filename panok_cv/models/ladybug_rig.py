@@ -35,6 +35,7 @@ from .base import CameraModel
 from .equirect import EquirectModel
 from .registry import register
 from .rig_table import RigTable, TABLE_TOLERANCE_PX
+from ..kernels import rig as rig_kernel
 
 PER_CAMERA = ("rx", "ry", "rz", "x", "y", "z", "k0", "k1")
 # Priors (1-sigma) about the nominal layout. Camera centres are c_i = s c_i,nominal + (x, y, z)_i: one free
@@ -317,109 +318,38 @@ class LadybugRigModel(CameraModel):
             return chosen
         return chosen, consistent
 
-    def _reachable(self, p, cos_axis):
-        """(N, n_cam) bool: the cameras within VIEW_LIMIT of whose axis p lies and whose own panorama
-        region p's image through them can reach.
-
-        The image through camera k, S_k, lies within delta_k of p's direction from the head centre:
-        asin(|C_k| / |p|) (the centre), |r_k| (the rotation), theta |k0_k + k1_k theta^2| (the lens, at
-        p's angle theta off k's axis, seen from k's centre) and asin(rho |B_k|) (the stitch). A seam
-        score moves by at most L = 1 / (1 - rho max |B|) per radian, so k can own S_k only if its score
-        at p's direction is within 2 L delta_k of the best. Bounds, cheaper than the functions:
-        asin(y) <= y + (pi/2 - 1) y^3 on [0, 1], so theta = 2 asin(chord / 2) <= chord + (pi/2 - 1) chord^3 / 4."""
-        rot, C, K0, K1, _ = self._unpack()
-        rho = float(self.intrinsics[-1])
-        B = self.stitch_origins()
-        r = _rownorm(p)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            y = np.minimum(1.0, np.linalg.norm(C, axis=1)[None, :] / r[:, None])
-        centre = y * (1.0 + (0.5 * np.pi - 1.0) * y * y)
-        stitch = np.arcsin(np.minimum(1.0, rho * np.linalg.norm(B, axis=1)))
-        chord = np.sqrt(np.maximum(0.0, 2.0 - 2.0 * cos_axis))
-        theta = chord * (1.0 + (0.25 * (0.5 * np.pi - 1.0)) * chord * chord)
-        reach = theta * theta
-        reach *= np.abs(K1)
-        reach += np.abs(K0)
-        reach *= theta
-        reach += centre
-        reach += np.linalg.norm(rot, axis=1) + stitch
-        delta = reach.copy()
-        reach *= 2.0 / max(1e-6, 1.0 - rho * float(np.max(np.linalg.norm(B, axis=1))))
-        score = self._seam_scores(p / r[:, None], unit=True)
-        # the seam rule ranks only cameras that see the sphere point: the best score to beat is that of a
-        # camera that surely sees every image of p (its angle off that camera's axis, plus how far the
-        # image and its sphere point can move, within the camera's inscribed circle); none: every camera
-        surely = np.arccos(self._surely_seen_cos())[None, :]
-        safe = theta + 2.0 * delta.max(axis=1, keepdims=True) + 2.0 * centre < surely
-        best = np.where(safe, score, -np.inf).max(axis=1, keepdims=True)
-        return (best - score <= reach + 1e-12) & (cos_axis > np.cos(VIEW_LIMIT))
-
     def _project_by_owner(self, p, count_owners=False):
-        """(owner (N,), pixels (N, 2), consistent (N,) or None) by the stitcher's seam rule.
+        """(owner (N,), pixels (N, 2), consistent (N,) or None) by the stitcher's seam rule, per point in
+        the compiled kernel (kernels/rig.py, whose docstring states the rule).
 
-        Each point goes through every camera that could own it (_reachable); a camera owns the point
-        when it sees it (sees: on its sensor) and its image lands in that camera's region of the
-        panorama. A point near a seam can land in both cameras' regions (it appears twice: each is where
-        that camera's pixels put it): the first owning camera in the layout's order is returned. A point
-        no camera owns (a stitching gap) takes the camera that sees it whose image comes nearest to its
-        own region (_gap_owners); one no camera sees, the axis nearest its direction from that camera's
-        centre.
-        count_owners: also flag the points that exactly one camera owns."""
-        n_cam = len(self.frames)
-        cos = self._axis_cosines(p)
-        rows = np.arange(len(p))
-        nearest = np.argmax(cos, axis=1)   # tried first: it is the fallback, and most points it owns
-        q, S = self._through_cameras(p, nearest)
-        owns = self.owner(S) == nearest
-        owns[owns] = self.sees(p[owns], nearest[owns], cos[rows[owns], nearest[owns]])
-        chosen = np.where(owns, nearest, n_cam)          # n_cam: no owner yet
-        n_owning = owns.astype(int)
-        # then the other cameras that could own a point (and, unless counting, would come first in the
-        # layout's order), all (point, camera) pairs at once: np.nonzero lists them by point, cameras
-        # in order, so the first owning pair of a point is its first owner
-        tried = self._reachable(p, cos)
-        tried[rows, nearest] = False
-        if not count_owners:
-            tried &= np.arange(n_cam)[None, :] < chosen[:, None]
-        pi, ci = np.nonzero(tried)
-        seen = self.sees(p[pi], ci, cos[pi, ci])
-        pi, ci = pi[seen], ci[seen]
-        if len(pi):
-            qi, Si = self._through_cameras(p[pi], ci)
-            owns = self.owner(Si) == ci
-            pi, ci, qi = pi[owns], ci[owns], qi[owns]
-            n_owning += np.bincount(pi, minlength=len(p))
-            earlier = ci < chosen[pi]
-            pi, ci, qi = pi[earlier], ci[earlier], qi[earlier]
-            first = np.r_[True, pi[1:] != pi[:-1]] if len(pi) else np.zeros(0, bool)
-            chosen[pi[first]] = ci[first]
-            q[pi[first]] = qi[first]
-        gap = np.flatnonzero(chosen == n_cam)
-        chosen[gap] = nearest[gap]
-        if len(gap):
-            self._gap_owners(p, gap, cos, chosen, q)
-        return chosen, q, (n_owning == 1) if count_owners else None
+        Each point goes through every camera that could own it (a bound on how far its image can move
+        prunes the rest); a camera owns the point when it sees it (on its sensor, within VIEW_LIMIT) and
+        its image lands in that camera's region of the panorama (of the cameras that see the sphere
+        point, the nearest axis). A point near a seam can land in two cameras' regions (it appears twice:
+        each is where that camera's pixels put it): the first owning camera in the layout's order is
+        returned. A point no camera owns (a stitching gap) takes the camera that sees it whose image
+        comes nearest its own region; one no camera sees, the axis nearest its direction from that
+        camera's centre. count_owners: also flag the points that exactly one camera owns."""
+        p = np.ascontiguousarray(p, dtype=np.float64).reshape(-1, 3)
+        chosen, q, consistent = rig_kernel.project_by_owner(p, bool(count_owners), *self._kernel_constants())
+        return chosen, q, consistent if count_owners else None
 
-    def _gap_owners(self, p, gap, cos, chosen, q):
-        """Points no camera owns (a stitching gap; parallax at a seam): of the cameras that see the point,
-        the one whose image comes nearest to lying in its own region (the largest seam margin: its
-        score at its image less the best other camera's that sees it there); where none sees it, the
-        nearest axis (chosen, q hold that already). Writes chosen and q in place."""
-        pi, ci = np.nonzero(cos[gap] > np.cos(VIEW_LIMIT))
-        pi = gap[pi]
-        seen = self.sees(p[pi], ci, cos[pi, ci])
-        pi, ci = pi[seen], ci[seen]
-        if not len(pi):
-            return
-        qi, Si = self._through_cameras(p[pi], ci)
-        sc = self.visible_seam_scores(Si, ci, unit=True)
-        rows = np.arange(len(pi))
-        mine = sc[rows, ci].copy()
-        sc[rows, ci] = -np.inf
-        margin = mine - sc.max(axis=1)
-        order = np.lexsort((-margin, pi))              # by point, best margin first
-        first = order[np.r_[True, pi[order][1:] != pi[order][:-1]]]
-        chosen[pi[first]], q[pi[first]] = ci[first], qi[first]
+    def _kernel_constants(self):
+        """The per-camera constants of kernels.rig.project_by_owner, in its argument order (cached)."""
+        key = self.intrinsics.tobytes()
+        if self._cache.get("kernel_constants_key") != key:
+            k = self._camera_constants()
+            rot = self._unpack()[0]
+            rho = float(self.intrinsics[-1])
+            c = lambda a: np.ascontiguousarray(a, dtype=np.float64)
+            self._cache["kernel_constants"] = (
+                c(k["C"]), c(k["A"]), c(k["EA"]), c(k["M"]), c(k["K0"]), c(k["K1"]), c(k["B"]), c(k["axis"]), rho,
+                max(rho, 1.0 / FAR_SPHERE_M), c(k["rho_B"]), c(k["rho_B_axis"]), c(k["rho2_BB"]),
+                c(np.linalg.norm(rot, axis=1)), c(k["focal"]), c(k["k1"]), c(k["principal"]), c(k["sensor"]),
+                c(self._surely_seen_cos()), float(np.cos(VIEW_LIMIT)), float(self.image_size[0]),
+                float(self.image_size[1]))
+            self._cache["kernel_constants_key"] = key
+        return self._cache["kernel_constants"]
 
     # ---- the tabulated projection (large batches, maps) --------------------------------------------
     view_limit = VIEW_LIMIT

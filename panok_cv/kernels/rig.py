@@ -1,0 +1,219 @@
+"""The ladybug-rig projection by the stitcher's seam rule, per point, compiled (numba).
+
+The per-point work of ``LadybugRigModel._project_by_owner`` (docs/conventions.md, "Camera seams"),
+written once: for each point, the cameras that could own it (a bound on how far its image can move),
+each one's image (lens mismatch, rotation mismatch, the stitcher's ray from its nominal centre onto the
+sphere, the panorama pixel), whether the camera sees the point (within the view limit and on its sensor
+through the layout's lens), and whether the image lands in that camera's region (of the cameras that see
+the sphere point, the nearest axis from its stitch centre). The first owner in the layout's order is
+returned; a point no camera owns takes the seeing camera whose image comes nearest its own region, and a
+point no camera sees the nearest axis. Any number of cameras. Constants come from
+``LadybugRigModel._kernel_constants``; ``project_by_owner`` is the one entry point.
+"""
+import math
+
+import numpy as np
+from numba import njit, prange
+
+NOT_SEEN = -3.0
+HALF_PI_LESS_ONE = 0.5 * math.pi - 1.0
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _lens(d0, d1, d2, k0, k1):
+    """theta' = theta (1 + k0 + k1 theta^2) about the axis: the unit direction (x, y, z)."""
+    rho = math.hypot(d0, d1)
+    theta = math.atan2(rho, d2)
+    tp = theta * (1.0 + k0 + k1 * theta * theta)
+    if rho > 0.0:
+        e0, e1 = d0 / rho, d1 / rho
+    else:
+        e0, e1 = 1.0, 0.0
+    s = math.sin(tp)
+    return s * e0, s * e1, math.cos(tp)
+
+
+@njit(cache=True, error_model="numpy")
+def _through(p, k, C, A, EA, K0, K1, B, rho, W, H):
+    """Point p (3,) through camera k: the unit stitched direction S (3,) and its pixel (u, v)."""
+    a0, a1, a2 = p[0] - C[k, 0], p[1] - C[k, 1], p[2] - C[k, 2]
+    d0 = a0 * A[k, 0, 0] + a1 * A[k, 1, 0] + a2 * A[k, 2, 0]
+    d1 = a0 * A[k, 0, 1] + a1 * A[k, 1, 1] + a2 * A[k, 2, 1]
+    d2 = a0 * A[k, 0, 2] + a1 * A[k, 1, 2] + a2 * A[k, 2, 2]
+    l0, l1, l2 = _lens(d0, d1, d2, K0[k], K1[k])
+    w0 = EA[k, 0, 0] * l0 + EA[k, 0, 1] * l1 + EA[k, 0, 2] * l2
+    w1 = EA[k, 1, 0] * l0 + EA[k, 1, 1] * l1 + EA[k, 1, 2] * l2
+    w2 = EA[k, 2, 0] * l0 + EA[k, 2, 1] * l1 + EA[k, 2, 2] * l2
+    b0, b1, b2 = B[k, 0], B[k, 1], B[k, 2]
+    beta = w0 * b0 + w1 * b1 + w2 * b2
+    bb = b0 * b0 + b1 * b1 + b2 * b2
+    t = math.sqrt(1.0 - rho * rho * (bb - beta * beta)) - rho * beta
+    s0, s1, s2 = rho * b0 + t * w0, rho * b1 + t * w1, rho * b2 + t * w2
+    lon = math.atan2(s0, s2)
+    lat = math.atan2(s1, math.hypot(s0, s2))
+    u = W * (lon / (2.0 * math.pi) + 0.5) - 0.5
+    v = H * (lat / math.pi + 0.5) - 0.5
+    return s0, s1, s2, u, v
+
+
+@njit(cache=True, error_model="numpy")
+def _cos_axis(x0, x1, x2, k, C, axis):
+    a0, a1, a2 = x0 - C[k, 0], x1 - C[k, 1], x2 - C[k, 2]
+    return (a0 * axis[k, 0] + a1 * axis[k, 1] + a2 * axis[k, 2]) / math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+
+
+@njit(cache=True, error_model="numpy")
+def _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1, principal, sensor, surely_cos, view_cos):
+    """Camera k sees the head-frame point x: within the view limit and on its sensor (through raw_from_head)."""
+    c = _cos_axis(x0, x1, x2, k, C, axis)
+    if not c > view_cos:
+        return False
+    if c >= surely_cos[k]:
+        return True
+    a0, a1, a2 = x0 - C[k, 0], x1 - C[k, 1], x2 - C[k, 2]
+    d0 = a0 * A[k, 0, 0] + a1 * A[k, 1, 0] + a2 * A[k, 2, 0]
+    d1 = a0 * A[k, 0, 1] + a1 * A[k, 1, 1] + a2 * A[k, 2, 1]
+    d2 = a0 * A[k, 0, 2] + a1 * A[k, 1, 2] + a2 * A[k, 2, 2]
+    l0, l1, l2 = _lens(d0, d1, d2, K0[k], K1[k])
+    n0 = M[k, 0, 0] * l0 + M[k, 0, 1] * l1 + M[k, 0, 2] * l2
+    n1 = M[k, 1, 0] * l0 + M[k, 1, 1] * l1 + M[k, 1, 2] * l2
+    n2 = M[k, 2, 0] * l0 + M[k, 2, 1] * l1 + M[k, 2, 2] * l2
+    radial = math.hypot(n0, n1)
+    theta = math.atan2(radial, n2)
+    r = focal[k] * (theta + lens_k1[k] * theta * theta * theta)
+    if radial > 0.0:
+        e0, e1 = n0 / radial, n1 / radial
+    else:
+        e0, e1 = 1.0, 0.0
+    u = principal[k, 0] + r * e0
+    v = principal[k, 1] + r * e1
+    return u >= -0.5 and u <= sensor[k, 0] - 0.5 and v >= -0.5 and v <= sensor[k, 1] - 0.5
+
+
+@njit(cache=True, error_model="numpy")
+def _scores(s0, s1, s2, axis, rho_B, rho_B_axis, rho2_BB, out):
+    """The seam score of every camera at the unit direction S: cos of the angle between its axis and
+    S - rho B_k (the sphere point seen from its stitch origin)."""
+    for j in range(axis.shape[0]):
+        num = s0 * axis[j, 0] + s1 * axis[j, 1] + s2 * axis[j, 2] - rho_B_axis[j]
+        den = math.sqrt(1.0 - 2.0 * (s0 * rho_B[j, 0] + s1 * rho_B[j, 1] + s2 * rho_B[j, 2]) + rho2_BB[j])
+        out[j] = num / den
+
+
+@njit(cache=True, error_model="numpy")
+def _region_margin(s0, s1, s2, k, sc, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB, focal, lens_k1,
+                   principal, sensor, surely_cos, view_cos):
+    """(owns, margin) of camera k at its stitched direction S: of the cameras that see S's sphere point,
+    is k the nearest axis (the first of equals), and its score less the best other's (NOT_SEEN for one
+    that does not see it). Where no camera sees the sphere point the nearest axis of all owns it."""
+    n_cam = C.shape[0]
+    _scores(s0, s1, s2, axis, rho_B, rho_B_axis, rho2_BB, sc)
+    X0, X1, X2 = s0 / rho_far, s1 / rho_far, s2 / rho_far
+    mine = sc[k] if _sees(X0, X1, X2, k, C, A, M, K0, K1, axis, focal, lens_k1, principal, sensor, surely_cos,
+                          view_cos) else NOT_SEEN
+    # the best other camera that sees it: the others by descending score (the first of equals first), the
+    # first one that sees the sphere point (usually the first tried)
+    other, first_other = NOT_SEEN, n_cam
+    tried = 0
+    while True:
+        j_best, s_best = -1, -np.inf
+        for j in range(n_cam):
+            if j != k and not (tried >> j) & 1 and sc[j] > s_best:
+                j_best, s_best = j, sc[j]
+        if j_best < 0:
+            break
+        tried |= 1 << j_best
+        if _sees(X0, X1, X2, j_best, C, A, M, K0, K1, axis, focal, lens_k1, principal, sensor, surely_cos, view_cos):
+            other, first_other = s_best, j_best
+            break
+    if mine > NOT_SEEN:
+        owns = mine > other or (mine == other and k < first_other)
+    elif other > NOT_SEEN:
+        owns = False
+    else:   # nobody sees the sphere point: the nearest axis of all
+        owns = True
+        for j in range(n_cam):
+            if sc[j] > sc[k] or (sc[j] == sc[k] and j < k):
+                owns = False
+    return owns, mine - other
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def project_by_owner(p, count_owners, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB,
+                     rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H):
+    """(chosen (N,), q (N, 2), consistent (N,)) for head-frame points p (N, 3); consistent (exactly one
+    camera owns the point) only if count_owners."""
+    n, n_cam = p.shape[0], C.shape[0]
+    chosen = np.empty(n, np.int64)
+    q = np.empty((n, 2))
+    consistent = np.zeros(n, np.bool_)
+    cos, score, sc = np.empty((n, n_cam)), np.empty((n, n_cam)), np.empty((n, n_cam))
+    reach, centre, theta = np.empty((n, n_cam)), np.empty((n, n_cam)), np.empty((n, n_cam))
+    b_norm = np.empty(n_cam)
+    c_norm = np.empty(n_cam)
+    for k in range(n_cam):
+        b_norm[k] = math.sqrt(B[k, 0] ** 2 + B[k, 1] ** 2 + B[k, 2] ** 2)
+        c_norm[k] = math.sqrt(C[k, 0] ** 2 + C[k, 1] ** 2 + C[k, 2] ** 2)
+    lipschitz = 2.0 / max(1e-6, 1.0 - rho * b_norm.max())
+    surely_angle = np.arccos(np.minimum(1.0, surely_cos))
+    for i in prange(n):
+        x0, x1, x2 = p[i, 0], p[i, 1], p[i, 2]
+        r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+        nearest = 0
+        for k in range(n_cam):
+            cos[i, k] = _cos_axis(x0, x1, x2, k, C, axis)
+            if cos[i, k] > cos[i, nearest]:
+                nearest = k
+        # the cameras that could own p (LadybugRigModel._reachable's bound)
+        _scores(x0 / r, x1 / r, x2 / r, axis, rho_B, rho_B_axis, rho2_BB, score[i])
+        delta_max = 0.0
+        for k in range(n_cam):
+            y = min(1.0, c_norm[k] / r)
+            centre[i, k] = y * (1.0 + HALF_PI_LESS_ONE * y * y)
+            chord = math.sqrt(max(0.0, 2.0 - 2.0 * cos[i, k]))
+            theta[i, k] = chord * (1.0 + 0.25 * HALF_PI_LESS_ONE * chord * chord)
+            d = theta[i, k] * (theta[i, k] * theta[i, k] * abs(K1[k]) + abs(K0[k])) + centre[i, k] + rot_norm[k] + \
+                math.asin(min(1.0, rho * b_norm[k]))
+            reach[i, k] = d
+            delta_max = max(delta_max, d)
+        best = -np.inf
+        for k in range(n_cam):
+            if theta[i, k] + 2.0 * delta_max + 2.0 * centre[i, k] < surely_angle[k] and score[i, k] > best:
+                best = score[i, k]
+        owner_cam, owners = -1, 0
+        for k in range(n_cam):
+            if owner_cam >= 0 and not count_owners:
+                break                   # in the layout's order: the first owner is the one
+            if not cos[i, k] > view_cos:
+                continue
+            if k != nearest and best - score[i, k] > reach[i, k] * lipschitz + 1e-12:
+                continue
+            if not _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1, principal, sensor, surely_cos,
+                         view_cos):
+                continue
+            s0, s1, s2, u, v = _through(p[i], k, C, A, EA, K0, K1, B, rho, W, H)
+            owns, _ = _region_margin(s0, s1, s2, k, sc[i], C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis,
+                                     rho2_BB, focal, lens_k1, principal, sensor, surely_cos, view_cos)
+            if owns:
+                owners += 1
+                if owner_cam < 0:
+                    owner_cam, q[i, 0], q[i, 1] = k, u, v
+        if owner_cam < 0:
+            # a gap: of the cameras that see p, the one whose image comes nearest its own region; else
+            # the nearest axis
+            gap_margin = -np.inf
+            for k in range(n_cam):
+                if not cos[i, k] > view_cos or not _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1,
+                                                         principal, sensor, surely_cos, view_cos):
+                    continue
+                s0, s1, s2, u, v = _through(p[i], k, C, A, EA, K0, K1, B, rho, W, H)
+                _, m = _region_margin(s0, s1, s2, k, sc[i], C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis,
+                                      rho2_BB, focal, lens_k1, principal, sensor, surely_cos, view_cos)
+                if m > gap_margin:
+                    owner_cam, gap_margin, q[i, 0], q[i, 1] = k, m, u, v
+            if owner_cam < 0:
+                s0, s1, s2, u, v = _through(p[i], nearest, C, A, EA, K0, K1, B, rho, W, H)
+                owner_cam, q[i, 0], q[i, 1] = nearest, u, v
+        chosen[i] = owner_cam
+        consistent[i] = owners == 1
+    return chosen, q, consistent
