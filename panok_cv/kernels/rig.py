@@ -156,6 +156,9 @@ def project_by_owner(p, count_owners, C, A, EA, M, K0, K1, B, axis, rho, rho_far
         c_norm[k] = math.sqrt(C[k, 0] ** 2 + C[k, 1] ** 2 + C[k, 2] ** 2)
     lipschitz = 2.0 / max(1e-6, 1.0 - rho * b_norm.max())
     surely_angle = np.arccos(np.minimum(1.0, surely_cos))
+    stitch = np.empty(n_cam)
+    for k in range(n_cam):
+        stitch[k] = math.asin(min(1.0, rho * b_norm[k]))
     for i in prange(n):
         x0, x1, x2 = p[i, 0], p[i, 1], p[i, 2]
         r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
@@ -164,8 +167,9 @@ def project_by_owner(p, count_owners, C, A, EA, M, K0, K1, B, axis, rho, rho_far
             cos[i, k] = _cos_axis(x0, x1, x2, k, C, axis)
             if cos[i, k] > cos[i, nearest]:
                 nearest = k
-        # the cameras that could own p (LadybugRigModel._reachable's bound)
-        _scores(x0 / r, x1 / r, x2 / r, axis, rho_B, rho_B_axis, rho2_BB, score[i])
+        # how far each camera's image of p can lie from p's direction (delta_k: its centre, rotation, lens
+        # mismatch and stitch; bounds cheaper than the functions: asin(y) <= y + (pi/2 - 1) y^3, and theta
+        # from the chord), and the seam scores move at most lipschitz / 2 per radian
         delta_max = 0.0
         for k in range(n_cam):
             y = min(1.0, c_norm[k] / r)
@@ -173,9 +177,29 @@ def project_by_owner(p, count_owners, C, A, EA, M, K0, K1, B, axis, rho, rho_far
             chord = math.sqrt(max(0.0, 2.0 - 2.0 * cos[i, k]))
             theta[i, k] = chord * (1.0 + 0.25 * HALF_PI_LESS_ONE * chord * chord)
             d = theta[i, k] * (theta[i, k] * theta[i, k] * abs(K1[k]) + abs(K0[k])) + centre[i, k] + rot_norm[k] + \
-                math.asin(min(1.0, rho * b_norm[k]))
+                stitch[k]
             reach[i, k] = d
             delta_max = max(delta_max, d)
+        # the common case, decided by the nearest camera alone: it surely sees p, its image S lies in its
+        # region by more than any image of p through another camera can move (so at every such image it
+        # still outscores every other camera), and it surely sees all their sphere points
+        k = nearest
+        if cos[i, k] >= surely_cos[k]:
+            s0, s1, s2, u, v = _through(p[i], k, C, A, EA, K0, K1, B, rho, W, H)
+            _scores(s0, s1, s2, axis, rho_B, rho_B_axis, rho2_BB, sc[i])
+            other = -np.inf
+            for j in range(n_cam):
+                if j != k and sc[i, j] > other:
+                    other = sc[i, j]
+            move = delta_max + reach[i, k]
+            if sc[i, k] - other > lipschitz * move and surely_angle[k] > 2.0 * move:
+                c_far = _cos_axis(s0 / rho_far, s1 / rho_far, s2 / rho_far, k, C, axis)
+                if c_far > math.cos(surely_angle[k] - 2.0 * move):
+                    chosen[i], q[i, 0], q[i, 1], consistent[i] = k, u, v, True
+                    continue
+        # the general case: the cameras that could own p (within the bound of the best score of a camera
+        # that surely sees every image of p), in the layout's order
+        _scores(x0 / r, x1 / r, x2 / r, axis, rho_B, rho_B_axis, rho2_BB, score[i])
         best = -np.inf
         for k in range(n_cam):
             if theta[i, k] + 2.0 * delta_max + 2.0 * centre[i, k] < surely_angle[k] and score[i, k] > best:
