@@ -23,8 +23,6 @@ DEFAULT_FOLDS = 5
 # what a user may give, with the command-line flag that gives it
 USER_OPTIONS = {"clusters": "--clusters", "head": "--head", "robust": "--robust", "fix": "--fix",
                 "distance": "--distance"}
-# passed to every fit that takes them, never refused (they tune, not choose, the fit)
-COMMON_OPTIONS = ("seed", "noise_px", "covariance")
 # auto refuses a pick whose cross-validated error is beyond both (px; times the expected Euclidean noise)
 NO_FIT_PX, NO_FIT_NOISE_FACTOR = 10.0, 20.0
 
@@ -75,8 +73,8 @@ def given_options(**options):
 
 
 def options_for(name, options):
-    """The options of ``options`` that model ``name`` takes (fix: only its patterns that match its
-    parameters; see check_options)."""
+    """The options of ``options`` that model ``name`` takes (seed, noise_px and covariance, which tune
+    rather than choose a fit, are passed this way to every model that takes them, never refused)."""
     takes = fit_options(name)
     return {k: v for k, v in options.items() if k in takes}
 
@@ -92,7 +90,7 @@ def plan_fits(names, n_points, options, folds=None):
     points, is refused by name. Several (auto, folds given): the fits run on folds' training sets;
     an option applies to the candidates that take it (a --fix pattern to those with a matching
     parameter), one that no candidate takes is refused, and a candidate that cannot be fitted on so
-    few points is left out (named in the returned dict's '_left_out'). Raises InputError."""
+    few points is left out. Returns (plan, left_out: {name: why}). Raises InputError."""
     given = given_options(**options)
     n_fit = n_points if folds is None else n_points - math.ceil(n_points / folds)
     plan, left_out, left_errors, taken, matched = {}, {}, {}, set(), set()
@@ -151,8 +149,7 @@ def plan_fits(names, n_points, options, folds=None):
             needed = min(_points_for_folds(model_class(n).min_points, folds) for n in names)
             raise DegenerateGeometryError(f"{n_points} control points, at least {needed} needed "
                                           f"({folds}-fold cross-validation fits on {n_fit} of them)")
-    plan["_left_out"] = left_out
-    return plan
+    return plan, left_out
 
 
 def _points_for_folds(min_points, folds):
@@ -220,8 +217,7 @@ def calibrate(object_points, image_points, image_size=(2048, 1024), model="auto"
     names = model_names() if model == "auto" else [model]
     for n in names:
         model_class(n)
-    plan = plan_fits(names, len(p), options, folds if model == "auto" else None)
-    left_out = plan.pop("_left_out")
+    plan, left_out = plan_fits(names, len(p), options, folds if model == "auto" else None)
     require_not_coplanar(p, "control points", "a calibration needs points off that plane (walls, floor, ceiling "
                          "and posts at several depths)")
     common = {"seed": seed, "noise_px": noise_px}

@@ -327,17 +327,17 @@ def test_implausible_data_is_named(room):
 
 def test_auto_gives_each_option_to_the_models_that_take_it():
     from panok_cv.calibrate import plan_fits
-    plan = plan_fits(pk.model_names(), 92, {"robust": True, "clusters": 8, "fix": ("cam*.k1",)}, folds=5)
-    assert plan.pop("_left_out") == {}
+    plan, left_out = plan_fits(pk.model_names(), 92, {"robust": True, "clusters": 8, "fix": ("cam*.k1",)}, folds=5)
+    assert left_out == {}
     assert plan["dlt"] == {} and plan["equirect"] == {"robust": True}
     assert plan["kmeans-grid"] == {"robust": True, "clusters": 8, "fix": ()}   # no kmeans-grid parameter is cam*.k1
     assert plan["ladybug-rig"] == {"robust": True, "fix": ("cam*.k1",)}
     with pytest.raises(pk.InputError, match="no candidate model takes --distance"):
         plan_fits(["equirect", "ladybug-rig"], 92, {"distance": "correlation"}, folds=5)
     # too few points for some candidates only: those are left out and named
-    plan = plan_fits(pk.model_names(), 9, {}, folds=5)
-    assert set(plan["_left_out"]) == {"kmeans-grid"} and "too few" in plan["_left_out"]["kmeans-grid"]
-    assert set(plan) - {"_left_out"} == set(pk.model_names()) - {"kmeans-grid"}
+    plan, left_out = plan_fits(pk.model_names(), 9, {}, folds=5)
+    assert set(left_out) == {"kmeans-grid"} and "too few" in left_out["kmeans-grid"]
+    assert set(plan) == set(pk.model_names()) - {"kmeans-grid"}
     with pytest.raises(pk.InputError, match="--clusters 4"):   # given, impossible: refused, not left out
         plan_fits(pk.model_names(), 9, {"clusters": 4}, folds=5)
     with pytest.raises(pk.DegenerateGeometryError, match="7 control points, at least 8 needed"):

@@ -77,10 +77,11 @@ class CameraModel:
             return q, J_p, np.zeros(0, np.intp)
         return self.project_head(p_head), None, np.zeros(0, np.intp)
 
-    def map_samples(self, p_head, exact=False):
+    def map_samples(self, p_head, exact=False, cameras=True):
         """For maps: raw pixels (N, 2) of head-frame points, and the camera (N,) each went through
-        (None for models of one camera: nothing in their maps jumps). Models with a table answer from it
-        unless exact, within ``fast_tolerance_px`` in the maps' measure (geometry.map_pixel_error)."""
+        (None for models of one camera: nothing in their maps jumps; cameras=False: not needed, the
+        samples are not interpolated between). Models with a table answer from it unless exact, within
+        ``fast_tolerance_px`` in the maps' measure (geometry.map_pixel_error)."""
         return self.project_head(p_head), None
 
     fast_tolerance_px = 0.0   # how far project_head_table may be from project_head
@@ -290,9 +291,10 @@ class CameraModel:
         D = self._depth(depth)
         view = MapView(w, h, Kinv, Rm)
 
-        def samples_of(qo):
+        def samples_of(qo, cameras=True):
             d = view.directions(qo)
-            return self._chunked(lambda a: self._map_samples_or_none(a if D is None else D * a, exact), d, (2,), ())
+            return self._chunked(lambda a: self._map_samples_or_none(a if D is None else D * a, exact, cameras), d,
+                                 (2,), ())
 
         if exact or w * h <= 4 * MAP_CELL_PX ** 2:
             uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
@@ -306,8 +308,8 @@ class CameraModel:
             return np.dstack([mapx, mapy]), None
         return cv2.convertMaps(mapx, mapy, cv2.CV_16SC2)
 
-    def _map_samples_or_none(self, p_head, exact):
-        q, cam = self.map_samples(p_head, exact)
+    def _map_samples_or_none(self, p_head, exact, cameras=True):
+        q, cam = self.map_samples(p_head, exact, cameras)
         return q, (np.zeros(len(q)) if cam is None else cam)
 
     # ---- helpers --------------------------------------------------------------------------------

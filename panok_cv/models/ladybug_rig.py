@@ -57,8 +57,8 @@ VIEW_LIMIT = np.deg2rad(110.0)
 _GATHER_MAX_POINTS = 8192   # below it, per-point cameras go in one gathered pass, above it per camera
 # a control point this far off a fit (the larger of: px; times the Euclidean noise) says the fit is wrong there
 WRONG_BASIN_MIN_PX, WRONG_BASIN_SIGMAS = 2.0, 8.0
-NOT_SEEN = -3.0             # the seam score of a camera that does not see a point (scores are cosines >= -1)
 COVERAGE_EDGE_RAD = 0.06   # map samples this near a camera's coverage limit are not interpolated across (maps)
+NOT_SEEN = -3.0             # the seam score of a camera that does not see a point (scores are cosines >= -1)
 FAR_SPHERE_M = 1e4          # a stitching sphere at infinity is taken at this radius for what a camera sees
 
 
@@ -366,12 +366,12 @@ class LadybugRigModel(CameraModel):
     def project_head_table(self, p_head, jacobian=False):
         return self.table().project_block(p_head, jacobian)
 
-    def map_samples(self, p_head, exact=False):
-        """Raw pixels of head-frame points for maps, and the camera each went through; a sample near a
-        camera's coverage limit (its own, or that of the nearest-axis camera at its sphere point, within
-        COVERAGE_EDGE_RAD: there the seam rule hands the point to another camera, in slivers narrower
-        than a map cell) gets a code of its own (negative, never repeated), so that no map cell
-        interpolates across it."""
+    def map_samples(self, p_head, exact=False, cameras=True):
+        """Raw pixels of head-frame points for maps, and (cameras) the camera each went through; a sample
+        within COVERAGE_EDGE_RAD of a camera's coverage limit (its own, or that of the nearest-axis camera
+        at its sphere point: there the seam rule can hand the point to another camera in a sliver
+        narrower than a map cell) gets a code of its own (negative, not repeated within 4M samples), so
+        that no map cell interpolates across it."""
         p = np.asarray(p_head, dtype=np.float64)
         if exact:
             chosen, q, _ = self._project_by_owner(p)
@@ -379,18 +379,20 @@ class LadybugRigModel(CameraModel):
         q, chosen, rest = self.table().map_block(p)
         if len(rest):
             chosen[rest], q[rest], _ = self._project_by_owner(p[rest])
+        if not cameras:
+            return q, chosen
         ok = np.flatnonzero(np.all(np.isfinite(q), axis=1))
         S = pano.sphere_from_pano(q[ok], self.image_size, radius=1.0)
         nearest = np.argmax(self._seam_scores(S, unit=True), axis=1)
         rho = max(float(self.intrinsics[-1]), 1.0 / FAR_SPHERE_M)
         limit = COVERAGE_EDGE_RAD * self._camera_constants()["focal"]
-        edge = (np.abs(self.sensor_margin(S / rho, nearest)) < limit[nearest]) | \
-            (self.sensor_margin(p[ok], chosen[ok]) < limit[chosen[ok]])
-        if edge.any():
+        edge = ok[(np.abs(self.sensor_margin(S / rho, nearest)) < limit[nearest]) |
+                  (self.sensor_margin(p[ok], chosen[ok]) < limit[chosen[ok]])]
+        if len(edge):
             start = self._cache.get("edge_codes", 0)
-            self._cache["edge_codes"] = start + int(edge.sum())
+            self._cache["edge_codes"] = (start + len(edge)) % (1 << 22)   # float32-exact codes in the maps
             chosen = chosen.astype(np.int64)
-            chosen[ok[edge]] = -1 - start - np.arange(int(edge.sum()))
+            chosen[edge] = -1 - (start + np.arange(len(edge))) % (1 << 22)
         return q, chosen
 
     # ---- the raw cameras (for exports) ------------------------------------------------------------

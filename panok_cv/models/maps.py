@@ -183,12 +183,12 @@ def interpolated_map(image_size, samples_of, view):
     by, bx = np.nonzero(~(ok1 | ok2) & ~(one_camera & block_one_camera))
     if len(by):
         Up, Vp = _half_cells(image_size, samples_of, node, node_cam, by, bx, gx, gy, c, w, h, mapx, mapy)
-        q = samples_of(np.column_stack([Up, Vp]).astype(np.float64))[0]
+        q = samples_of(np.column_stack([Up, Vp]).astype(np.float64), cameras=False)[0]
         mapx[Vp, Up], mapy[Vp, Up] = q[:, 0], q[:, 1]
     by, bx = np.nonzero(~(ok1 | ok2) & one_camera & block_one_camera)
     if len(by):
         Up, Vp = _cell_pixels(by, bx, c, w, h)
-        q = samples_of(np.column_stack([Up, Vp]).astype(np.float64))[0]
+        q = samples_of(np.column_stack([Up, Vp]).astype(np.float64), cameras=False)[0]
         mapx[Vp, Up], mapy[Vp, Up] = q[:, 0], q[:, 1]
     return np.ascontiguousarray(mapx, dtype=np.float32), np.ascontiguousarray(mapy, dtype=np.float32)
 
