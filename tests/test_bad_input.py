@@ -167,7 +167,7 @@ def test_existing_output_survives_a_failed_run(tmp_path, good_csv):
     bad = tmp_path / "bad.csv"
     bad.write_text("id,X,Y,Z,u,v\nC1,1,2,3,4,x\n")
     assert main(["calibrate", str(bad), "--image-size", "2048x1024", "-o", str(out)]) == 2
-    assert out.read_text() == "precious"
+    assert out.read_bytes() == b"precious"
 
 
 def test_api_errors_are_value_errors(room, tmp_path):

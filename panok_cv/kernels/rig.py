@@ -33,14 +33,20 @@ def _lens(d0, d1, d2, k0, k1):
     return s * e0, s * e1, math.cos(tp)
 
 
-@njit(cache=True, error_model="numpy")
-def _through(p, k, C, A, EA, K0, K1, B, rho, W, H):
-    """Point p (3,) through camera k: the unit stitched direction S (3,) and its pixel (u, v)."""
-    a0, a1, a2 = p[0] - C[k, 0], p[1] - C[k, 1], p[2] - C[k, 2]
+@njit(cache=True, error_model="numpy", inline="always")
+def _camera_ray(x0, x1, x2, k, C, A, K0, K1):
+    """The head-frame point x in camera k's nominal frame, d = A_k^T (x - c_k), through its lens mismatch."""
+    a0, a1, a2 = x0 - C[k, 0], x1 - C[k, 1], x2 - C[k, 2]
     d0 = a0 * A[k, 0, 0] + a1 * A[k, 1, 0] + a2 * A[k, 2, 0]
     d1 = a0 * A[k, 0, 1] + a1 * A[k, 1, 1] + a2 * A[k, 2, 1]
     d2 = a0 * A[k, 0, 2] + a1 * A[k, 1, 2] + a2 * A[k, 2, 2]
-    l0, l1, l2 = _lens(d0, d1, d2, K0[k], K1[k])
+    return _lens(d0, d1, d2, K0[k], K1[k])
+
+
+@njit(cache=True, error_model="numpy")
+def _through(p, k, C, A, EA, K0, K1, B, rho, W, H):
+    """Point p (3,) through camera k: the unit stitched direction S (3,) and its pixel (u, v)."""
+    l0, l1, l2 = _camera_ray(p[0], p[1], p[2], k, C, A, K0, K1)
     w0 = EA[k, 0, 0] * l0 + EA[k, 0, 1] * l1 + EA[k, 0, 2] * l2
     w1 = EA[k, 1, 0] * l0 + EA[k, 1, 1] * l1 + EA[k, 1, 2] * l2
     w2 = EA[k, 2, 0] * l0 + EA[k, 2, 1] * l1 + EA[k, 2, 2] * l2
@@ -70,11 +76,7 @@ def _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1, principal, senso
         return False
     if c >= surely_cos[k]:
         return True
-    a0, a1, a2 = x0 - C[k, 0], x1 - C[k, 1], x2 - C[k, 2]
-    d0 = a0 * A[k, 0, 0] + a1 * A[k, 1, 0] + a2 * A[k, 2, 0]
-    d1 = a0 * A[k, 0, 1] + a1 * A[k, 1, 1] + a2 * A[k, 2, 1]
-    d2 = a0 * A[k, 0, 2] + a1 * A[k, 1, 2] + a2 * A[k, 2, 2]
-    l0, l1, l2 = _lens(d0, d1, d2, K0[k], K1[k])
+    l0, l1, l2 = _camera_ray(x0, x1, x2, k, C, A, K0, K1)
     n0 = M[k, 0, 0] * l0 + M[k, 0, 1] * l1 + M[k, 0, 2] * l2
     n1 = M[k, 1, 0] * l0 + M[k, 1, 1] * l1 + M[k, 1, 2] * l2
     n2 = M[k, 2, 0] * l0 + M[k, 2, 1] * l1 + M[k, 2, 2] * l2
