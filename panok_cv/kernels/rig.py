@@ -243,3 +243,42 @@ def project_by_owner(p, count_owners, C, A, EA, M, K0, K1, B, axis, rho, rho_far
         chosen[i] = owner_cam
         consistent[i] = owners == 1
     return chosen, q, consistent
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def regions(S, cams, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB, focal, lens_k1, principal, sensor,
+            surely_cos, view_cos):
+    """For unit stitched directions S (N, 3): the camera whose region holds each (of the cameras that see
+    its sphere point the nearest axis, the first of equals; where none sees it the nearest axis of all),
+    and, where cams[i] >= 0, camera cams[i]'s seam margin there (its score less the best other's, as in
+    project_by_owner; NaN where cams[i] < 0)."""
+    n, n_cam = S.shape[0], C.shape[0]
+    owner = np.empty(n, np.int64)
+    margin = np.full(n, np.nan)
+    sc = np.empty((n, n_cam))
+    for i in prange(n):
+        s0, s1, s2 = S[i, 0], S[i, 1], S[i, 2]
+        _scores(s0, s1, s2, axis, rho_B, rho_B_axis, rho2_BB, sc[i])
+        X0, X1, X2 = s0 / rho_far, s1 / rho_far, s2 / rho_far
+        best, nearest, tried = -1, 0, 0
+        for j in range(n_cam):
+            if sc[i, j] > sc[i, nearest]:
+                nearest = j
+        while True:                     # the cameras by descending score, the first that sees the point
+            j_best, s_best = -1, -np.inf
+            for j in range(n_cam):
+                if not (tried >> j) & 1 and sc[i, j] > s_best:
+                    j_best, s_best = j, sc[i, j]
+            if j_best < 0:
+                break
+            tried |= 1 << j_best
+            if _sees(X0, X1, X2, j_best, C, A, M, K0, K1, axis, focal, lens_k1, principal, sensor, surely_cos,
+                     view_cos):
+                best = j_best
+                break
+        owner[i] = best if best >= 0 else nearest
+        if cams[i] >= 0:
+            margin[i] = _region_margin(s0, s1, s2, cams[i], sc[i], C, A, M, K0, K1, axis, rho_far, rho_B,
+                                       rho_B_axis, rho2_BB, focal, lens_k1, principal, sensor, surely_cos,
+                                       view_cos)[1]
+    return owner, margin

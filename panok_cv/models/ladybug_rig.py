@@ -58,7 +58,6 @@ _GATHER_MAX_POINTS = 8192   # below it, per-point cameras go in one gathered pas
 # a control point this far off a fit (the larger of: px; times the Euclidean noise) says the fit is wrong there
 WRONG_BASIN_MIN_PX, WRONG_BASIN_SIGMAS = 2.0, 8.0
 COVERAGE_EDGE_RAD = 0.06   # map samples this near a camera's coverage limit are not interpolated across (maps)
-NOT_SEEN = -3.0             # the seam score of a camera that does not see a point (scores are cosines >= -1)
 FAR_SPHERE_M = 1e4          # a stitching sphere at infinity is taken at this radius for what a camera sees
 
 
@@ -211,52 +210,22 @@ class LadybugRigModel(CameraModel):
         pp = np.einsum("ij,ij->i", p, p)[:, None]
         return (p @ a.T - np.einsum("ij,ij->i", C, a)) / np.sqrt(pp - 2.0 * (p @ C.T) + np.einsum("ij,ij->i", C, C))
 
-    def visible_seam_scores(self, v_head, cams=None, unit=False):
-        """_seam_scores with every camera that does not see the stitching-sphere point of v_head (its raw
-        image does not hold it: ``sees``) set to NOT_SEEN, as far as needed: for each point the best
-        camera that sees its point, and, with cams (N,), that camera and the best other one that sees it.
-        The stitcher's seam rule (docs/conventions.md) ranks only the cameras that see the point."""
-        S = v_head if unit else v_head / np.linalg.norm(v_head, axis=1, keepdims=True)
-        sc = self._seam_scores(S, unit=True)
-        rho = max(float(self.intrinsics[-1]), 1.0 / FAR_SPHERE_M)
-        P = S / rho                                   # the sphere points (m, head frame)
-        rows = np.arange(len(S))
-        resolved = np.zeros(sc.shape, bool)
-
-        def mark(idx, cam):
-            seen = self.sees(P[idx], cam)
-            resolved[idx, cam] = True
-            sc[idx[~seen], cam[~seen]] = NOT_SEEN
-
-        def resolve(exclude=None):
-            while True:
-                cand = sc.copy()
-                if exclude is not None:
-                    cand[rows, exclude] = -np.inf
-                best = np.argmax(cand, axis=1)
-                todo = np.flatnonzero(~resolved[rows, best] & (cand[rows, best] > NOT_SEEN))
-                if not len(todo):
-                    return
-                mark(todo, best[todo])
-
-        if cams is not None:
-            cams = np.broadcast_to(np.asarray(cams, np.intp), (len(S),))
-            mark(rows, cams)
-        resolve()
-        if cams is not None:
-            resolve(exclude=cams)
-        return sc
+    def regions(self, v_head, cams=None):
+        """(owner (N,), margin (N,)) of panorama directions v_head (N, 3): the camera whose region holds
+        each (of the cameras that see its stitching-sphere point, the one whose axis is nearest, seen
+        from its stitch origin; where none sees it, a gap such as the nadir, the nearest axis of all),
+        and with cams (N,) that camera's seam margin there (its score less the best other camera's that
+        sees the point; > 0 where it owns the direction). The seam rule in kernels/rig.py, written once."""
+        S = np.ascontiguousarray(v_head, dtype=np.float64).reshape(-1, 3)
+        S = S / np.linalg.norm(S, axis=1, keepdims=True)
+        cams = np.full(len(S), -1, np.int64) if cams is None else \
+            np.ascontiguousarray(np.broadcast_to(np.asarray(cams, np.int64), (len(S),)))
+        k = self._kernel_constants()
+        return rig_kernel.regions(S, cams, k[0], k[1], k[3], k[4], k[5], k[7], k[9], k[10], k[11], k[12], *k[14:20])
 
     def owner(self, v_head):
-        """Camera index owning each panorama direction (N,3): of the cameras that see its stitching-sphere
-        point, the one whose axis is nearest, seen from its stitch origin; where none sees it (a gap:
-        the nadir), the nearest axis of all."""
-        sc = self.visible_seam_scores(v_head)
-        best = np.argmax(sc, axis=1)
-        gap = sc[np.arange(len(sc)), best] <= NOT_SEEN
-        if gap.any():
-            best[gap] = np.argmax(self._seam_scores(v_head[gap]), axis=1)
-        return best
+        """Camera index owning each panorama direction (N,3) (``regions``)."""
+        return self.regions(v_head)[0]
 
     def camera_of_point(self, p_head):
         return self._project_by_owner(np.asarray(p_head, dtype=np.float64))[0]

@@ -409,11 +409,7 @@ class RigTable:
     def _margin(self, S, cam):
         """(N,): camera cam's (an index, or one per point) seam score at the unit directions S (N, 3)
         less the best other camera's, of those that see its sphere point (> 0: cam owns the direction)."""
-        sc = self.model.visible_seam_scores(S, cam, unit=True)
-        rows = np.arange(len(S))
-        mine = sc[rows, cam]
-        sc[rows, cam] = -np.inf
-        return mine - sc.max(axis=1)
+        return self.model.regions(S, cam)[1]
 
     def _sees(self, X, Y, Z, cams, word, sensor):
         """model.sees for points (components) each with its own camera cams (N,), from their cells'
