@@ -8,7 +8,8 @@ through the layout's lens), and whether the image lands in that camera's region 
 the sphere point, the nearest axis from its stitch centre). The first owner in the layout's order is
 returned; a point no camera owns takes the seeing camera whose image comes nearest its own region, and a
 point no camera sees the nearest axis. Any number of cameras. Constants come from
-``LadybugRigModel._kernel_constants``; ``project_by_owner`` is the one entry point.
+``LadybugRigModel._kernel_constants``; the entry points are ``project_by_owner`` (room points) and
+``regions`` (panorama directions: which camera owns each, and a camera's seam margin).
 """
 import math
 
