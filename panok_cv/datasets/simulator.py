@@ -111,6 +111,34 @@ class SimulatedHead:
         visible = np.where(seen, scores, -np.inf)
         return np.where(seen.any(axis=0), np.argmax(visible, axis=0), np.argmax(scores, axis=0))
 
+    def rays_from_pano(self, v_head):
+        """The ray each panorama direction v_head (N, 3) really shows: (origins (N, 3), unit directions
+        (N, 3)) in the head frame, from the owning camera's TRUE centre. The stitcher wrote the pixel from
+        the raw pixel where its nominal camera sees the sphere point; the true camera saw, at that raw
+        pixel, its own ray. In a gap (no camera sees the point) the nearest axis's camera is followed past
+        its sensor, as a stitcher that fills the gap from it would."""
+        v = np.asarray(v_head, dtype=np.float64)
+        S = self.stitch_radius_m * v / np.linalg.norm(v, axis=1, keepdims=True)
+        own = self.owner(v)
+        origins, dirs = np.empty_like(S), np.empty_like(S)
+        for i, (true, nom) in enumerate(zip(self.true_cameras, self.nominal.cameras)):
+            m = own == i
+            raw, _ = _raw_from_direction(nom, (S[m] - nom.centre) @ nom.head_from_camera)
+            dirs[m] = _direction_from_raw(true, raw) @ true.head_from_camera.T
+            origins[m] = true.centre
+        return origins, dirs
+
+    def pano_through_camera(self, p_head, i):
+        """(N, 2) panorama pixels where camera i's raw pixels of head-frame points (N, 3) are stitched, in
+        or out of its region (nowhere the stitcher would not look: NaN beyond max_theta)."""
+        true, nom = self.true_cameras[i], self.nominal.cameras[i]
+        raw, theta = _raw_from_direction(true, (np.asarray(p_head, float) - true.centre) @ true.head_from_camera)
+        S = _sphere_hit(np.asarray(nom.centre), _direction_from_raw(nom, raw) @ nom.head_from_camera.T,
+                        self.stitch_radius_m)
+        q = _pixel_from_direction(S / np.linalg.norm(S, axis=1, keepdims=True), self.image_size)
+        q[theta >= self.max_theta] = np.nan
+        return q
+
     def pano_from_head(self, p_head):
         """(N, 3) head-frame points -> (N, 2) panorama pixels; NaN where no camera's image holds it."""
         p = np.asarray(p_head, dtype=np.float64)

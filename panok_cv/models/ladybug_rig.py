@@ -233,6 +233,11 @@ class LadybugRigModel(CameraModel):
     def camera_of_pixel(self, q):
         return self.owner(pano.sphere_from_pano(np.asarray(q, dtype=np.float64), self.image_size, radius=1.0))
 
+    def project_through_camera(self, p_head, i):
+        """Panorama pixels (N, 2) where camera i's pixels put head-frame points (N, 3), whether or not i
+        owns them there (inside i's region of the panorama, a central projection from its centre)."""
+        return self._through_camera(np.asarray(p_head, dtype=np.float64).reshape(-1, 3), i)[0]
+
     # ---- core ---------------------------------------------------------------------------------------
     def _through_camera(self, p, i, jacobian=False):
         rot, C, K0, K1, _ = self._unpack()

@@ -1,0 +1,305 @@
+"""``panok sfm``: a sequence of stitched panoramas from a calibrated head -> a COLMAP reconstruction.
+
+Steps (pycolmap, CPU): the panoramas are re-sampled into virtual views (panok_cv.views: one central
+camera per physical camera for ``rig``); SIFT on each view with its mask; the views become a COLMAP rig
+(each view's calibrated pose in the head, its translation metric) and each panorama a frame; sequential
+or exhaustive matching with rig verification; incremental mapping with the rig and the intrinsics held
+fixed; for rig views the rig's rotations are then refined on the sequence's own observations
+(rig_refinement.py) with the camera centres held, so the scale stays metric. Everything is built in a
+temporary folder beside the output, which then replaces the output folder in one rename.
+"""
+import os
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pycolmap
+from tqdm import tqdm
+
+from panok_cv.errors import InputError, PanokError
+from panok_cv.io import check_output_folder, atomic_write_text
+from panok_cv.poses import poses_csv_text
+from panok_cv.views import build_views
+
+from .export import rigid_from_pose
+
+DEFAULT_MAX_FEATURES = 8192        # per panorama, split over its views by the area each keeps
+SEQUENTIAL_OVERLAP = 10            # frames each frame is matched with (sequential matching)
+MATCHERS = ("sequential", "exhaustive")
+
+
+class ReconstructionError(PanokError, RuntimeError):
+    """The panoramas gave no reconstruction (too few matches, no initial pair...)."""
+
+
+@dataclass
+class SfmResult:
+    """reconstruction: the largest pycolmap.Reconstruction; names: panorama base names in input order;
+    poses: head_from_world (R, t) of each, None if not registered; views: the mode used; metric: whether
+    the reconstruction's unit is the metre; refined_model: the model with the refined rig (or None);
+    seconds: per stage; stats: the report's numbers."""
+    reconstruction: object
+    names: list
+    poses: list
+    views: str
+    metric: bool
+    refined_model: object = None
+    seconds: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
+
+
+def read_panoramas(paths, image_size):
+    """(names, images) of panorama files (8-bit grey), all checked before anything is written: readable
+    images of the model's image size, unique base names, at least two."""
+    paths = [Path(p) for p in paths]
+    if len(paths) < 2:
+        raise InputError(f"sfm: {len(paths)} panorama given, at least 2 needed")
+    names = [p.name for p in paths]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise InputError(f"sfm: panorama names must be unique without their folders: {', '.join(dup)} repeats")
+    images = []
+    for p in paths:
+        if not p.is_file():
+            raise InputError(f"{p}: no such panorama file")
+        img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            raise InputError(f"{p}: cannot be read as an image")
+        if (img.shape[1], img.shape[0]) != tuple(image_size):
+            raise InputError(f"{p}: is {img.shape[1]}x{img.shape[0]}, the model is for {image_size[0]}x{image_size[1]} "
+                             "panoramas")
+        images.append(img)
+    return names, images
+
+
+def read_mask(path, image_size):
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise InputError(f"{path}: the mask cannot be read as an image")
+    if (img.shape[1], img.shape[0]) != tuple(image_size):
+        raise InputError(f"{path}: the mask is {img.shape[1]}x{img.shape[0]}, the panoramas {image_size[0]}x{image_size[1]}")
+    return img
+
+
+def _write_png(path, image):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), image):
+        raise OSError(f"cannot write {path}")
+
+
+def _write_views(image_dir, mask_dir, names, images, views, bar=None):
+    """images/VIEW/NAME and masks/VIEW/NAME.png (COLMAP's mask naming) of every panorama in every view."""
+    for name, img in zip(names, images):
+        for v in views:
+            _write_png(image_dir / v.name / name, v.render(img))
+            _write_png(mask_dir / v.name / f"{name}.png", v.mask)
+        if bar is not None:
+            bar.update(1)
+
+
+def _feature_budget(views, max_features):
+    area = np.array([max(int((v.mask > 0).sum()), 1) for v in views], float)
+    return [max(64, int(round(max_features * a / area.sum()))) for a in area]
+
+
+def rig_config(views):
+    """COLMAP's rig of the views: view 0 the reference sensor; view k's cam_from_rig from the views'
+    poses in the head frame (x_head = R_k x_k + c_k)."""
+    R0, c0 = views[0].head_from_view, views[0].centre
+    cams = []
+    for k, v in enumerate(views):
+        if k == 0:
+            cams.append(pycolmap.RigConfigCamera(ref_sensor=True, image_prefix=f"{v.name}/"))
+            continue
+        R = v.head_from_view.T @ R0
+        t = v.head_from_view.T @ (c0 - v.centre)
+        cams.append(pycolmap.RigConfigCamera(ref_sensor=False, image_prefix=f"{v.name}/", cam_from_rig=rigid_from_pose(R, t)))
+    return pycolmap.RigConfig(cameras=cams)
+
+
+def head_poses(rec, views, names):
+    """head_from_world (R, t) of each panorama from the reconstruction (None where not registered)."""
+    out = []
+    for name in names:
+        pose = None
+        for v in views:
+            image = rec.find_image_with_name(f"{v.name}/{name}")
+            if image is not None and image.has_pose:
+                m = image.cam_from_world().matrix()
+                R = v.head_from_view @ m[:, :3]
+                pose = (R, v.head_from_view @ m[:, 3] + v.centre)
+                break
+        out.append(pose)
+    return out
+
+
+class _Stages:
+    """Stage timing and one progress line per stage (tqdm on stderr)."""
+
+    def __init__(self, enabled):
+        self.enabled, self.seconds = enabled, {}
+
+    def bar(self, name, total, unit):
+        return tqdm(total=total, desc=f"panok sfm: {name}", unit=unit, disable=not self.enabled, file=sys.stderr,
+                    leave=True, dynamic_ncols=True)
+
+    def run(self, name, fn):
+        t0 = time.perf_counter()
+        with self.bar(name, 1, "stage") as b:
+            out = fn()
+            b.update(1)
+        self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
+        return out
+
+
+def reconstruct(model, panoramas, output, views="auto", matcher="sequential", max_features=DEFAULT_MAX_FEATURES,
+                mask=None, refine_rig=None, seed=0, progress=True):
+    """Reconstruct a sequence of panoramas (file paths) taken with the calibrated head ``model`` into
+    the folder ``output`` (replaced as a whole when done): sparse/ (COLMAP binary, rigs and frames),
+    panoramas.csv, report.md, model-refined.json (rig refined), images/, masks/, database.db.
+    refine_rig: None = yes for rig views. Returns an :class:`SfmResult`; raises InputError for bad
+    input (nothing written) and ReconstructionError when no reconstruction comes out."""
+    if matcher not in MATCHERS:
+        raise InputError(f"sfm: --matcher must be one of {', '.join(MATCHERS)}, got {matcher!r}")
+    if int(max_features) < 100:
+        raise InputError(f"sfm: --max-features must be at least 100, got {max_features}")
+    output = check_output_folder(output)
+    names, images = read_panoramas(panoramas, model.image_size)
+    pano_mask = read_mask(mask, model.image_size) if mask is not None else None
+    mode, vs = build_views(model, views, pano_mask)
+    refine = (mode == "rig") if refine_rig is None else bool(refine_rig)
+    if refine and mode != "rig":
+        raise InputError(f"sfm: --refine-rig needs rig views, not {mode}")
+    stages = _Stages(progress)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix=f".{output.name}.", dir=output.parent))
+    try:
+        result = _reconstruct_in(work, model, names, images, mode, vs, matcher, int(max_features), refine, seed, stages)
+        _replace_folder(work, output)
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+    return result
+
+
+def _reconstruct_in(work, model, names, images, mode, vs, matcher, max_features, refine, seed, stages):
+    image_dir, mask_dir, db = work / "images", work / "masks", work / "database.db"
+    t0 = time.perf_counter()
+    with stages.bar("views", len(images), "pano") as b:
+        _write_views(image_dir, mask_dir, names, images, vs, b)
+    stages.seconds["views"] = time.perf_counter() - t0
+
+    pycolmap.set_random_seed(int(seed))
+    budget = _feature_budget(vs, max_features)
+    t0 = time.perf_counter()
+    with stages.bar("features", len(vs), "view") as b:
+        for v, n in zip(vs, budget):
+            opts = pycolmap.FeatureExtractionOptions()
+            opts.sift.max_num_features = n
+            opts.use_gpu = False
+            pycolmap.extract_features(
+                db, image_dir, image_names=[f"{v.name}/{name}" for name in names],
+                camera_mode=pycolmap.CameraMode.SINGLE,
+                reader_options=pycolmap.ImageReaderOptions(camera_model=v.colmap_model,
+                                                           camera_params=",".join(repr(float(x)) for x in v.colmap_params()),
+                                                           mask_path=str(mask_dir)),
+                extraction_options=opts, device=pycolmap.Device.cpu)
+            b.update(1)
+    stages.seconds["features"] = time.perf_counter() - t0
+    rigged = len(vs) > 1
+    if rigged:
+        with pycolmap.Database.open(str(db)) as d:
+            pycolmap.apply_rig_config([rig_config(vs)], d)
+
+    def match():
+        mo = pycolmap.FeatureMatchingOptions()
+        mo.use_gpu = False
+        if rigged:
+            mo.rig_verification = True
+            mo.skip_image_pairs_in_same_frame = True
+        if matcher == "sequential":
+            po = pycolmap.SequentialPairingOptions(overlap=SEQUENTIAL_OVERLAP, loop_detection=False,
+                                                   expand_rig_images=rigged)
+            pycolmap.match_sequential(db, matching_options=mo, pairing_options=po, device=pycolmap.Device.cpu)
+        else:
+            pycolmap.match_exhaustive(db, matching_options=mo, device=pycolmap.Device.cpu)
+    stages.run("matching", match)
+
+    def mapping():
+        opts = pycolmap.IncrementalPipelineOptions(ba_refine_sensor_from_rig=False, ba_refine_focal_length=False,
+                                                   ba_refine_principal_point=False, ba_refine_extra_params=False)
+        opts.random_seed = int(seed)
+        sparse = work / "mapping"
+        sparse.mkdir()
+        return pycolmap.incremental_mapping(db, image_dir, sparse, opts)
+    recs = stages.run("mapping", mapping)
+    if not recs:
+        raise ReconstructionError("no reconstruction: the mapper found no initial pair (too few matches between "
+                                  "the panoramas' views; more features, more overlap, or exhaustive matching may help)")
+    rec = max(recs.values(), key=lambda r: (r.num_reg_frames(), r.num_points3D()))
+    refined = None
+    if refine:
+        from .rig_refinement import refine_rig
+        refined, vs = stages.run("refinement", lambda: refine_rig(rec, vs, model))
+        _write_views(image_dir, mask_dir, names, images, vs)
+    poses = head_poses(rec, vs, names)
+    if sum(p is not None for p in poses) < 2:
+        raise ReconstructionError(f"no reconstruction: {sum(p is not None for p in poses)} of {len(names)} panoramas "
+                                  "registered")
+    rec.update_point_3d_errors()
+    shutil.rmtree(work / "mapping")
+    (work / "sparse").mkdir()
+    rec.write(str(work / "sparse"))
+    result = SfmResult(rec, names, poses, mode, metric=(mode == "rig"), refined_model=refined,
+                       seconds=stages.seconds)
+    result.stats = reconstruction_stats(rec, names, poses, vs)
+    atomic_write_text(work / "panoramas.csv", poses_csv_text(names, poses))
+    if refined is not None:
+        from panok_cv.model_io import save_model
+        save_model(refined, work / "model-refined.json")
+    atomic_write_text(work / "report.md", report_text(result, model))
+    return result
+
+
+def reconstruction_stats(rec, names, poses, views):
+    return {"panoramas": len(names), "registered": sum(p is not None for p in poses),
+            "images": rec.num_reg_images(), "views_per_panorama": len(views), "points": rec.num_points3D(),
+            "mean_reprojection_px": float(rec.compute_mean_reprojection_error()),
+            "mean_track_length": float(rec.compute_mean_track_length()) if rec.num_points3D() else 0.0}
+
+
+def report_text(result, model):
+    s = result.stats
+    scale = ("metric: the rig's baselines are the calibrated camera centres (metres)" if result.metric else
+             "arbitrary: every view shares one centre, nothing in the data fixes the scale")
+    lines = ["# panok sfm report", "",
+             f"- model: {model.name} ({model.image_size[0]}x{model.image_size[1]})",
+             f"- views: {result.views} ({s['views_per_panorama']} per panorama)",
+             f"- registered panoramas: {s['registered']} of {s['panoramas']}",
+             f"- registered images: {s['images']}",
+             f"- 3-D points: {s['points']}",
+             f"- mean reprojection error: {s['mean_reprojection_px']:.3f} px",
+             f"- mean track length: {s['mean_track_length']:.2f}",
+             f"- scale: {scale}",
+             f"- rig refined: {'yes, model-refined.json' if result.refined_model is not None else 'no'}",
+             "", "| stage | seconds |", "|---|---|"]
+    lines += [f"| {k} | {v:.1f} |" for k, v in result.seconds.items()]
+    lines += [f"| total | {sum(result.seconds.values()):.1f} |", ""]
+    return "\n".join(lines)
+
+
+def _replace_folder(work, output):
+    """Put the finished ``work`` folder at ``output``: an existing output folder is moved aside first and
+    deleted after, so ``output`` is either the old folder or the new one, never a half-written one."""
+    old = None
+    if output.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{output.name}.old.", dir=output.parent))
+        os.rename(output, old / "previous")
+    os.rename(work, output)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
