@@ -160,14 +160,57 @@ def cmd_evaluate(a):
     return 0
 
 
+DATASETS = ("ladybug2-room", "ladybug2-sequence")
+
+
 def cmd_dataset(a):
     from .datasets import ladybug2_room, write_room
-    if a.name != "ladybug2-room":
-        raise InputError(f"dataset: expected 'ladybug2-room', got {a.name!r}")
+    if a.name not in DATASETS:
+        raise InputError(f"dataset: expected one of {', '.join(DATASETS)}, got {a.name!r}")
+    if a.name == "ladybug2-sequence":
+        return dataset_sequence(a)
+    if a.panoramas is not None:
+        raise InputError("dataset: --panoramas is for ladybug2-sequence")
     room = ladybug2_room(seed=a.seed, noise_px=a.noise) if (a.seed is not None or a.noise != 0.3) else ladybug2_room()
     folder = write_room(room, _out_folder(a.output))
     print(f"wrote {folder}/control.csv ({len(room.control.ids)} control points), check.csv "
           f"({len(room.check.ids)} check points), room.json")
+    return 0
+
+
+def dataset_sequence(a):
+    from .datasets.sequence import render_sequence, write_sequence
+    from tqdm import tqdm
+    n = 8 if a.panoramas is None else a.panoramas
+    if n < 2:
+        raise InputError(f"dataset: --panoramas must be at least 2, got {n}")
+    if a.noise != 0.3:
+        raise InputError("dataset: --noise is for ladybug2-room (the sequence's room has the default noise)")
+    folder = _out_folder(a.output)
+    with tqdm(total=n, desc="panok dataset: rendering", unit="pano", file=sys.stderr) as bar:
+        seq = render_sequence(seed=7 if a.seed is None else a.seed, n_panoramas=n,
+                              progress=lambda k, total: bar.update(1))
+    write_sequence(seq, folder)
+    print(f"wrote {folder}/pano_00.png ... pano_{n - 1:02d}.png, control.csv ({len(seq.room.control.ids)} control "
+          "points of the same head's calibration room), check.csv, room.json, poses.csv (the true head poses)")
+    return 0
+
+
+def cmd_sfm(a):
+    from .model_io import load_model
+    from panok_adapters.colmap.sfm import reconstruct, ReconstructionError
+    model = load_model(a.model)
+    try:
+        result = reconstruct(model, a.panoramas, a.output, views=a.views, matcher=a.matcher,
+                             max_features=a.max_features, mask=a.mask, refine_rig=a.refine_rig, seed=a.seed)
+    except ReconstructionError as e:
+        print(f"panok: sfm failed: {e}", file=sys.stderr)
+        return EXIT_NOT_CONVERGED
+    s = result.stats
+    print(f"{s['registered']} of {s['panoramas']} panoramas registered ({result.views} views), {s['points']} points, "
+          f"reprojection {s['mean_reprojection_px']:.3f} px, scale {'metric' if result.metric else 'arbitrary'}")
+    print(f"wrote {a.output}/sparse, panoramas.csv, report.md" +
+          (", model-refined.json" if result.refined_model is not None else ""))
     return 0
 
 
@@ -305,13 +348,44 @@ def build_parser():
         x.add_argument("-o", "--output", required=required, help=out_help)
         x.set_defaults(func=func)
 
-    d = sub.add_parser("dataset", help="write the bundled calibration room as CSV",
-                       description="Write the bundled simulated Ladybug2 room (control.csv, check.csv, room.json).")
-    d.add_argument("name", help="ladybug2-room")
+    d = sub.add_parser("dataset", help="write the bundled calibration room, or render a panorama sequence",
+                       description="ladybug2-room: the bundled simulated Ladybug2 room (control.csv, check.csv, "
+                       "room.json). ladybug2-sequence: stitched panoramas of a textured room along a 1.2 m loop, "
+                       "rendered through a simulated head (pano_00.png ...), the same head's calibration room "
+                       "(control.csv, check.csv, room.json) and the true head poses (poses.csv).")
+    d.add_argument("name", help="ladybug2-room or ladybug2-sequence")
     d.add_argument("-o", "--output", required=True, help="folder to write")
-    d.add_argument("--seed", type=int, default=None, help="simulate a new room with this seed (default: the bundled one)")
-    d.add_argument("--noise", type=float, default=0.3, help="measurement noise px per axis for a new room")
+    d.add_argument("--seed", type=int, default=None, help="simulate with this seed (room default: the bundled one; "
+                   "sequence default 7)")
+    d.add_argument("--noise", type=float, default=0.3, help="ladybug2-room: measurement noise px per axis for a new room")
+    d.add_argument("--panoramas", type=int, default=None, help="ladybug2-sequence: number of panoramas (default 8)")
     d.set_defaults(func=cmd_dataset)
+
+    sf = sub.add_parser("sfm", help="a sequence of panoramas from the calibrated head -> a COLMAP reconstruction",
+                        description="Re-sample each panorama into virtual views through the calibrated model, then "
+                        "pycolmap (CPU): SIFT with masks, the views as a rig, matching with rig verification, "
+                        "incremental mapping with the rig and intrinsics held; for rig views the rig is then refined "
+                        "on the sequence, each camera held to its calibration by a prior (the scale stays metric). "
+                        "Writes DIR/sparse (COLMAP binary), DIR/panoramas.csv, DIR/report.md, DIR/model-refined.json "
+                        "(refined rig), DIR/images, DIR/masks, DIR/database.db; DIR is replaced as a whole when done. "
+                        "Exit 2 on bad input (nothing written), 3 when no reconstruction comes out.")
+    sf.add_argument("model", help="model file (JSON) from panok calibrate")
+    sf.add_argument("panoramas", nargs="+", help="stitched panoramas of the model's image size, in sequence order")
+    sf.add_argument("-o", "--output", required=True, help="output folder")
+    sf.add_argument("--views", default="auto", choices=["auto", "rig", "perspective", "colmap", "spherical"],
+                    help="auto (default): rig for a model with physical cameras (one virtual camera per camera at its "
+                    "own centre), perspective otherwise (12 views through the model); colmap: COLMAP's own recipe "
+                    "(12 views, ideal equirectangular, one centre); spherical: COLMAP's EQUIRECTANGULAR camera")
+    sf.add_argument("--matcher", default="sequential", choices=["sequential", "exhaustive"],
+                    help="sequential (default, each frame with the next 10, no loop detection) or exhaustive")
+    sf.add_argument("--max-features", type=int, default=8192, help="SIFT features per panorama, split over its "
+                    "views by the area each keeps (default 8192)")
+    sf.add_argument("--mask", default=None, help="panorama-sized image, white = use: hides the vehicle or tripod")
+    sf.add_argument("--refine-rig", dest="refine_rig", action="store_true", default=None,
+                    help="refine the rig on the sequence (default for rig views)")
+    sf.add_argument("--no-refine-rig", dest="refine_rig", action="store_false", help="keep the calibrated rig")
+    sf.add_argument("--seed", type=int, default=0, help="seed of COLMAP's random choices (default 0)")
+    sf.set_defaults(func=cmd_sfm)
     rm = sub.add_parser("remap", help="apply a calibration to panorama images",
                         description="Write corrected equirectangular panoramas, perspective views in any direction, "
                         "or cube maps of each IMAGE into DIR (same names; _front, _right, ... for cube faces). Maps "

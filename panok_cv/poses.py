@@ -7,6 +7,7 @@ import csv
 import io
 
 import numpy as np
+from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from .errors import FileFormatError
@@ -81,9 +82,11 @@ def trajectory_errors(estimated, truth, iterations=50):
     registered), after the Sim(3) (s, W, t) that best maps the estimated head centres onto the true ones:
     - ``centre_rms_m``: head-centre RMS (the truth's unit), ``scale``: s (1.0: the estimate is metric);
     - ``rotation_rms_deg``: RMS over all pairs of registered panoramas of the angle between the estimated
-      and the true relative rotation R_i^T R_j (in the world frame, the estimate's turned by W). It does
-      not depend on how the head frame is turned in the head (R_i -> G R_i), which one calibration room
-      cannot fix better than its cameras' mean rotation error (docs/sfm.md);
+      and the true relative rotation R_i^T R_j (in the world frame, the estimate's turned by the world
+      rotation W that fits these relative rotations best, starting from the Sim(3)'s: so the head
+      centres' errors do not enter). It does not depend on how the head frame is turned in the head
+      (R_i -> G R_i), which one calibration room cannot fix better than its cameras' mean rotation
+      error (docs/sfm.md);
     - ``lever_arm_m`` and ``centre_rms_lever_m``: the same for the head frame's origin, which a room fixes
       only as well as its cameras' mean centre error: the estimated head origin's offset p in the true
       head frame, fitted with the Sim(3), and the centre RMS left once it is removed."""
@@ -98,11 +101,15 @@ def trajectory_errors(estimated, truth, iterations=50):
     Rt = np.array([truth[i][0] for i in both])
     s, W, t = align_sim3(ce, ct)
     res = ct - (s * ce @ W.T + t)
-    angles = []
-    for a in range(len(both)):
-        for b in range(a + 1, len(both)):
-            rel_e = W @ Re[a].T @ Re[b] @ W.T
-            angles.append(np.linalg.norm(Rotation.from_matrix(rel_e @ (Rt[a].T @ Rt[b]).T).as_rotvec()))
+    pairs = [(a, b) for a in range(len(both)) for b in range(a + 1, len(both))]
+    rel_e = np.array([Re[a].T @ Re[b] for a, b in pairs])
+    rel_t = np.array([Rt[a].T @ Rt[b] for a, b in pairs])
+
+    def pair_angles(w):
+        Wr = Rotation.from_rotvec(w).as_matrix() @ W
+        return Rotation.from_matrix(Wr @ rel_e @ Wr.T @ rel_t.transpose(0, 2, 1)).as_rotvec().ravel()
+
+    angles = np.linalg.norm(pair_angles(least_squares(pair_angles, np.zeros(3)).x).reshape(-1, 3), axis=1)
     p = np.zeros(3)
     for _ in range(iterations):
         sp, Wp, tp = align_sim3(ce, ct + np.einsum("nji,j->ni", Rt, p))

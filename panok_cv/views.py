@@ -198,15 +198,23 @@ def rig_views(model):
         size = tuple(int(np.ceil(x)) for x in hi - lo)
         view = View(f"cam{i}", "OPENCV_FISHEYE", (f, f), (float(-lo[0]), float(-lo[1])), size, R,
                     np.asarray(centre, float), None, None, camera=i)
-        rays = view.rays()
-        theta = np.arccos(np.clip(rays[:, 2], -1.0, 1.0))
-        qv = model.project_through_camera(centre + 10.0 * (rays @ R.T), i)
-        keep = (theta < MAX_FISHEYE_THETA) & np.all(np.isfinite(qv), axis=1)
-        keep[keep] = model.camera_of_pixel(qv[keep]) == i
-        view.panorama_map = np.nan_to_num(qv, nan=-1.0).astype(np.float32).reshape(size[1], size[0], 2)
-        view.mask = (255 * keep).astype(np.uint8).reshape(size[1], size[0])
+        sample_camera(model, view, view.rays() @ R.T, centre)
         views.append(view)
     return views
+
+
+def sample_camera(model, view, rays_head, origin):
+    """Fill a rig view's panorama_map and mask: its pixels' head-frame rays (h*w, 3) from ``origin`` (the
+    camera's centre in the model) through the model's camera ``view.camera``, kept where that camera owns
+    the panorama pixel and the ray is within MAX_FISHEYE_THETA of the view's axis."""
+    w, h = view.size
+    theta = np.arccos(np.clip(rays_head @ view.head_from_view[:, 2], -1.0, 1.0))
+    q = model.project_through_camera(np.asarray(origin, float) + 10.0 * rays_head, view.camera)
+    keep = (theta < MAX_FISHEYE_THETA) & np.all(np.isfinite(q), axis=1)
+    keep[keep] = model.camera_of_pixel(q[keep]) == view.camera
+    view.panorama_map = np.nan_to_num(q, nan=-1.0).astype(np.float32).reshape(h, w, 2)
+    view.mask = (255 * keep).astype(np.uint8).reshape(h, w)
+    return view
 
 
 def has_cameras(model):

@@ -13,13 +13,14 @@ reconstruction (frames, rig, points) and into the model (model-refined.json).
 
 Views here are the rig views of panok_cv.views (equidistant fisheye, one per physical camera).
 """
-import cv2
+from copy import copy
+
 import numpy as np
 import scipy.optimize
 import scipy.sparse
 from scipy.spatial.transform import Rotation
 
-from panok_cv.views import view_pixels, view_rays
+from panok_cv.views import view_pixels, view_rays, sample_camera, MAX_FISHEYE_THETA
 
 from .export import rigid_from_pose
 
@@ -65,7 +66,8 @@ def lens_correction(d_cam, k0, k1):
 
 def refine_rig(rec, views, model):
     """Refine the rig views of ``rec`` on its observations. Returns (the refined model or None, the
-    refined views); ``rec`` is updated in place: frames, rig, points, and every keypoint moved to its
+    refined views, what changed per view: rotation (deg), centre shift (mm), k0, k1); ``rec`` is updated
+    in place: frames, rig, points, and every keypoint moved to its
     refined view (``refined_view``), so images rendered through the refined views match it."""
     frame_ids, point_ids, view_of_camera, fr, vw, pt, xy = _observations(rec, views)
     F, K, P = len(frame_ids), len(views), len(point_ids)
@@ -131,9 +133,12 @@ def refine_rig(rec, views, model):
                                        max_nfev=MAX_EVALUATIONS, ftol=1e-8)
     x[free] = sol.x
     R, t, g, X = unpack(x)
-    new_views = [refined_view(v, g[k], A[k]) for k, v in enumerate(views)]
+    new_views = [refined_view(model, v, g[k], A[k]) for k, v in enumerate(views)]
     _write_back(rec, views, new_views, view_of_camera, frame_ids, point_ids, R, t, g, X, A)
-    return refined_model(model, views, g), new_views
+    changes = [{"view": v.name, "rotation_deg": float(np.rad2deg(np.linalg.norm(g[k, :3]))),
+                "centre_shift_mm": float(1000.0 * np.linalg.norm(g[k, 3:6])), "k0": float(g[k, 6]), "k1": float(g[k, 7])}
+               for k, v in enumerate(views)]
+    return refined_model(model, views, g), new_views, changes
 
 
 def _inverse_lens(d_cam, k0, k1, iterations=8):
@@ -147,21 +152,18 @@ def _inverse_lens(d_cam, k0, k1, iterations=8):
     return np.column_stack([np.sin(th)[:, None] * e, np.cos(th)])
 
 
-def refined_view(view, g, A):
+def refined_view(model, view, g, A):
     """The view a refinement g (rotation, centre shift, k0, k1 of camera frame A) makes of ``view``: turned
-    by the refined rotation, at the refined centre, an ideal camera of the refined rays: its pixel x' shows
-    what the old view showed at x with R_old d(x) = A L(A^T R_old d(x')) (the rotation turns both)."""
-    from copy import copy
+    by the refined rotation, at the refined centre, an ideal camera of the refined rays. Its pixel x' shows
+    the panorama pixel whose (calibrated) ray is A L(A^T R_old d(x')) (the rotation turns ray and view
+    alike), sampled through the model exactly as the first views were."""
     new = copy(view)
     new.head_from_view = Rotation.from_rotvec(g[:3]).as_matrix() @ view.head_from_view
     new.centre = view.centre + g[3:6]
-    w, h = view.size
-    R = view.head_from_view
-    rays = view.rays() @ R.T @ A                                        # camera frame
-    old = view.pixels(lens_correction(rays, g[6], g[7]) @ A.T @ R).astype(np.float32).reshape(h, w, 2)
-    new.panorama_map = cv2.remap(view.panorama_map, old, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                                 borderValue=(-1.0, -1.0))
-    new.mask = cv2.remap(view.mask, old, None, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    rays = view.rays() @ view.head_from_view.T @ A                          # camera frame
+    sample_camera(model, new, lens_correction(rays, g[6], g[7]) @ A.T, view.centre)
+    theta = np.arccos(np.clip(view.rays()[:, 2], -1.0, 1.0)).reshape(new.mask.shape)
+    new.mask[theta >= MAX_FISHEYE_THETA] = 0                                # the refined view's own axis
     return new
 
 

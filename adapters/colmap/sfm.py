@@ -4,9 +4,9 @@ Steps (pycolmap, CPU): the panoramas are re-sampled into virtual views (panok_cv
 camera per physical camera for ``rig``); SIFT on each view with its mask; the views become a COLMAP rig
 (each view's calibrated pose in the head, its translation metric) and each panorama a frame; sequential
 or exhaustive matching with rig verification; incremental mapping with the rig and the intrinsics held
-fixed; for rig views the rig's rotations are then refined on the sequence's own observations
-(rig_refinement.py) with the camera centres held, so the scale stays metric. Everything is built in a
-temporary folder beside the output, which then replaces the output folder in one rename.
+fixed; for rig views the rig is then refined on the sequence's own observations (rig_refinement.py:
+rotations, centres and lens terms, each held to the calibration by a prior, so the scale stays metric).
+Everything is built in a temporary folder beside the output, which then replaces it in one rename.
 """
 import os
 import shutil
@@ -31,6 +31,7 @@ from .export import rigid_from_pose
 DEFAULT_MAX_FEATURES = 8192        # per panorama, split over its views by the area each keeps
 SEQUENTIAL_OVERLAP = 10            # frames each frame is matched with (sequential matching)
 MATCHERS = ("sequential", "exhaustive")
+COLMAP_LOG_LEVEL = 2               # COLMAP's own log: errors only (the stages show progress)
 
 
 class ReconstructionError(PanokError, RuntimeError):
@@ -178,12 +179,16 @@ def reconstruct(model, panoramas, output, views="auto", matcher="sequential", ma
     stages = _Stages(progress)
     output.parent.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=f".{output.name}.", dir=output.parent))
+    log_level = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = COLMAP_LOG_LEVEL
     try:
         result = _reconstruct_in(work, model, names, images, mode, vs, matcher, int(max_features), refine, seed, stages)
         _replace_folder(work, output)
     except BaseException:
         shutil.rmtree(work, ignore_errors=True)
         raise
+    finally:
+        pycolmap.logging.minloglevel = log_level
     return result
 
 
@@ -242,10 +247,11 @@ def _reconstruct_in(work, model, names, images, mode, vs, matcher, max_features,
         raise ReconstructionError("no reconstruction: the mapper found no initial pair (too few matches between "
                                   "the panoramas' views; more features, more overlap, or exhaustive matching may help)")
     rec = max(recs.values(), key=lambda r: (r.num_reg_frames(), r.num_points3D()))
-    refined = None
+    refined, changes = None, None
     if refine:
         from .rig_refinement import refine_rig
-        refined, vs = stages.run("refinement", lambda: refine_rig(rec, vs, model))
+        before = float(rec.compute_mean_reprojection_error())
+        refined, vs, changes = stages.run("refinement", lambda: refine_rig(rec, vs, model))
         _write_views(image_dir, mask_dir, names, images, vs)
     poses = head_poses(rec, vs, names)
     if sum(p is not None for p in poses) < 2:
@@ -258,6 +264,8 @@ def _reconstruct_in(work, model, names, images, mode, vs, matcher, max_features,
     result = SfmResult(rec, names, poses, mode, metric=(mode == "rig"), refined_model=refined,
                        seconds=stages.seconds)
     result.stats = reconstruction_stats(rec, names, poses, vs)
+    if changes is not None:
+        result.stats["refinement"] = {"reprojection_before_px": before, "views": changes}
     atomic_write_text(work / "panoramas.csv", poses_csv_text(names, poses))
     if refined is not None:
         from panok_cv.model_io import save_model
@@ -287,7 +295,18 @@ def report_text(result, model):
              f"- mean track length: {s['mean_track_length']:.2f}",
              f"- scale: {scale}",
              f"- rig refined: {'yes, model-refined.json' if result.refined_model is not None else 'no'}",
-             "", "| stage | seconds |", "|---|---|"]
+             ""]
+    if "refinement" in s:
+        r = s["refinement"]
+        lines += ["## Rig refinement", "",
+                  f"Mean reprojection error {r['reprojection_before_px']:.3f} px with the calibrated rig, "
+                  f"{s['mean_reprojection_px']:.3f} px refined. Per view, what the sequence changed (centres held to "
+                  "the calibration by their priors, so the scale stays metric):", "",
+                  "| view | rotation (deg) | centre shift (mm) | k0 | k1 |", "|---|---|---|---|---|"]
+        lines += [f"| {c['view']} | {c['rotation_deg']:.4f} | {c['centre_shift_mm']:.2f} | {c['k0']:+.5f} | {c['k1']:+.5f} |"
+                  for c in r["views"]]
+        lines.append("")
+    lines += ["| stage | seconds |", "|---|---|"]
     lines += [f"| {k} | {v:.1f} |" for k, v in result.seconds.items()]
     lines += [f"| total | {sum(result.seconds.values()):.1f} |", ""]
     return "\n".join(lines)

@@ -20,9 +20,9 @@ def _bilinear(atlas, offset, w, h, x, y):
 
 @njit(cache=True, parallel=True)
 def shade(o_head, d_head, R, centre, room_lo, room_hi, box_lo, box_hi, face_lo, tex_offset, tex_size, texel,
-          atlas, out):
+          atlas, out, t_out, face_out):
     """out[n] += grey value where the head-frame ray n (o_head, d_head; float32) meets the scene, for a
-    head at head_from_world R and world centre ``centre``. Faces: room 0-5, then 6 per box, each
+    head at head_from_world R and world centre ``centre``; t_out[n], face_out[n]: where (when not empty). Faces: room 0-5, then 6 per box, each
     numbered 2 * axis + (1 on the high side); a face's texture spans its two other axes from face_lo."""
     n_box = box_lo.shape[0]
     for n in prange(o_head.shape[0]):
@@ -59,3 +59,6 @@ def shade(o_head, d_head, R, centre, room_lo, room_hi, box_lo, box_hi, face_lo, 
         x = (o[a1] + t_best * d[a1] - face_lo[face, 0]) / texel
         y = (o[a2] + t_best * d[a2] - face_lo[face, 1]) / texel
         out[n] += _bilinear(atlas, tex_offset[face], tex_size[face, 0], tex_size[face, 1], x, y)
+        if t_out.shape[0]:
+            t_out[n] = t_best
+            face_out[n] = face

@@ -87,12 +87,16 @@ class Scene:
         self.tex_offset = np.concatenate([[0], np.cumsum([f.texture.size for f in faces])[:-1]]).astype(np.int64)
         self.atlas = np.concatenate([f.texture.ravel() for f in faces]).astype(np.float64)
 
-    def shade(self, o_head, d_head, R, t, out):
+    def shade(self, o_head, d_head, R, t, out, hits=False):
         """out += the grey value each head-frame ray (float32 (N, 3) origins, unit directions) meets, for
-        the head at head_from_world (R, t)."""
+        the head at head_from_world (R, t); with hits, also return where: (distance (N,), face (N,); faces
+        numbered room 0-5, then 6 per box, each 2 * axis + 1 on the high side)."""
+        n = len(o_head) if hits else 0
+        t_out, face_out = np.zeros(n), np.zeros(n, np.int64)
         render_kernel.shade(o_head, d_head, np.asarray(R, float), -np.asarray(R, float).T @ t, ROOM_LO, ROOM_HI,
                             self.box_lo, self.box_hi, self.face_lo, self.tex_offset, self.tex_size, TEXEL_M,
-                            self.atlas, out)
+                            self.atlas, out, t_out, face_out)
+        return (t_out, face_out) if hits else None
 
 
 def loop_poses(rng, n, radius_m=PATH_RADIUS_M):
