@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .errors import InputError
 from .geometry import pano
 
 MODES = ("rig", "perspective", "colmap", "spherical")
@@ -147,10 +148,11 @@ def colmap_views(image_size):
 
 
 def perspective_views(model):
-    """12 views from the head centre through the calibrated model (at its default depth)."""
+    """12 views from the head centre through the calibrated model (a non-central one at its default
+    depth; any depth for a central one)."""
     f = angular_resolution(model.image_size)
     n = int(round(2 * f))           # 90 deg at f px/rad at the centre
-    depth = model.default_depth()
+    depth = model.default_depth() or 10.0
     return _perspective_views(model.image_size, lambda d: model.project_head(depth * d), (n, n), f, "PINHOLE")
 
 
@@ -229,9 +231,9 @@ def build_views(model, mode="auto", panorama_mask=None):
     if mode == "auto":
         mode = "rig" if has_cameras(model) else "perspective"
     if mode not in MODES:
-        raise ValueError(f"views: expected auto or one of {', '.join(MODES)}, got {mode!r}")
+        raise InputError(f"views: expected auto or one of {', '.join(MODES)}, got {mode!r}")
     if mode == "rig" and not has_cameras(model):
-        raise ValueError(f"views rig: the {model.name} model has no physical cameras (use perspective)")
+        raise InputError(f"views rig: the {model.name} model has no physical cameras (use perspective)")
     views = {"rig": rig_views, "perspective": perspective_views}.get(mode)
     views = views(model) if views else (colmap_views if mode == "colmap" else spherical_view)(model.image_size)
     if panorama_mask is not None:

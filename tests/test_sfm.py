@@ -252,6 +252,21 @@ def test_sfm_rig_views_register_every_panorama_metric_and_beat_colmaps_recipe(se
     assert "4 of 4" in report and "metric" in report and "mean reprojection error" in report
 
 
+def test_a_central_model_goes_through_perspective_views(sequence, tmp_path):
+    d, seq = sequence
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", pk.PanokWarning)
+        assert main(["calibrate", str(d / "control.csv"), "--image-size", "1024x512", "-o", str(tmp_path / "eq.json"),
+                     "--model", "equirect"]) == 0
+    args = ["sfm", str(tmp_path / "eq.json")] + [str(d / n) for n in seq.names]
+    assert main(args + ["-o", str(tmp_path / "out"), "--max-features", "2000", "--matcher", "exhaustive"]) == 0
+    report = (tmp_path / "out" / "report.md").read_text()
+    assert "views: perspective (12 per panorama)" in report and "4 of 4" in report and "arbitrary" in report
+    assert main(args + ["-o", str(tmp_path / "no"), "--views", "rig"]) == 2          # no physical cameras
+    assert main(args + ["-o", str(tmp_path / "no"), "--refine-rig"]) == 2            # nothing to refine
+    assert not (tmp_path / "no").exists()
+
+
 def test_panoramas_csv_agrees_with_the_sparse_model_read_by_pycolmap(sequence, tmp_path):
     d, seq = sequence
     assert _sfm(d, seq, tmp_path / "out", "--no-refine-rig") == 0
