@@ -39,7 +39,7 @@ def _out_folder(path):
 
 # ---- commands ---------------------------------------------------------------------------------------
 def cmd_calibrate(a):
-    from .calibrate import calibrate, check_image_size
+    from .calibration import calibrate, check_image_size
     from .io import read_points_csv, check_output_file
     from .model_io import save_model
     clusters = a.clusters if a.clusters in (None, "auto") else _int_arg(a.clusters, "--clusters")
@@ -67,7 +67,7 @@ def cmd_calibrate(a):
 
 
 def list_params(name, head=None, clusters=None):
-    from .calibrate import fit_options
+    from .calibration import fit_options
     from .models import model_class
     cls = model_class(name)
     opts = {k: v for k, v in (("head", head), ("clusters", clusters)) if v is not None and k in fit_options(name)}
@@ -131,7 +131,7 @@ def cmd_project(a):
 def cmd_unproject(a):
     from .io import read_points_csv, write_points_csv, check_output_file
     from .model_io import load_model
-    from .calibrate import check_pixels
+    from .calibration import check_pixels
     check_output_file(a.output)
     m = load_model(a.model)
     t = read_points_csv(a.pixels, ("u", "v"), allow_blank=("u", "v"), what="pixels")
@@ -283,7 +283,7 @@ def cmd_remap(a):
 
 
 def cmd_compare(a):
-    from .calibrate import check_image_size, check_pixels
+    from .calibration import check_image_size, check_pixels
     from .io import read_points_csv
     from panok_adapters.mrcal.compare import compare, write_compare, mrcal_uncertainty_note  # lazily, here only
     size = check_image_size(parse_size(a.image_size))
@@ -309,8 +309,8 @@ def build_parser():
     c = sub.add_parser("calibrate", help="fit a model to one panorama's control points",
                        description="Fit a camera model to control points (CSV id,X,Y,Z,u,v). With --model auto "
                        "(default) every registered model is k-fold cross-validated and the lowest held-out error wins.")
-    from .models import model_names
-    names = ", ".join(model_names())
+    from .models import builtin_names
+    names = ", ".join(builtin_names())
     c.add_argument("points", nargs="?", help="control points CSV: id,X,Y,Z,u,v (room metres, panorama pixels; "
                    "header names in any case)")
     c.add_argument("--image-size", help="panorama size WIDTHxHEIGHT, e.g. 2048x1024 (2:1); required")

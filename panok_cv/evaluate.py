@@ -3,7 +3,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .calibrate import check_pixels
+from .calibration import check_pixels
 from .geometry import pano
 from .io import read_points_csv, atomic_write_text, json_text, check_output_folder
 from .model_io import load_model

@@ -16,7 +16,7 @@ import numpy as np
 from scipy.interpolate import griddata
 
 from . import geometry as g
-from .calibrate import calibrate, cross_validate, options_for
+from .calibration import calibrate, cross_validate, options_for
 from .models import model_names
 from .models.equirect import EquirectModel
 from .models.kmeans_grid import KMeansGridModel, elliptic_features

@@ -14,7 +14,7 @@ def projection_uncertainty(model, objectPoints):
     """1-sigma uncertainty of projected room points: (sigma (N,) px, RMS per axis; cov (N, 2, 2) px^2)."""
     cov = (model.info or {}).get("covariance")
     if not cov:
-        raise InputError(f"{model.name} model: it carries no fit covariance (fit it with panok_cv.calibrate)")
+        raise InputError(f"{model.name} model: it carries no fit covariance (fit it with panok_cv.calibrate())")
     p = as_points(objectPoints, 3, "objectPoints")
     names = ["rvec.x", "rvec.y", "rvec.z", "tvec.x", "tvec.y", "tvec.z"] + model.intrinsic_names()
     index = {n: i for i, n in enumerate(names)}

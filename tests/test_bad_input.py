@@ -326,7 +326,7 @@ def test_implausible_data_is_named(room):
 
 
 def test_auto_gives_each_option_to_the_models_that_take_it():
-    from panok_cv.calibrate import plan_fits
+    from panok_cv.calibration import plan_fits
     plan, left_out = plan_fits(pk.model_names(), 92, {"robust": True, "clusters": 8, "fix": ("cam*.k1",)}, folds=5)
     assert left_out == {}
     assert plan["dlt"] == {} and plan["equirect"] == {"robust": True}

@@ -135,3 +135,15 @@ def test_undistort_points_ideal_and_perspective(name, fitted, room):
     h = X[front] @ K.T
     np.testing.assert_allclose(persp[front], h[:, :2] / h[:, 2:], atol=1e-8)
     assert np.all(np.isnan(persp[~front]))
+
+
+def test_the_registry_names_its_builtin_models_without_importing_them():
+    import subprocess
+    import sys
+    from panok_cv.models import builtin_names
+    assert builtin_names() == pk.model_names()[:len(builtin_names())]
+    code = ("import sys; from panok_cv.cli import build_parser; build_parser().format_help(); "
+            "heavy = [m for m in ('sklearn', 'scipy.optimize', 'numba', 'pycolmap', 'panok_cv.models.kmeans_grid') "
+            "if m in sys.modules]; print(heavy); sys.exit(1 if heavy else 0)")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout + run.stderr

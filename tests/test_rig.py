@@ -167,3 +167,51 @@ def test_sensor_margin_is_positive_exactly_where_the_camera_sees(head):
         left = np.flatnonzero((raw[:, 0] + 0.5 < 5.0) & (np.abs(raw[:, 1] - h / 2) < h / 4))
         assert len(left) > 5
         np.testing.assert_allclose(margin[seen][left], raw[left, 0] + 0.5, atol=1e-9)
+
+
+def eight_camera_layout(path):
+    """Seven side cameras on a 5 cm ring and a top camera: more cameras than the table holds."""
+    import json
+    from panok_cv.heads import ladybug2, HeadLayout, CameraSpec, _side_camera_frame
+    top = ladybug2().cameras[5]
+    cams = [CameraSpec(f"cam{k}", R, 0.05 * R[:, 2], 462.0, (383.5, 511.5), (768, 1024))
+            for k, R in enumerate(_side_camera_frame(np.deg2rad(360.0 / 7 * k)) for k in range(7))]
+    cams.append(CameraSpec("cam7", top.head_from_camera, top.centre, top.focal_px, top.principal_point, top.sensor_size))
+    path.write_text(json.dumps(HeadLayout("eight-camera test head", tuple(cams), 20.0, "test").to_dict()))
+    return str(path)
+
+
+def test_an_eight_camera_head_end_to_end(tmp_path):
+    from panok_cv.geometry import pano
+    from panok_cv.views import build_views
+    head = eight_camera_layout(tmp_path / "eight.json")
+    room = simulate_room(21, head=head)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", pk.PanokWarning)
+        model, _ = pk.calibrate(room.control.p_world, room.control.q, room.image_size, model="ladybug-rig", head=head)
+    assert len(model.layout.cameras) == 8
+    own = model.camera_of_point(model.head_from_world(room.control.p_world))
+    assert set(own) == set(range(8))                                   # every camera has its points
+    err = pano.wrapped_pixel_error(model.project_world(room.check.p_world), room.check.q_true, room.image_size[0])
+    assert np.sqrt(np.mean(err ** 2)) < 0.5
+    # large batches (where a six-camera head reads its table) give the exact projection
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(60_000, 3))
+    p = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(1.0, 8.0, (60_000, 1))
+    batch = model.projectPoints(p, jacobian=False)[0].reshape(-1, 2)
+    exact = model.projectPoints(p, jacobian=False, exact=True)[0].reshape(-1, 2)
+    ok = np.all(np.isfinite(exact), axis=1)
+    assert ok.mean() > 0.9 and np.array_equal(np.isfinite(batch), np.isfinite(exact))
+    assert np.max(pano.wrapped_pixel_error(batch[ok], exact[ok], room.image_size[0])) < 1e-9
+    # a corrected panorama map against the exact projection of its pixels' rays
+    K = np.array([[300.0, 0, 199.5], [0, 300.0, 149.5], [0, 0, 1]])
+    mx, my = model.initUndistortRectifyMap(None, K, (400, 300), 5)
+    x, y = np.meshgrid(np.arange(400.0), np.arange(300.0))
+    rays = np.column_stack([(x.ravel() - 199.5) / 300, (y.ravel() - 149.5) / 300, np.ones(x.size)])
+    want = model.project_head(model.default_depth() * rays / np.linalg.norm(rays, axis=1, keepdims=True))
+    got = np.column_stack([mx.ravel(), my.ravel()])
+    good = np.all(np.isfinite(want), axis=1) & (got[:, 0] >= 0)
+    assert good.mean() > 0.95
+    assert np.percentile(pano.wrapped_pixel_error(got[good], want[good], room.image_size[0]), 99) < 0.05
+    _, views = build_views(model, "rig")                               # one virtual camera per camera
+    assert [v.camera for v in views] == list(range(8))

@@ -54,9 +54,14 @@ class SfmResult:
     stats: dict = field(default_factory=dict)
 
 
-def read_panoramas(paths, image_size):
-    """(names, images) of panorama files (8-bit grey), all checked before anything is written: readable
-    images of the model's image size, unique base names, at least two."""
+def _read_panorama(path):
+    return cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+
+
+def check_panoramas(paths, image_size):
+    """(names, paths) of panorama files, all checked before anything is written: readable images of the
+    model's image size, unique base names, at least two. Each is read here and again when its views are
+    rendered, so memory does not grow with the length of the sequence."""
     paths = [Path(p) for p in paths]
     if len(paths) < 2:
         raise InputError(f"sfm: {len(paths)} panorama given, at least 2 needed")
@@ -64,18 +69,16 @@ def read_panoramas(paths, image_size):
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise InputError(f"sfm: panorama names must be unique without their folders: {', '.join(dup)} repeats")
-    images = []
     for p in paths:
         if not p.is_file():
             raise InputError(f"{p}: no such panorama file")
-        img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+        img = _read_panorama(p)
         if img is None:
             raise InputError(f"{p}: cannot be read as an image")
         if (img.shape[1], img.shape[0]) != tuple(image_size):
             raise InputError(f"{p}: is {img.shape[1]}x{img.shape[0]}, the model is for {image_size[0]}x{image_size[1]} "
                              "panoramas")
-        images.append(img)
-    return names, images
+    return names, paths
 
 
 def read_mask(path, image_size):
@@ -93,9 +96,12 @@ def _write_png(path, image):
         raise OSError(f"cannot write {path}")
 
 
-def _write_views(image_dir, mask_dir, names, images, views, bar=None):
+def _write_views(image_dir, mask_dir, names, paths, views, bar=None):
     """images/VIEW/NAME and masks/VIEW/NAME.png (COLMAP's mask naming) of every panorama in every view."""
-    for name, img in zip(names, images):
+    for name, path in zip(names, paths):
+        img = _read_panorama(path)
+        if img is None:
+            raise InputError(f"{path}: can no longer be read as an image")
         for v in views:
             _write_png(image_dir / v.name / name, v.render(img))
             _write_png(mask_dir / v.name / f"{name}.png", v.mask)
@@ -170,7 +176,7 @@ def reconstruct(model, panoramas, output, views="auto", matcher="sequential", ma
     if int(max_features) < 100:
         raise InputError(f"sfm: --max-features must be at least 100, got {max_features}")
     output = check_output_folder(output)
-    names, images = read_panoramas(panoramas, model.image_size)
+    names, paths = check_panoramas(panoramas, model.image_size)
     pano_mask = read_mask(mask, model.image_size) if mask is not None else None
     mode, vs = build_views(model, views, pano_mask)
     refine = (mode == "rig") if refine_rig is None else bool(refine_rig)
@@ -182,7 +188,7 @@ def reconstruct(model, panoramas, output, views="auto", matcher="sequential", ma
     log_level = pycolmap.logging.minloglevel
     pycolmap.logging.minloglevel = COLMAP_LOG_LEVEL
     try:
-        result = _reconstruct_in(work, model, names, images, mode, vs, matcher, int(max_features), refine, seed, stages)
+        result = _reconstruct_in(work, model, names, paths, mode, vs, matcher, int(max_features), refine, seed, stages)
         _replace_folder(work, output)
     except BaseException:
         shutil.rmtree(work, ignore_errors=True)
@@ -192,11 +198,11 @@ def reconstruct(model, panoramas, output, views="auto", matcher="sequential", ma
     return result
 
 
-def _reconstruct_in(work, model, names, images, mode, vs, matcher, max_features, refine, seed, stages):
+def _reconstruct_in(work, model, names, paths, mode, vs, matcher, max_features, refine, seed, stages):
     image_dir, mask_dir, db = work / "images", work / "masks", work / "database.db"
     t0 = time.perf_counter()
-    with stages.bar("views", len(images), "pano") as b:
-        _write_views(image_dir, mask_dir, names, images, vs, b)
+    with stages.bar("views", len(paths), "pano") as b:
+        _write_views(image_dir, mask_dir, names, paths, vs, b)
     stages.seconds["views"] = time.perf_counter() - t0
 
     pycolmap.set_random_seed(int(seed))
@@ -252,7 +258,7 @@ def _reconstruct_in(work, model, names, images, mode, vs, matcher, max_features,
         from .rig_refinement import refine_rig
         before = float(rec.compute_mean_reprojection_error())
         refined, vs, changes = stages.run("refinement", lambda: refine_rig(rec, vs, model))
-        _write_views(image_dir, mask_dir, names, images, vs)
+        _write_views(image_dir, mask_dir, names, paths, vs)
     poses = head_poses(rec, vs, names)
     if sum(p is not None for p in poses) < 2:
         raise ReconstructionError(f"no reconstruction: {sum(p is not None for p in poses)} of {len(names)} panoramas "

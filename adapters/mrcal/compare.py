@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from panok_cv import geometry as g
-from panok_cv.calibrate import fold_indices, fit_model, options_for, DEFAULT_FOLDS
+from panok_cv.calibration import fold_indices, fit_model, options_for, DEFAULT_FOLDS
 from panok_cv.errors import PanokWarning, CalibrationError, DegenerateGeometryError, InputError
 from panok_cv.io import atomic_write_text
 from panok_cv.models import model_names

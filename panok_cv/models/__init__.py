@@ -1,6 +1,12 @@
-"""Camera models and their registry. Each module registers one model."""
-from .registry import MODELS, register, model_class, model_names
-from .base import CameraModel
-from . import equirect, dlt, kmeans_grid, ladybug_rig  # noqa: F401  (registration)
+"""Camera models and their registry. Each module registers one model; registry.BUILTIN names them."""
+from .registry import MODELS, register, model_class, model_names, builtin_names
 
-__all__ = ["MODELS", "register", "model_class", "model_names", "CameraModel"]
+
+def __getattr__(name):
+    if name == "CameraModel":
+        from .base import CameraModel
+        return CameraModel
+    raise AttributeError(f"module 'panok_cv.models' has no attribute {name!r}")
+
+
+__all__ = ["MODELS", "register", "model_class", "model_names", "builtin_names", "CameraModel"]

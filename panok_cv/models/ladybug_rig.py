@@ -34,7 +34,7 @@ from ..heads import load_head, HeadLayout
 from .base import CameraModel
 from .equirect import EquirectModel
 from .registry import register
-from .rig_table import RigTable, TABLE_TOLERANCE_PX
+from .rig_table import RigTable, TABLE_TOLERANCE_PX, MAX_CAMERAS as TABLE_MAX_CAMERAS
 from ..kernels import rig as rig_kernel
 
 PER_CAMERA = ("rx", "ry", "rz", "x", "y", "z", "k0", "k1")
@@ -337,6 +337,10 @@ class LadybugRigModel(CameraModel):
             self._cache["table"], self._cache["table_key"] = RigTable(self), key
         return self._cache["table"]
 
+    def _use_table(self, n, exact):
+        """The table holds at most TABLE_MAX_CAMERAS cameras: a larger head is always projected exactly."""
+        return len(self.frames) <= TABLE_MAX_CAMERAS and super()._use_table(n, exact)
+
     def project_head_table(self, p_head, jacobian=False):
         return self.table().project_block(p_head, jacobian)
 
@@ -350,9 +354,12 @@ class LadybugRigModel(CameraModel):
         if exact:
             chosen, q, _ = self._project_by_owner(p)
             return q, chosen
-        q, chosen, rest = self.table().map_block(p)
-        if len(rest):
-            chosen[rest], q[rest], _ = self._project_by_owner(p[rest])
+        if len(self.frames) > TABLE_MAX_CAMERAS:
+            chosen, q, _ = self._project_by_owner(p)
+        else:
+            q, chosen, rest = self.table().map_block(p)
+            if len(rest):
+                chosen[rest], q[rest], _ = self._project_by_owner(p[rest])
         if not cameras:
             return q, chosen
         ok = np.flatnonzero(np.all(np.isfinite(q), axis=1))

@@ -1,6 +1,10 @@
-"""The one registry of camera models: name -> class. Adding a model is one file and one line here."""
+"""The one registry of camera models: name -> class. Adding a model is one file and one line in
+BUILTIN. The model modules are imported on first use, so that naming them (``panok --help``) is cheap."""
+import importlib
+
 from ..errors import UnknownModelError
 
+BUILTIN = {"equirect": "equirect", "dlt": "dlt", "kmeans-grid": "kmeans_grid", "ladybug-rig": "ladybug_rig"}
 MODELS = {}
 
 
@@ -9,7 +13,14 @@ def register(cls):
     return cls
 
 
+def _load_builtin():
+    for module in BUILTIN.values():
+        importlib.import_module(f"panok_cv.models.{module}")
+
+
 def model_class(name):
+    if name not in MODELS:
+        _load_builtin()
     try:
         return MODELS[name]
     except KeyError:
@@ -17,4 +28,11 @@ def model_class(name):
 
 
 def model_names():
-    return list(MODELS)
+    """The registered models' names, the built-in ones first in BUILTIN's order."""
+    _load_builtin()
+    return [n for n in BUILTIN if n in MODELS] + [n for n in MODELS if n not in BUILTIN]
+
+
+def builtin_names():
+    """The built-in models' names, without importing them."""
+    return list(BUILTIN)

@@ -63,6 +63,7 @@ _TWO_PI = 2.0 * np.pi
 _LOWEST_CAMERA = np.array([(m & -m).bit_length() - 1 if m else 0 for m in range(64)], np.intp)
 _HIGHEST_CAMERA = np.array([m.bit_length() - 1 if m else 0 for m in range(64)], np.intp)
 _CAMERAS = np.array([bin(m).count("1") for m in range(64)])
+MAX_CAMERAS = 6            # a cell word holds one bit per camera in each of its fields: no table beyond
 _RANK = np.array([[bin(m & ((1 << j) - 1)).count("1") for j in range(6)] for m in range(64)], np.intp)  # of camera j in m
 _SEEN, _UNSURE = 8, 16     # cell word bits: camera k sees the whole cell (8 + k), or may not (16 + k)
 
