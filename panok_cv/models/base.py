@@ -13,7 +13,7 @@ import numpy as np
 from .._checks import as_points, as_vector, as_image_size, as_matrix
 from ..errors import InputError
 from ..geometry import pano, rotation, point_on_ray_at_distance
-from .maps import MAP_CELL_PX, MapView, interpolated_map
+from ..maps import MAP_CELL_PX, MapView, interpolated_map
 
 _CHUNK = 1 << 16  # points per block in batch calls: memory stays constant in N
 TABLE_BLOCK = 1 << 16  # points per block through a model's table (its temporaries stay in cache)

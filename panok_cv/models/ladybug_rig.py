@@ -47,6 +47,7 @@ PER_CAMERA = ("rx", "ry", "rz", "x", "y", "z", "k0", "k1")
 PRIOR_SIGMA = {"rx": np.deg2rad(0.5), "ry": np.deg2rad(0.5), "rz": np.deg2rad(0.5),
                "x": 0.005, "y": 0.005, "z": 0.005, "k0": 0.01, "k1": 0.03}
 GLOBAL = ("centre_scale", "inv_stitch_radius")
+SCALE, INV_RADIUS = (GLOBAL.index(g) - len(GLOBAL) for g in GLOBAL)   # their places at the vector's end
 MIN_POINTS_PER_CAMERA = 4
 HEAD_SCALE_STARTS = (0.6, 1.0, 1.5, 2.2)
 # 1/R is nearly interchangeable with the lens scale k0 (for a side camera the stitch term is a radial
@@ -159,8 +160,8 @@ class LadybugRigModel(CameraModel):
         """(lower, upper) of each intrinsic: 0 <= 1/R <= 1/(2 m) (0: a sphere at infinity), 0.2 <= s <= 5."""
         n = self.n_intrinsics
         lo, hi = np.full(n, -np.inf), np.full(n, np.inf)
-        lo[-2], hi[-2] = 0.2, 5.0
-        lo[-1], hi[-1] = 0.0, 0.5
+        lo[SCALE], hi[SCALE] = 0.2, 5.0
+        lo[INV_RADIUS], hi[INV_RADIUS] = 0.0, 0.5
         return lo, hi
 
     def structure(self):
@@ -171,15 +172,28 @@ class LadybugRigModel(CameraModel):
         layout = HeadLayout.from_dict(structure["layout"]) if structure and "layout" in structure else None
         return cls(image_size, rvec, tvec, params, layout)
 
+    # named views of the parameter vector (intrinsic_names' order)
+    @property
+    def per_camera(self):
+        """(n_cam, 8) view of each camera's PER_CAMERA parameters."""
+        return self.intrinsics[:SCALE].reshape(len(self.frames), len(PER_CAMERA))
+
+    @property
+    def centre_scale(self):
+        return float(self.intrinsics[SCALE])
+
+    @property
+    def inv_stitch_radius(self):
+        return float(self.intrinsics[INV_RADIUS])
+
     def _unpack(self):
-        n = len(self.layout.cameras)
-        t = self.intrinsics[:-2].reshape(n, 8)
-        C = self.intrinsics[-2] * self.nominal_centres + t[:, 3:6]
+        t = self.per_camera
+        C = self.centre_scale * self.nominal_centres + t[:, 3:6]
         return t[:, 0:3], C, t[:, 6], t[:, 7], self.stitch_radius
 
     def stitch_origins(self):
         """Where the stitcher casts each camera's rays from: its nominal centres, s c_i,nominal (m)."""
-        return self.intrinsics[-2] * self.nominal_centres
+        return self.centre_scale * self.nominal_centres
 
     def default_depth(self):
         """The stitching sphere (capped at 1 km for a sphere at infinity)."""
@@ -188,7 +202,7 @@ class LadybugRigModel(CameraModel):
     @property
     def stitch_radius(self):
         """Radius R (m) of the stitching sphere: 1 / inv_stitch_radius (inf for 0)."""
-        rho = float(self.intrinsics[-1])
+        rho = self.inv_stitch_radius
         return 1.0 / rho if rho > 0 else float("inf")
 
     # ---- seams ------------------------------------------------------------------------------------
@@ -241,7 +255,7 @@ class LadybugRigModel(CameraModel):
     # ---- core ---------------------------------------------------------------------------------------
     def _through_camera(self, p, i, jacobian=False):
         rot, C, K0, K1, _ = self._unpack()
-        rho = float(self.intrinsics[-1])
+        rho = self.inv_stitch_radius
         A = self.frames[i]
         E, dE = rotation.rotation_and_jacobian(rot[i])
         d = (p - C[i]) @ A
@@ -279,7 +293,7 @@ class LadybugRigModel(CameraModel):
         k = self._camera_constants()
         d = np.einsum("ni,nij->nj", p - k["C"][cams], k["A"][cams])
         w = np.einsum("nj,nkj->nk", _lens(d, k["K0"][cams], k["K1"][cams]), k["EA"][cams])
-        S = _unit_sphere_hit(k["B"][cams], w, float(self.intrinsics[-1]), jacobian=False)
+        S = _unit_sphere_hit(k["B"][cams], w, self.inv_stitch_radius, jacobian=False)
         return pano.pano_from_head(S, self.image_size), S
 
     def _owners_for(self, p, with_consistency=False):
@@ -314,7 +328,7 @@ class LadybugRigModel(CameraModel):
         if self._cache.get("kernel_constants_key") != key:
             k = self._camera_constants()
             rot = self._unpack()[0]
-            rho = float(self.intrinsics[-1])
+            rho = self.inv_stitch_radius
             c = lambda a: np.ascontiguousarray(a, dtype=np.float64)
             self._cache["kernel_constants"] = (
                 c(k["C"]), c(k["A"]), c(k["EA"]), c(k["M"]), c(k["K0"]), c(k["K1"]), c(k["B"]), c(k["axis"]), rho,
@@ -365,7 +379,7 @@ class LadybugRigModel(CameraModel):
         ok = np.flatnonzero(np.all(np.isfinite(q), axis=1))
         S = pano.sphere_from_pano(q[ok], self.image_size, radius=1.0)
         nearest = np.argmax(self._seam_scores(S, unit=True), axis=1)
-        rho = max(float(self.intrinsics[-1]), 1.0 / FAR_SPHERE_M)
+        rho = max(self.inv_stitch_radius, 1.0 / FAR_SPHERE_M)
         limit = COVERAGE_EDGE_RAD * self._camera_constants()["focal"]
         edge = ok[(np.abs(self.sensor_margin(S / rho, nearest)) < limit[nearest]) |
                   (self.sensor_margin(p[ok], chosen[ok]) < limit[chosen[ok]])]
@@ -427,7 +441,7 @@ class LadybugRigModel(CameraModel):
         if self._cache.get("camera_constants_key") != key:
             rot, C, K0, K1, _ = self._unpack()
             A = np.asarray(self.frames, dtype=np.float64)
-            B, axis, rho = self.stitch_origins(), np.ascontiguousarray(A[:, :, 2]), float(self.intrinsics[-1])
+            B, axis, rho = self.stitch_origins(), np.ascontiguousarray(A[:, :, 2]), self.inv_stitch_radius
             E = np.array([cv2.Rodrigues(r.reshape(3, 1))[0] for r in rot])
             cams = self.layout.cameras
             self._cache["camera_constants"] = {
@@ -526,12 +540,12 @@ class LadybugRigModel(CameraModel):
                 continue
             qi, _, jp, jr, jc, jb, jk, jR = self._through_camera(p[m], i, jacobian=True)
             q[m], J_p[m] = qi, jp
-            base = 8 * i
+            base = len(PER_CAMERA) * i
             J_i[m, :, base:base + 3] = jr
             J_i[m, :, base + 3:base + 6] = jc
             J_i[m, :, base + 6:base + 8] = jk
-            J_i[m, :, -2] = (jc + jb) @ self.nominal_centres[i]
-            J_i[m, :, -1] = jR
+            J_i[m, :, SCALE] = (jc + jb) @ self.nominal_centres[i]
+            J_i[m, :, INV_RADIUS] = jR
         if jacobian:
             return q, J_p, J_i
         return q
@@ -539,7 +553,7 @@ class LadybugRigModel(CameraModel):
     def unproject_head(self, q):
         rot, C, K0, K1, R = self._unpack()
         v = pano.sphere_from_pano(np.asarray(q, dtype=np.float64), self.image_size, radius=1.0)
-        rho = float(self.intrinsics[-1])
+        rho = self.inv_stitch_radius
         B = self.stitch_origins()
         own = self.owner(v)
         origins = C[own]

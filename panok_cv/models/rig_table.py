@@ -101,7 +101,7 @@ class RigTable:
         self.axes = np.ascontiguousarray(model.frames[:, :, 2])
         # tile t = camera + n_cam * (pole frame) starts at column t * ncol; PAD columns lead each tile
         self._offsets = np.arange(2 * self.n_cam) * float(self.ncol) + PAD
-        rho = float(model.intrinsics[-1])
+        rho = model.inv_stitch_radius
         lipschitz = 1.0 / max(1e-6, 1.0 - rho * float(np.max(np.linalg.norm(model.stitch_origins(), axis=1))))
         direction_error = 2.0 * tolerance_px * _TWO_PI / self.W      # rad: a pixel in u is at most this
         self.seam_margin = SEAM_MARGIN_SAFETY * 2.0 * lipschitz * direction_error   # two scores move

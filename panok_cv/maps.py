@@ -10,8 +10,8 @@ MAP_TOLERANCE_PX of the exact map in geometry.map_pixel_error's measure (tested)
 import cv2
 import numpy as np
 
-from ..geometry import pano
-from ..geometry.fast_angles import fast_atan2, fast_hypot
+from .geometry import pano
+from .geometry.fast_angles import fast_atan2, fast_hypot
 
 MAP_CELL_PX = 8           # maps are sampled on this grid and interpolated inside a cell ...
 MAP_TOLERANCE_PX = 1 / 32  # ... where that is within this of the exact map (cv2.remap interpolates in 1/32 px steps)
