@@ -82,7 +82,23 @@ def markdown(results, n, info):
              "true ones (panok_cv.poses.trajectory_errors): head-centre RMS; relative rotation RMS over all pairs "
              "(world-frame R_i^T R_j); the Sim(3) scale (1.000 = metric); the head-centre RMS once the head "
              "origin's lever arm (a constant offset in the head, which one calibration room fixes only to its "
-             "cameras' mean centre error) is fitted too, and that lever arm.", ""]
+             "cameras' mean centre error) is fitted too, and that lever arm.", "",
+             "## Summary: panok's defaults against the true head (the floor) and COLMAP's recipe", "",
+             "| sequence | head centre RMS (mm): panok / floor / recipe | relative rotation RMS (deg): panok / floor / recipe | "
+             "panok vs floor (centre, rotation) | recipe vs panok (centre, rotation) | scale error | s / panorama |",
+             "|---|---|---|---|---|---|---|"]
+    for name, _, rows in results:
+        by = {r["run"]: r for r in rows if "failed" not in r}
+        ours, floor, recipe = (by.get(RUNS[0][0]), by.get(RUNS[-1][0]), by.get(RUNS[3][0]))
+        if not (ours and floor and recipe):
+            lines.append(f"| {name} | a run failed (below) ||||||")
+            continue
+        c, r_ = "centre_rms_m", "rotation_rms_deg"
+        lines.append(f"| {name} | {1000 * ours[c]:.3f} / {1000 * floor[c]:.3f} / {1000 * recipe[c]:.3f} | "
+                     f"{ours[r_]:.4f} / {floor[r_]:.4f} / {recipe[r_]:.4f} | {ours[c] / floor[c]:.1f}x, {ours[r_] / floor[r_]:.2f}x | "
+                     f"{recipe[c] / ours[c]:.1f}x, {recipe[r_] / ours[r_]:.0f}x | {100 * abs(ours['scale'] - 1):.1f} % | "
+                     f"{ours['seconds_per_panorama']:.1f} |")
+    lines.append("")
     for name, model_name, rows in results:
         lines += [f"## {name} (calibrated model: {model_name})", "",
                   "| run | registered | reprojection (px) | head centre RMS (mm) | relative rotation RMS (deg) | scale | "
@@ -105,7 +121,12 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--panoramas", type=int, default=8)
     ap.add_argument("--output", default=str(HERE / "SFM.md"))
+    ap.add_argument("--markdown-only", action="store_true", help="rewrite SFM.md from SFM.json, run nothing")
     a = ap.parse_args()
+    if a.markdown_only:
+        saved = json.loads(Path(a.output).with_suffix(".json").read_text(encoding="utf-8"))
+        Path(a.output).write_text(markdown(saved["results"], a.panoramas, saved["machine"]), encoding="utf-8")
+        return
     say = lambda m: print(m, file=sys.stderr, flush=True)
     import os
     import pycolmap
