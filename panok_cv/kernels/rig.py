@@ -18,6 +18,7 @@ from numba import njit, prange
 
 NOT_SEEN = -3.0
 HALF_PI_LESS_ONE = 0.5 * math.pi - 1.0
+BLOCK = 256   # points per parallel task: its per-camera scratch is allocated once
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -150,8 +151,6 @@ def project_by_owner(p, count_owners, C, A, EA, M, K0, K1, B, axis, rho, rho_far
     chosen = np.empty(n, np.int64)
     q = np.empty((n, 2))
     consistent = np.zeros(n, np.bool_)
-    cos, score, sc = np.empty((n, n_cam)), np.empty((n, n_cam)), np.empty((n, n_cam))
-    reach, centre, theta = np.empty((n, n_cam)), np.empty((n, n_cam)), np.empty((n, n_cam))
     b_norm = np.empty(n_cam)
     c_norm = np.empty(n_cam)
     for k in range(n_cam):
@@ -162,87 +161,91 @@ def project_by_owner(p, count_owners, C, A, EA, M, K0, K1, B, axis, rho, rho_far
     stitch = np.empty(n_cam)
     for k in range(n_cam):
         stitch[k] = math.asin(min(1.0, rho * b_norm[k]))
-    for i in prange(n):
-        x0, x1, x2 = p[i, 0], p[i, 1], p[i, 2]
-        r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-        nearest = 0
-        for k in range(n_cam):
-            cos[i, k] = _cos_axis(x0, x1, x2, k, C, axis)
-            if cos[i, k] > cos[i, nearest]:
-                nearest = k
-        # how far each camera's image of p can lie from p's direction (delta_k: its centre, rotation, lens
-        # mismatch and stitch; bounds cheaper than the functions: asin(y) <= y + (pi/2 - 1) y^3, and theta
-        # from the chord), and the seam scores move at most lipschitz / 2 per radian
-        delta_max = 0.0
-        for k in range(n_cam):
-            y = min(1.0, c_norm[k] / r)
-            centre[i, k] = y * (1.0 + HALF_PI_LESS_ONE * y * y)
-            chord = math.sqrt(max(0.0, 2.0 - 2.0 * cos[i, k]))
-            theta[i, k] = chord * (1.0 + 0.25 * HALF_PI_LESS_ONE * chord * chord)
-            d = theta[i, k] * (theta[i, k] * theta[i, k] * abs(K1[k]) + abs(K0[k])) + centre[i, k] + rot_norm[k] + \
-                stitch[k]
-            reach[i, k] = d
-            delta_max = max(delta_max, d)
-        # the common case, decided by the nearest camera alone: it surely sees p, its image S lies in its
-        # region by more than any image of p through another camera can move (so at every such image it
-        # still outscores every other camera), and it surely sees all their sphere points
-        k = nearest
-        if cos[i, k] >= surely_cos[k]:
-            s0, s1, s2, u, v = _through(p[i], k, C, A, EA, K0, K1, B, rho, W, H)
-            _scores(s0, s1, s2, axis, rho_B, rho_B_axis, rho2_BB, sc[i])
-            other = -np.inf
-            for j in range(n_cam):
-                if j != k and sc[i, j] > other:
-                    other = sc[i, j]
-            move = delta_max + reach[i, k]
-            if sc[i, k] - other > lipschitz * move and surely_angle[k] > 2.0 * move:
-                c_far = _cos_axis(s0 / rho_far, s1 / rho_far, s2 / rho_far, k, C, axis)
-                if c_far > math.cos(surely_angle[k] - 2.0 * move):
-                    chosen[i], q[i, 0], q[i, 1], consistent[i] = k, u, v, True
-                    continue
-        # the general case: the cameras that could own p (within the bound of the best score of a camera
-        # that surely sees every image of p), in the layout's order
-        _scores(x0 / r, x1 / r, x2 / r, axis, rho_B, rho_B_axis, rho2_BB, score[i])
-        best = -np.inf
-        for k in range(n_cam):
-            if theta[i, k] + 2.0 * delta_max + 2.0 * centre[i, k] < surely_angle[k] and score[i, k] > best:
-                best = score[i, k]
-        owner_cam, owners = -1, 0
-        for k in range(n_cam):
-            if owner_cam >= 0 and not count_owners:
-                break                   # in the layout's order: the first owner is the one
-            if not cos[i, k] > view_cos:
-                continue
-            if k != nearest and best - score[i, k] > reach[i, k] * lipschitz + 1e-12:
-                continue
-            if not _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1, principal, sensor, surely_cos,
-                         view_cos):
-                continue
-            s0, s1, s2, u, v = _through(p[i], k, C, A, EA, K0, K1, B, rho, W, H)
-            owns, _ = _region_margin(s0, s1, s2, k, sc[i], C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis,
-                                     rho2_BB, focal, lens_k1, principal, sensor, surely_cos, view_cos)
-            if owns:
-                owners += 1
-                if owner_cam < 0:
-                    owner_cam, q[i, 0], q[i, 1] = k, u, v
-        if owner_cam < 0:
-            # a gap: of the cameras that see p, the one whose image comes nearest its own region; else
-            # the nearest axis
-            gap_margin = -np.inf
+    for block in prange((n + BLOCK - 1) // BLOCK):
+        # per-camera scratch, once per block of points (not per point, not (N, n_cam) arrays)
+        cos, score, sc = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam)
+        reach, centre, theta = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam)
+        for i in range(block * BLOCK, min(n, (block + 1) * BLOCK)):
+            x0, x1, x2 = p[i, 0], p[i, 1], p[i, 2]
+            r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+            nearest = 0
             for k in range(n_cam):
-                if not cos[i, k] > view_cos or not _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1,
-                                                         principal, sensor, surely_cos, view_cos):
+                cos[k] = _cos_axis(x0, x1, x2, k, C, axis)
+                if cos[k] > cos[nearest]:
+                    nearest = k
+            # how far each camera's image of p can lie from p's direction (delta_k: its centre, rotation, lens
+            # mismatch and stitch; bounds cheaper than the functions: asin(y) <= y + (pi/2 - 1) y^3, and theta
+            # from the chord), and the seam scores move at most lipschitz / 2 per radian
+            delta_max = 0.0
+            for k in range(n_cam):
+                y = min(1.0, c_norm[k] / r)
+                centre[k] = y * (1.0 + HALF_PI_LESS_ONE * y * y)
+                chord = math.sqrt(max(0.0, 2.0 - 2.0 * cos[k]))
+                theta[k] = chord * (1.0 + 0.25 * HALF_PI_LESS_ONE * chord * chord)
+                d = theta[k] * (theta[k] * theta[k] * abs(K1[k]) + abs(K0[k])) + centre[k] + rot_norm[k] + \
+                    stitch[k]
+                reach[k] = d
+                delta_max = max(delta_max, d)
+            # the common case, decided by the nearest camera alone: it surely sees p, its image S lies in its
+            # region by more than any image of p through another camera can move (so at every such image it
+            # still outscores every other camera), and it surely sees all their sphere points
+            k = nearest
+            if cos[k] >= surely_cos[k]:
+                s0, s1, s2, u, v = _through(p[i], k, C, A, EA, K0, K1, B, rho, W, H)
+                _scores(s0, s1, s2, axis, rho_B, rho_B_axis, rho2_BB, sc)
+                other = -np.inf
+                for j in range(n_cam):
+                    if j != k and sc[j] > other:
+                        other = sc[j]
+                move = delta_max + reach[k]
+                if sc[k] - other > lipschitz * move and surely_angle[k] > 2.0 * move:
+                    c_far = _cos_axis(s0 / rho_far, s1 / rho_far, s2 / rho_far, k, C, axis)
+                    if c_far > math.cos(surely_angle[k] - 2.0 * move):
+                        chosen[i], q[i, 0], q[i, 1], consistent[i] = k, u, v, True
+                        continue
+            # the general case: the cameras that could own p (within the bound of the best score of a camera
+            # that surely sees every image of p), in the layout's order
+            _scores(x0 / r, x1 / r, x2 / r, axis, rho_B, rho_B_axis, rho2_BB, score)
+            best = -np.inf
+            for k in range(n_cam):
+                if theta[k] + 2.0 * delta_max + 2.0 * centre[k] < surely_angle[k] and score[k] > best:
+                    best = score[k]
+            owner_cam, owners = -1, 0
+            for k in range(n_cam):
+                if owner_cam >= 0 and not count_owners:
+                    break                   # in the layout's order: the first owner is the one
+                if not cos[k] > view_cos:
+                    continue
+                if k != nearest and best - score[k] > reach[k] * lipschitz + 1e-12:
+                    continue
+                if not _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1, principal, sensor, surely_cos,
+                             view_cos):
                     continue
                 s0, s1, s2, u, v = _through(p[i], k, C, A, EA, K0, K1, B, rho, W, H)
-                _, m = _region_margin(s0, s1, s2, k, sc[i], C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis,
-                                      rho2_BB, focal, lens_k1, principal, sensor, surely_cos, view_cos)
-                if m > gap_margin:
-                    owner_cam, gap_margin, q[i, 0], q[i, 1] = k, m, u, v
+                owns, _ = _region_margin(s0, s1, s2, k, sc, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis,
+                                         rho2_BB, focal, lens_k1, principal, sensor, surely_cos, view_cos)
+                if owns:
+                    owners += 1
+                    if owner_cam < 0:
+                        owner_cam, q[i, 0], q[i, 1] = k, u, v
             if owner_cam < 0:
-                s0, s1, s2, u, v = _through(p[i], nearest, C, A, EA, K0, K1, B, rho, W, H)
-                owner_cam, q[i, 0], q[i, 1] = nearest, u, v
-        chosen[i] = owner_cam
-        consistent[i] = owners == 1
+                # a gap: of the cameras that see p, the one whose image comes nearest its own region; else
+                # the nearest axis
+                gap_margin = -np.inf
+                for k in range(n_cam):
+                    if not cos[k] > view_cos or not _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1,
+                                                             principal, sensor, surely_cos, view_cos):
+                        continue
+                    s0, s1, s2, u, v = _through(p[i], k, C, A, EA, K0, K1, B, rho, W, H)
+                    _, m = _region_margin(s0, s1, s2, k, sc, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis,
+                                          rho2_BB, focal, lens_k1, principal, sensor, surely_cos, view_cos)
+                    if m > gap_margin:
+                        owner_cam, gap_margin, q[i, 0], q[i, 1] = k, m, u, v
+                if owner_cam < 0:
+                    s0, s1, s2, u, v = _through(p[i], nearest, C, A, EA, K0, K1, B, rho, W, H)
+                    owner_cam, q[i, 0], q[i, 1] = nearest, u, v
+            chosen[i] = owner_cam
+            consistent[i] = owners == 1
     return chosen, q, consistent
 
 
@@ -256,30 +259,31 @@ def regions(S, cams, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB,
     n, n_cam = S.shape[0], C.shape[0]
     owner = np.empty(n, np.int64)
     margin = np.full(n, np.nan)
-    sc = np.empty((n, n_cam))
-    for i in prange(n):
-        s0, s1, s2 = S[i, 0], S[i, 1], S[i, 2]
-        _scores(s0, s1, s2, axis, rho_B, rho_B_axis, rho2_BB, sc[i])
-        X0, X1, X2 = s0 / rho_far, s1 / rho_far, s2 / rho_far
-        best, nearest, tried = -1, 0, 0
-        for j in range(n_cam):
-            if sc[i, j] > sc[i, nearest]:
-                nearest = j
-        while True:                     # the cameras by descending score, the first that sees the point
-            j_best, s_best = -1, -np.inf
+    for block in prange((n + BLOCK - 1) // BLOCK):
+        sc = np.empty(n_cam)
+        for i in range(block * BLOCK, min(n, (block + 1) * BLOCK)):
+            s0, s1, s2 = S[i, 0], S[i, 1], S[i, 2]
+            _scores(s0, s1, s2, axis, rho_B, rho_B_axis, rho2_BB, sc)
+            X0, X1, X2 = s0 / rho_far, s1 / rho_far, s2 / rho_far
+            best, nearest, tried = -1, 0, 0
             for j in range(n_cam):
-                if not (tried >> j) & 1 and sc[i, j] > s_best:
-                    j_best, s_best = j, sc[i, j]
-            if j_best < 0:
-                break
-            tried |= 1 << j_best
-            if _sees(X0, X1, X2, j_best, C, A, M, K0, K1, axis, focal, lens_k1, principal, sensor, surely_cos,
-                     view_cos):
-                best = j_best
-                break
-        owner[i] = best if best >= 0 else nearest
-        if cams[i] >= 0:
-            margin[i] = _region_margin(s0, s1, s2, cams[i], sc[i], C, A, M, K0, K1, axis, rho_far, rho_B,
-                                       rho_B_axis, rho2_BB, focal, lens_k1, principal, sensor, surely_cos,
-                                       view_cos)[1]
+                if sc[j] > sc[nearest]:
+                    nearest = j
+            while True:                     # the cameras by descending score, the first that sees the point
+                j_best, s_best = -1, -np.inf
+                for j in range(n_cam):
+                    if not (tried >> j) & 1 and sc[j] > s_best:
+                        j_best, s_best = j, sc[j]
+                if j_best < 0:
+                    break
+                tried |= 1 << j_best
+                if _sees(X0, X1, X2, j_best, C, A, M, K0, K1, axis, focal, lens_k1, principal, sensor, surely_cos,
+                         view_cos):
+                    best = j_best
+                    break
+            owner[i] = best if best >= 0 else nearest
+            if cams[i] >= 0:
+                margin[i] = _region_margin(s0, s1, s2, cams[i], sc, C, A, M, K0, K1, axis, rho_far, rho_B,
+                                           rho_B_axis, rho2_BB, focal, lens_k1, principal, sensor, surely_cos,
+                                           view_cos)[1]
     return owner, margin
