@@ -9,7 +9,8 @@ the sphere point, the nearest axis from its stitch centre). The first owner in t
 returned; a point no camera owns takes the seeing camera whose image comes nearest its own region, and a
 point no camera sees the nearest axis. Any number of cameras. Constants come from
 ``LadybugRigModel._kernel_constants``; the entry points are ``project_by_owner`` (room points) and
-``regions`` (panorama directions: which camera owns each, and a camera's seam margin).
+``regions`` (panorama directions: which camera owns each, and a camera's seam margin) and
+``unproject`` (panorama pixels: the owning camera's ray).
 """
 import math
 
@@ -46,9 +47,9 @@ def _camera_ray(x0, x1, x2, k, C, A, K0, K1):
 
 
 @njit(cache=True, error_model="numpy")
-def _through(p, k, C, A, EA, K0, K1, B, rho, W, H):
-    """Point p (3,) through camera k: the unit stitched direction S (3,) and its pixel (u, v)."""
-    l0, l1, l2 = _camera_ray(p[0], p[1], p[2], k, C, A, K0, K1)
+def _through(x0, x1, x2, k, C, A, EA, K0, K1, B, rho, W, H):
+    """Point x through camera k: the unit stitched direction S (3,) and its pixel (u, v)."""
+    l0, l1, l2 = _camera_ray(x0, x1, x2, k, C, A, K0, K1)
     w0 = EA[k, 0, 0] * l0 + EA[k, 0, 1] * l1 + EA[k, 0, 2] * l2
     w1 = EA[k, 1, 0] * l0 + EA[k, 1, 1] * l1 + EA[k, 1, 2] * l2
     w2 = EA[k, 2, 0] * l0 + EA[k, 2, 1] * l1 + EA[k, 2, 2] * l2
@@ -191,7 +192,7 @@ def project_by_owner(p, count_owners, C, A, EA, M, K0, K1, B, axis, rho, rho_far
             # still outscores every other camera), and it surely sees all their sphere points
             k = nearest
             if cos[k] >= surely_cos[k]:
-                s0, s1, s2, u, v = _through(p[i], k, C, A, EA, K0, K1, B, rho, W, H)
+                s0, s1, s2, u, v = _through(x0, x1, x2, k, C, A, EA, K0, K1, B, rho, W, H)
                 _scores(s0, s1, s2, axis, rho_B, rho_B_axis, rho2_BB, sc)
                 other = -np.inf
                 for j in range(n_cam):
@@ -221,7 +222,7 @@ def project_by_owner(p, count_owners, C, A, EA, M, K0, K1, B, axis, rho, rho_far
                 if not _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1, principal, sensor, surely_cos,
                              view_cos):
                     continue
-                s0, s1, s2, u, v = _through(p[i], k, C, A, EA, K0, K1, B, rho, W, H)
+                s0, s1, s2, u, v = _through(x0, x1, x2, k, C, A, EA, K0, K1, B, rho, W, H)
                 owns, _ = _region_margin(s0, s1, s2, k, sc, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis,
                                          rho2_BB, focal, lens_k1, principal, sensor, surely_cos, view_cos)
                 if owns:
@@ -236,17 +237,83 @@ def project_by_owner(p, count_owners, C, A, EA, M, K0, K1, B, axis, rho, rho_far
                     if not cos[k] > view_cos or not _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1,
                                                              principal, sensor, surely_cos, view_cos):
                         continue
-                    s0, s1, s2, u, v = _through(p[i], k, C, A, EA, K0, K1, B, rho, W, H)
+                    s0, s1, s2, u, v = _through(x0, x1, x2, k, C, A, EA, K0, K1, B, rho, W, H)
                     _, m = _region_margin(s0, s1, s2, k, sc, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis,
                                           rho2_BB, focal, lens_k1, principal, sensor, surely_cos, view_cos)
                     if m > gap_margin:
                         owner_cam, gap_margin, q[i, 0], q[i, 1] = k, m, u, v
                 if owner_cam < 0:
-                    s0, s1, s2, u, v = _through(p[i], nearest, C, A, EA, K0, K1, B, rho, W, H)
+                    s0, s1, s2, u, v = _through(x0, x1, x2, nearest, C, A, EA, K0, K1, B, rho, W, H)
                     owner_cam, q[i, 0], q[i, 1] = nearest, u, v
             chosen[i] = owner_cam
             consistent[i] = owners == 1
     return chosen, q, consistent
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _owner_of_direction(s0, s1, s2, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB, focal, lens_k1,
+                        principal, sensor, surely_cos, view_cos, sc):
+    """The camera whose region holds the unit stitched direction S: of the cameras that see its sphere
+    point, the nearest axis (the first of equals); where none sees it, the nearest axis of all."""
+    n_cam = C.shape[0]
+    _scores(s0, s1, s2, axis, rho_B, rho_B_axis, rho2_BB, sc)
+    X0, X1, X2 = s0 / rho_far, s1 / rho_far, s2 / rho_far
+    nearest, tried = 0, 0
+    for j in range(n_cam):
+        if sc[j] > sc[nearest]:
+            nearest = j
+    while True:                     # the cameras by descending score, the first that sees the point
+        j_best, s_best = -1, -np.inf
+        for j in range(n_cam):
+            if not (tried >> j) & 1 and sc[j] > s_best:
+                j_best, s_best = j, sc[j]
+        if j_best < 0:
+            return nearest
+        tried |= 1 << j_best
+        if _sees(X0, X1, X2, j_best, C, A, M, K0, K1, axis, focal, lens_k1, principal, sensor, surely_cos, view_cos):
+            return j_best
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def unproject(q, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal, lens_k1,
+              principal, sensor, surely_cos, view_cos, W, H):
+    """(owner (N,), origins (N, 3), unit directions (N, 3)) of panorama pixels q (N, 2), head frame: the
+    owning camera's centre and the ray whose stitched image is the pixel (the lens mismatch inverted by
+    Newton on theta' = theta (1 + k0 + k1 theta^2)). Arguments as project_by_owner's."""
+    n, n_cam = q.shape[0], C.shape[0]
+    owner = np.empty(n, np.int64)
+    origins = np.empty((n, 3))
+    dirs = np.empty((n, 3))
+    for block in prange((n + BLOCK - 1) // BLOCK):
+        sc = np.empty(n_cam)
+        for i in range(block * BLOCK, min(n, (block + 1) * BLOCK)):
+            lon = ((q[i, 0] + 0.5) / W - 0.5) * 2.0 * math.pi
+            lat = ((q[i, 1] + 0.5) / H - 0.5) * math.pi
+            s0, s1, s2 = math.cos(lat) * math.sin(lon), math.sin(lat), math.cos(lat) * math.cos(lon)
+            k = _owner_of_direction(s0, s1, s2, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB, focal,
+                                    lens_k1, principal, sensor, surely_cos, view_cos, sc)
+            owner[i] = k
+            w0, w1, w2 = s0 - rho * B[k, 0], s1 - rho * B[k, 1], s2 - rho * B[k, 2]   # from the stitch origin
+            d0 = EA[k, 0, 0] * w0 + EA[k, 1, 0] * w1 + EA[k, 2, 0] * w2                # (E A)^T w
+            d1 = EA[k, 0, 1] * w0 + EA[k, 1, 1] * w1 + EA[k, 2, 1] * w2
+            d2 = EA[k, 0, 2] * w0 + EA[k, 1, 2] * w1 + EA[k, 2, 2] * w2
+            radial = math.hypot(d0, d1)
+            tp = math.atan2(radial, d2)
+            th = tp / (1.0 + K0[k])
+            for _ in range(40):
+                step = (th * (1.0 + K0[k] + K1[k] * th * th) - tp) / (1.0 + K0[k] + 3.0 * K1[k] * th * th)
+                th -= step
+                if abs(step) < 1e-15:
+                    break
+            if radial > 0.0:
+                e0, e1 = d0 / radial, d1 / radial
+            else:
+                e0, e1 = 1.0, 0.0
+            c0, c1, c2 = math.sin(th) * e0, math.sin(th) * e1, math.cos(th)
+            for a in range(3):
+                dirs[i, a] = A[k, a, 0] * c0 + A[k, a, 1] * c1 + A[k, a, 2] * c2
+                origins[i, a] = C[k, a]
+    return owner, origins, dirs
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
@@ -263,25 +330,8 @@ def regions(S, cams, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB,
         sc = np.empty(n_cam)
         for i in range(block * BLOCK, min(n, (block + 1) * BLOCK)):
             s0, s1, s2 = S[i, 0], S[i, 1], S[i, 2]
-            _scores(s0, s1, s2, axis, rho_B, rho_B_axis, rho2_BB, sc)
-            X0, X1, X2 = s0 / rho_far, s1 / rho_far, s2 / rho_far
-            best, nearest, tried = -1, 0, 0
-            for j in range(n_cam):
-                if sc[j] > sc[nearest]:
-                    nearest = j
-            while True:                     # the cameras by descending score, the first that sees the point
-                j_best, s_best = -1, -np.inf
-                for j in range(n_cam):
-                    if not (tried >> j) & 1 and sc[j] > s_best:
-                        j_best, s_best = j, sc[j]
-                if j_best < 0:
-                    break
-                tried |= 1 << j_best
-                if _sees(X0, X1, X2, j_best, C, A, M, K0, K1, axis, focal, lens_k1, principal, sensor, surely_cos,
-                         view_cos):
-                    best = j_best
-                    break
-            owner[i] = best if best >= 0 else nearest
+            owner[i] = _owner_of_direction(s0, s1, s2, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB,
+                                           focal, lens_k1, principal, sensor, surely_cos, view_cos, sc)
             if cams[i] >= 0:
                 margin[i] = _region_margin(s0, s1, s2, cams[i], sc, C, A, M, K0, K1, axis, rho_far, rho_B,
                                            rho_B_axis, rho2_BB, focal, lens_k1, principal, sensor, surely_cos,

@@ -125,14 +125,6 @@ def _rownorm(x):
     return np.sqrt(np.einsum("ij,ij->i", x, x))
 
 
-def _inverse_lens_angle(tp, k0, k1):
-    th = tp / (1.0 + k0)
-    for _ in range(40):
-        f = th * (1.0 + k0 + k1 * th * th) - tp
-        th = th - f / (1.0 + k0 + 3.0 * k1 * th * th)
-    return th
-
-
 @register
 class LadybugRigModel(CameraModel):
     name = "ladybug-rig"
@@ -551,27 +543,10 @@ class LadybugRigModel(CameraModel):
         return q
 
     def unproject_head(self, q):
-        rot, C, K0, K1, R = self._unpack()
-        v = pano.sphere_from_pano(np.asarray(q, dtype=np.float64), self.image_size, radius=1.0)
-        rho = self.inv_stitch_radius
-        B = self.stitch_origins()
-        own = self.owner(v)
-        origins = C[own]
-        dirs = np.empty_like(v)
-        for i in range(len(self.frames)):
-            m = own == i
-            if not m.any():
-                continue
-            E = cv2.Rodrigues(rot[i].reshape(3, 1))[0]
-            A = self.frames[i]
-            w = v[m] - rho * B[i]   # direction from the stitch origin to the sphere point (R v), times rho
-            dp = w @ (E @ A)  # (E A)^T w, row-wise
-            radial = np.hypot(dp[:, 0], dp[:, 1])
-            tp = np.arctan2(radial, dp[:, 2])
-            th = _inverse_lens_angle(tp, K0[i], K1[i])
-            e = np.where(radial[:, None] > 0, dp[:, :2] / np.where(radial > 0, radial, 1.0)[:, None], np.array([1.0, 0.0]))
-            d = np.column_stack([np.sin(th)[:, None] * e, np.cos(th)])
-            dirs[m] = d @ A.T
+        """Rays (origins, unit directions; head frame) of panorama pixels q (N, 2): the owning camera's
+        centre and the ray its pixels put there (kernels.rig.unproject)."""
+        q = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 2)
+        _, origins, dirs = rig_kernel.unproject(q, *self._kernel_constants())
         return origins, dirs
 
     def in_domain(self, p_head):
