@@ -17,7 +17,8 @@ from panok_cv.models.equirect import EquirectModel
 from panok_cv.poses import (align_sim3, poses_csv_text, read_poses_csv, trajectory_errors, write_poses_csv,
                             centre_of)
 from panok_cv.views import build_views, recipe_rotations, View, view_rays, view_pixels
-from panok_adapters.colmap.rig_refinement import lens_correction, _inverse_lens, refined_view, refined_pixels
+from panok_adapters.colmap.rig_refinement import _inverse_lens, refined_view, refined_pixels
+from panok_cv.models.ladybug_rig import lens_mismatch
 
 SMALL = (1024, 512)
 
@@ -191,7 +192,7 @@ def test_lens_correction_inverts_and_moved_keypoints_sample_the_same_panorama_pi
     d = rng.normal(size=(500, 3))
     d[:, 2] = np.abs(d[:, 2]) + 0.2
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    assert np.max(np.abs(_inverse_lens(lens_correction(d, 0.004, -0.01), 0.004, -0.01) - d)) < 1e-12
+    assert np.max(np.abs(_inverse_lens(lens_mismatch(d, 0.004, -0.01), 0.004, -0.01) - d)) < 1e-12
     _, views = build_views(rig_model, "rig")
     v = views[1]
     A = rig_model.head_from_sensor(v.camera)[0]

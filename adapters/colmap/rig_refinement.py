@@ -20,6 +20,7 @@ import scipy.optimize
 import scipy.sparse
 from scipy.spatial.transform import Rotation
 
+from panok_cv.models.ladybug_rig import lens_mismatch
 from panok_cv.views import view_pixels, view_rays, sample_camera, MAX_FISHEYE_THETA
 
 from .export import rigid_from_pose
@@ -53,15 +54,6 @@ def _observations(rec, views):
             pt.append(j)
             xy.append(image.points2D[el.point2D_idx].xy)
     return frame_ids, point_ids, view_of_camera, np.array(fr), np.array(vw), np.array(pt), np.array(xy) - 0.5
-
-
-def lens_correction(d_cam, k0, k1):
-    """Camera-frame rays (N, 3) with their angle off the axis theta -> theta (1 + k0 + k1 theta^2)."""
-    rho = np.hypot(d_cam[:, 0], d_cam[:, 1])
-    theta = np.arctan2(rho, d_cam[:, 2])
-    tp = theta * (1.0 + k0 + k1 * theta * theta)
-    e = d_cam[:, :2] / np.where(rho > 0, rho, 1.0)[:, None]
-    return np.column_stack([np.sin(tp)[:, None] * e, np.cos(tp)])
 
 
 def refine_rig(rec, views, model):
@@ -103,7 +95,7 @@ def refine_rig(rec, views, model):
             f, k = fr[a], vw[a]
             M = A[k].T @ E[k].T                                           # head -> camera frame
             d_cam = X[pt[a:b]] @ (M @ R[f]).T + M @ (t[f] - C[k])
-            rays[a:b] = lens_correction(d_cam, g[k, 6], g[k, 7]) @ view_from_camera[k].T
+            rays[a:b] = lens_mismatch(d_cam, g[k, 6], g[k, 7]) @ view_from_camera[k].T
         q = view_pixels("OPENCV_FISHEYE", (1.0, 1.0), (0.0, 0.0), rays) * focal[vw] + principal[vw]
         return np.concatenate([((q - xy) / PIXEL_SIGMA).ravel(), (g / PRIOR_SIGMA).ravel()])
 
@@ -142,7 +134,7 @@ def refine_rig(rec, views, model):
 
 
 def _inverse_lens(d_cam, k0, k1, iterations=8):
-    """The inverse of :func:`lens_correction` (Newton on theta)."""
+    """The inverse of the model's lens_mismatch (Newton on theta)."""
     rho = np.hypot(d_cam[:, 0], d_cam[:, 1])
     tp = np.arctan2(rho, d_cam[:, 2])
     th = tp / (1.0 + k0)
@@ -161,7 +153,7 @@ def refined_view(model, view, g, A):
     new.head_from_view = Rotation.from_rotvec(g[:3]).as_matrix() @ view.head_from_view
     new.centre = view.centre + g[3:6]
     rays = view.rays() @ view.head_from_view.T @ A                          # camera frame
-    sample_camera(model, new, lens_correction(rays, g[6], g[7]) @ A.T, view.centre)
+    sample_camera(model, new, lens_mismatch(rays, g[6], g[7]) @ A.T, view.centre)
     theta = np.arccos(np.clip(view.rays()[:, 2], -1.0, 1.0)).reshape(new.mask.shape)
     new.mask[theta >= MAX_FISHEYE_THETA] = 0                                # the refined view's own axis
     return new

@@ -257,7 +257,11 @@ def _reconstruct_in(work, model, names, paths, mode, vs, matcher, max_features, 
     if refine:
         from .rig_refinement import refine_rig
         before = float(rec.compute_mean_reprojection_error())
-        refined, vs, changes = stages.run("refinement", lambda: refine_rig(rec, vs, model))
+        try:
+            refined, vs, changes = stages.run("refinement", lambda: refine_rig(rec, vs, model))
+        except (ValueError, np.linalg.LinAlgError) as e:
+            raise ReconstructionError(f"the rig refinement failed ({e}); --no-refine-rig keeps the calibrated rig") \
+                from None
         _write_views(image_dir, mask_dir, names, paths, vs)
     poses = head_poses(rec, vs, names)
     if sum(p is not None for p in poses) < 2:

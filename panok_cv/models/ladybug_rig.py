@@ -90,7 +90,7 @@ def _unit_sphere_hit(b, w, rho, jacobian=True):
     return U, dU_dw, dU_db, dU_drho
 
 
-def _lens(d, k0, k1, jacobian=False):
+def lens_mismatch(d, k0, k1, jacobian=False):
     """Remap the angle from the camera axis: theta' = theta (1 + k0 + k1 theta^2), azimuth kept.
 
     d (N,3) any length -> d' (N,3) unit; with jacobian dd'/dd (N,3,3) and dd'/d[k0,k1] (N,3,2).
@@ -253,10 +253,10 @@ class LadybugRigModel(CameraModel):
         d = (p - C[i]) @ A
         B = self.stitch_origins()[i]
         if not jacobian:
-            w = _lens(d, K0[i], K1[i]) @ (E @ A).T
+            w = lens_mismatch(d, K0[i], K1[i]) @ (E @ A).T
             S = _unit_sphere_hit(B, w, rho, jacobian=False)
             return pano.pano_from_head(S, self.image_size), S
-        dp, Jl, Jk = _lens(d, K0[i], K1[i], jacobian=True)
+        dp, Jl, Jk = lens_mismatch(d, K0[i], K1[i], jacobian=True)
         EA = E @ A
         w = dp @ EA.T
         S, dS_dw, dS_db, dS_drho = _unit_sphere_hit(np.broadcast_to(B, p.shape).copy(), w, rho)
@@ -284,7 +284,7 @@ class LadybugRigModel(CameraModel):
             return q, S
         k = self._camera_constants()
         d = np.einsum("ni,nij->nj", p - k["C"][cams], k["A"][cams])
-        w = np.einsum("nj,nkj->nk", _lens(d, k["K0"][cams], k["K1"][cams]), k["EA"][cams])
+        w = np.einsum("nj,nkj->nk", lens_mismatch(d, k["K0"][cams], k["K1"][cams]), k["EA"][cams])
         S = _unit_sphere_hit(k["B"][cams], w, self.inv_stitch_radius, jacobian=False)
         return pano.pano_from_head(S, self.image_size), S
 
@@ -411,9 +411,9 @@ class LadybugRigModel(CameraModel):
         A, M = k["A"][cams], k["M"][cams]
         if cams.ndim:   # per-point matrices
             d = np.einsum("ni,nij->nj", p - k["C"][cams], A)
-            dn = np.einsum("nj,nkj->nk", _lens(d, k["K0"][cams], k["K1"][cams]), M)
+            dn = np.einsum("nj,nkj->nk", lens_mismatch(d, k["K0"][cams], k["K1"][cams]), M)
         else:
-            dn = _lens((p - k["C"][cams]) @ A, k["K0"][cams], k["K1"][cams]) @ M.T
+            dn = lens_mismatch((p - k["C"][cams]) @ A, k["K0"][cams], k["K1"][cams]) @ M.T
         radial = np.hypot(dn[:, 0], dn[:, 1])
         theta = np.arctan2(radial, dn[:, 2])
         r = k["focal"][cams] * (theta + k["k1"][cams] * theta ** 3)
