@@ -147,3 +147,17 @@ def test_the_registry_names_its_builtin_models_without_importing_them():
             "if m in sys.modules]; print(heavy); sys.exit(1 if heavy else 0)")
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert run.returncode == 0, run.stdout + run.stderr
+
+
+@pytest.mark.parametrize("n", [5, 5000])   # one thread, and the parallel blocks
+def test_equirect_kernel_is_the_equirectangular_projection(n):
+    from panok_cv.models.base import CameraModel
+    from panok_cv.models.equirect import EquirectModel
+    rng = np.random.default_rng(n)
+    m = EquirectModel((2048, 1024), rvec=rng.normal(size=3), tvec=rng.normal(size=3))
+    p = rng.normal(size=(n, 3)) * 3
+    q = m.projectPoints(p, jacobian=False)[0].reshape(-1, 2)
+    ref = CameraModel.project_world(m, p)                   # numpy: pose, then geometry.pano
+    assert np.max(np.abs(q - ref)) < 1e-9
+    at_centre = EquirectModel((2048, 1024), tvec=(1.0, -2.0, 0.5))
+    assert np.all(np.isnan(at_centre.projectPoints(np.array([[-1.0, 2.0, -0.5]]), jacobian=False)[0]))

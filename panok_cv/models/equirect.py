@@ -1,9 +1,12 @@
 """``equirect``: the ideal central equirectangular panorama plus a pose (mrcal LENSMODEL_LONLAT with
 fx = W/2pi, fy = H/pi, cx = W/2 - 1/2, cy = H/2 - 1/2; COLMAP EQUIRECTANGULAR). No intrinsics."""
+import cv2
 import numpy as np
 
+from .._checks import as_vector
 from ..fitting import refine, spherical_pose
 from ..geometry import pano
+from ..kernels import equirect as equirect_kernel
 from .base import CameraModel
 from .registry import register
 
@@ -22,6 +25,17 @@ class EquirectModel(CameraModel):
             return pano.pano_from_head(p_head, self.image_size)
         q, J = pano.pano_from_head(p_head, self.image_size, jacobian=True)
         return q, J, np.zeros(q.shape[:-1] + (2, 0))
+
+    def project_world(self, p_world, rvec=None, tvec=None, jacobian=False):
+        """Without a jacobian in the compiled kernel (kernels/equirect.py); with one, the base class's."""
+        if jacobian:
+            return super().project_world(p_world, rvec, tvec, jacobian)
+        r = self.rvec if rvec is None else as_vector(rvec, 3, "rvec")
+        t = self.tvec if tvec is None else as_vector(tvec, 3, "tvec")
+        R = cv2.Rodrigues(np.asarray(r, dtype=np.float64).reshape(3, 1))[0]
+        return equirect_kernel.project_world(np.ascontiguousarray(p_world, dtype=np.float64).reshape(-1, 3), R,
+                                             np.ascontiguousarray(t, dtype=np.float64), float(self.image_size[0]),
+                                             float(self.image_size[1]))
 
     def unproject_head(self, q):
         d = pano.sphere_from_pano(q, self.image_size, radius=1.0)
