@@ -337,3 +337,76 @@ def regions(S, cams, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB,
                                            rho_B_axis, rho2_BB, focal, lens_k1, principal, sensor, surely_cos,
                                            view_cos)[1]
     return owner, margin
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def point_jacobian(p, cams, C, A, EA, K0, K1, B, rho, W, H):
+    """d(u, v)/d p_head (N, 2, 3) of head-frame points p (N, 3) through their cameras cams (N,): the chain
+    of the lens mismatch, the rotation mismatch, the stitcher's sphere hit from its origin and the
+    panorama's longitude and latitude (LadybugRigModel._through_camera's analytic jacobian, per point)."""
+    n = p.shape[0]
+    J = np.empty((n, 2, 3))
+    for block in prange((n + BLOCK - 1) // BLOCK):
+        Jl = np.empty((3, 3))
+        M1 = np.empty((3, 3))
+        for i in range(block * BLOCK, min(n, (block + 1) * BLOCK)):
+            k = cams[i]
+            a0, a1, a2 = p[i, 0] - C[k, 0], p[i, 1] - C[k, 1], p[i, 2] - C[k, 2]
+            d = np.empty(3)
+            for c in range(3):
+                d[c] = a0 * A[k, 0, c] + a1 * A[k, 1, c] + a2 * A[k, 2, c]          # A^T (p - C)
+            # the lens mismatch theta' = theta (1 + k0 + k1 theta^2) and its jacobian Jl = dd'/dd
+            rho_d = math.hypot(d[0], d[1])
+            r2 = rho_d * rho_d + d[2] * d[2]
+            theta = math.atan2(rho_d, d[2])
+            tp = theta * (1.0 + K0[k] + K1[k] * theta * theta)
+            if rho_d > 0.0:
+                e0, e1, inv = d[0] / rho_d, d[1] / rho_d, 1.0 / rho_d
+            else:
+                e0, e1, inv = 1.0, 0.0, 1.0
+            st, ct = math.sin(tp), math.cos(tp)
+            g = 1.0 + K0[k] + 3.0 * K1[k] * theta * theta
+            dtp0, dtp1, dtp2 = g * d[2] / r2 * e0, g * d[2] / r2 * e1, -g * rho_d / r2
+            dl0, dl1, dl2 = st * e0, st * e1, ct
+            Jl[0, 0] = ct * e0 * dtp0 + st * (1.0 - e0 * e0) * inv
+            Jl[0, 1] = ct * e0 * dtp1 - st * e0 * e1 * inv
+            Jl[0, 2] = ct * e0 * dtp2
+            Jl[1, 0] = ct * e1 * dtp0 - st * e1 * e0 * inv
+            Jl[1, 1] = ct * e1 * dtp1 + st * (1.0 - e1 * e1) * inv
+            Jl[1, 2] = ct * e1 * dtp2
+            Jl[2, 0], Jl[2, 1], Jl[2, 2] = -st * dtp0, -st * dtp1, -st * dtp2
+            # w = EA dl; dw/dp = EA Jl A^T
+            w0 = EA[k, 0, 0] * dl0 + EA[k, 0, 1] * dl1 + EA[k, 0, 2] * dl2
+            w1 = EA[k, 1, 0] * dl0 + EA[k, 1, 1] * dl1 + EA[k, 1, 2] * dl2
+            w2 = EA[k, 2, 0] * dl0 + EA[k, 2, 1] * dl1 + EA[k, 2, 2] * dl2
+            for r in range(3):
+                for c in range(3):
+                    M1[r, c] = EA[k, r, 0] * Jl[0, c] + EA[k, r, 1] * Jl[1, c] + EA[k, r, 2] * Jl[2, c]
+            # the sphere hit S = rho B + t w, t = Q - rho beta, Q = sqrt(1 - rho^2 (|B|^2 - beta^2))
+            b0, b1, b2 = B[k, 0], B[k, 1], B[k, 2]
+            beta = w0 * b0 + w1 * b1 + w2 * b2
+            bb = b0 * b0 + b1 * b1 + b2 * b2
+            Q = math.sqrt(1.0 - rho * rho * (bb - beta * beta))
+            t = Q - rho * beta
+            dt_dbeta = -rho + rho * rho * beta / Q
+            s0, s1, s2 = rho * b0 + t * w0, rho * b1 + t * w1, rho * b2 + t * w2
+            # the panorama pixel of S
+            hxz2 = s0 * s0 + s2 * s2
+            hxz = math.sqrt(hxz2)
+            rr = hxz2 + s1 * s1
+            fu, fv = W / (2.0 * math.pi), H / math.pi
+            P00, P01, P02 = fu * s2 / hxz2, 0.0, -fu * s0 / hxz2
+            P10, P11, P12 = -fv * s0 * s1 / (hxz * rr), fv * hxz / rr, -fv * s2 * s1 / (hxz * rr)
+            # dq/dw = P (t I + w (dt/dbeta B)^T), then times dw/dp
+            pw0 = P00 * w0 + P01 * w1 + P02 * w2
+            pw1 = P10 * w0 + P11 * w1 + P12 * w2
+            Dw0 = (t * P00 + pw0 * dt_dbeta * b0, t * P01 + pw0 * dt_dbeta * b1, t * P02 + pw0 * dt_dbeta * b2)
+            Dw1 = (t * P10 + pw1 * dt_dbeta * b0, t * P11 + pw1 * dt_dbeta * b1, t * P12 + pw1 * dt_dbeta * b2)
+            for c in range(3):
+                m0 = Dw0[0] * M1[0, c] + Dw0[1] * M1[1, c] + Dw0[2] * M1[2, c]    # d/d d
+                m1 = Dw1[0] * M1[0, c] + Dw1[1] * M1[1, c] + Dw1[2] * M1[2, c]
+                M1[0, c], M1[1, c] = m0, m1
+            for c in range(3):                                                     # times A^T (d = A^T a)
+                J[i, 0, c] = M1[0, 0] * A[k, c, 0] + M1[0, 1] * A[k, c, 1] + M1[0, 2] * A[k, c, 2]
+                J[i, 1, c] = M1[1, 0] * A[k, c, 0] + M1[1, 1] * A[k, c, 1] + M1[1, 2] * A[k, c, 2]
+    return J

@@ -27,6 +27,7 @@ import warnings
 import cv2
 import numpy as np
 
+from .._checks import as_vector
 from ..errors import PanokWarning, CalibrationError
 from ..fitting import refine, free_mask, OUTLIER_SIGMAS
 from ..geometry import pano, rotation
@@ -541,6 +542,20 @@ class LadybugRigModel(CameraModel):
         if jacobian:
             return q, J_p, J_i
         return q
+
+    def project_world(self, p_world, rvec=None, tvec=None, jacobian=False):
+        """As the base class; the pose jacobian from the compiled kernels (kernels.rig.point_jacobian
+        through each point's camera by the seam rule), the full one (fits) from the numpy chain."""
+        if jacobian != "pose":
+            return super().project_world(p_world, rvec, tvec, jacobian)
+        r = self.rvec if rvec is None else as_vector(rvec, 3, "rvec")
+        t = self.tvec if tvec is None else as_vector(tvec, 3, "tvec")
+        R, dR = rotation.rotation_and_jacobian(r)
+        p_head = np.ascontiguousarray(np.asarray(p_world, dtype=np.float64) @ R.T + t)
+        chosen, q, _ = self._project_by_owner(p_head)
+        k = self._kernel_constants()
+        J_p = rig_kernel.point_jacobian(p_head, chosen, k[0], k[1], k[2], k[4], k[5], k[6], k[8], k[20], k[21])
+        return q, rotation.chain_pose(J_p, dR, p_world)
 
     def unproject_head(self, q):
         """Rays (origins, unit directions; head frame) of panorama pixels q (N, 2): the owning camera's
