@@ -10,12 +10,19 @@ node j the model stores
   - o_j = (ox, oy, oz): an offset of the ray origin from the head centre, metres: the depth-dependent
     part (a point at depth d is displaced by about |o_perp| / d), which the paper's residuals, grouped
     by depth, show and which no 2-D grid can hold.
-Between nodes both are interpolated with normalised Gaussian weights on the sphere,
-    W_j(v) = exp(v . n_j / s^2) / (sum_k exp(v . n_k / s^2) + exp(cos(2 s) / s^2)),  t(v) = sum W_j t_j,  o(v) = sum W_j o_j,
-which is smooth everywhere, seam and poles included. The model is a generalized camera: direction v
-has the ray o(v) + l v and the pixel q = pano(v + t(v)). Projection solves v = normalize(p - o(v)) by
+The model is a lookup table and its interpolation: the nodes' values spread over the sphere with
+normalised Gaussian weights,
+    W_j(u) = exp(u . n_j / s^2) / (sum_k exp(u . n_k / s^2) + exp(cos(2 s) / s^2)),
+are stored at the nodes u of a table of TABLE_STEP_DEG in longitude and latitude (``table``), and a
+direction's t(v) and o(v) are read bilinearly from its table cell (``table_cells``); the table is linear
+in the nodes' values, so fits read the same weights per point (``weights``) and the compiled kernel
+(kernels/kmeans_grid.py) the table itself. Smooth but at the cell edges, continuous everywhere, seam
+and poles included (the pole rows are single directions). A direction v has the ray o(v) + l v and
+the pixel q = pano(v + t(v)). Projection solves v = normalize(p - o(v)) by
 fixed-point iteration; unprojection solves v + t(v) || sphere_from_pano(q). They invert each other.
 """
+import functools
+
 import numpy as np
 
 from ..errors import InputError
@@ -26,6 +33,7 @@ from ..photogrammetry import principal_frame
 from .base import CameraModel
 from .equirect import EquirectModel
 from .registry import register
+from ..kernels import kmeans_grid as grid_kernel
 
 PER_NODE = ("tx", "ty", "tz", "ox", "oy", "oz")
 # Weak Gaussian priors about zero: a few px of correction, ray offsets of the size of a head (cm), and the
@@ -39,6 +47,26 @@ GRIDS = ("lines", "clusters")
 MERGE_ANGLE = 0.05          # rad: grid-line crossings nearer than this to a kept node are dropped
 BACKGROUND_WIDTHS = 2.0    # the correction fades beyond this many kernel widths from every node
 FIXED_POINT_TOL = 1e-13    # rad: projection and unprojection iterate to this (3e-11 px)
+TABLE_STEP_DEG = 1.0        # the lookup table's spacing in longitude and latitude (poles included)
+
+
+def table_shape():
+    """(n_lon, n_lat) of the lookup table: longitudes -180 .. 179 deg (wrapping), latitudes -90 .. 90."""
+    return int(round(360 / TABLE_STEP_DEG)), int(round(180 / TABLE_STEP_DEG)) + 1
+
+
+@functools.lru_cache(maxsize=4)
+def _table_directions(step):
+    n_lon, n_lat = table_shape()
+    lon, lat = np.meshgrid(-np.pi + np.deg2rad(step) * np.arange(n_lon), -0.5 * np.pi + np.deg2rad(step) * np.arange(n_lat))
+    d = sphere_from_lonlat(np.column_stack([lon.ravel(), lat.ravel()]), radius=1.0)
+    d.flags.writeable = False
+    return d
+
+
+def table_directions():
+    """Unit directions (n_lat * n_lon, 3) of the lookup table's nodes, row-major in latitude (read-only)."""
+    return _table_directions(TABLE_STEP_DEG)
 
 
 def elliptic_features(p_head, focal_half_distance):
@@ -87,10 +115,10 @@ class KMeansGridModel(CameraModel):
         t = self.intrinsics.reshape(-1, 6)
         return t[:, 0:3], t[:, 3:6]
 
-    def weights(self, v):
-        """(N, 3) directions -> node weights W (N, k): Gaussian, normalised together with a constant
-        background weight, so that far (beyond ~2 s) from every node the correction fades to zero
-        instead of extrapolating the nearest node's."""
+    def node_weights(self, v):
+        """(N, 3) directions -> the K-Means nodes' Gaussian weights (N, k), normalised together with a
+        constant background weight, so that far (beyond ~2 s) from every node the correction fades to
+        zero instead of extrapolating the nearest node's. They define the values of the lookup table."""
         s2 = self.kernel_width ** 2
         e = (v @ self.nodes.T) / s2
         e_bg = np.cos(BACKGROUND_WIDTHS * self.kernel_width) / s2
@@ -98,16 +126,64 @@ class KMeansGridModel(CameraModel):
         g = np.exp(e - top)
         return g / (g.sum(axis=1, keepdims=True) + np.exp(e_bg - top))
 
+    def table_cells(self, v, derivative=False):
+        """The lookup table's cell of each direction (N, 3): its four corners' indices (N, 4) into the
+        table (TABLE_STEP_DEG in longitude and latitude, the poles included), their bilinear weights
+        (N, 4) and, with derivative, d weight / d v (N, 4, 3)."""
+        x, y, z = v[:, 0], v[:, 1], v[:, 2]
+        rho2 = x * x + z * z
+        rho = np.sqrt(rho2)
+        r2 = rho2 + y * y
+        h = np.deg2rad(TABLE_STEP_DEG)
+        n_lon, n_lat = table_shape()
+        fu = (np.arctan2(x, z) + np.pi) / h
+        fv = np.clip((np.arctan2(y, rho) + 0.5 * np.pi) / h, 0.0, n_lat - 1 - 1e-9)
+        i0, j0 = np.floor(fu).astype(np.intp), np.floor(fv).astype(np.intp)
+        f, g = fu - i0, fv - j0
+        i0 %= n_lon
+        i1 = (i0 + 1) % n_lon
+        j1 = j0 + 1
+        idx = np.column_stack([j0 * n_lon + i0, j0 * n_lon + i1, j1 * n_lon + i0, j1 * n_lon + i1])
+        w = np.column_stack([(1 - f) * (1 - g), f * (1 - g), (1 - f) * g, f * g])
+        if not derivative:
+            return idx, w
+        safe = np.where(rho > 0, rho, 1.0)
+        dfv = np.column_stack([z, np.zeros_like(z), -x]) / (h * np.where(rho2 > 0, rho2, 1.0))[:, None]
+        dgv = np.column_stack([-x * y / safe, rho, -z * y / safe]) / (h * r2)[:, None]
+        dw = np.stack([-(1 - g)[:, None] * dfv - (1 - f)[:, None] * dgv, (1 - g)[:, None] * dfv - f[:, None] * dgv,
+                       -g[:, None] * dfv + (1 - f)[:, None] * dgv, g[:, None] * dfv + f[:, None] * dgv], axis=1)
+        return idx, w, dw
+
+    def weights(self, v):
+        """(N, 3) directions -> the model's weights of the K-Means nodes (N, k): the bilinear mix of the
+        node weights at the four table corners around each direction (the table is linear in the nodes'
+        values, so this is the model, not an approximation of it)."""
+        idx, w = self.table_cells(v)
+        return np.einsum("nc,nck->nk", w, self.node_weights(table_directions()[idx.ravel()]).reshape(len(v), 4, -1))
+
+    def table(self):
+        """The lookup table (n_lat * n_lon, 6): direction correction and ray origin at each table node,
+        the Gaussian field of the K-Means nodes' values sampled there (cached for the current values)."""
+        key = self.intrinsics.tobytes()
+        if self._cache.get("table_key") != key:
+            A, O = self._values()
+            W = self.node_weights(table_directions())
+            self._cache["table"] = np.ascontiguousarray(np.hstack([W @ A, W @ O]))
+            self._cache["table_key"] = key
+        return self._cache["table"]
+
     def _field(self, v, derivative=False):
         A, O = self._values()  # direction corrections (k, 3), ray origins (k, 3)
-        W = self.weights(v)
+        cells = self.table_cells(v, derivative)
+        idx, w = cells[0], cells[1]
+        corner_w = self.node_weights(table_directions()[idx.ravel()]).reshape(len(v), 4, -1)   # (N, 4, k)
+        W = np.einsum("nc,nck->nk", w, corner_w)
         a, o = W @ A, W @ O
         if not derivative:
             return W, a, o
-        nbar = W @ self.nodes
-        s2 = self.kernel_width ** 2
-        a_v = (np.einsum("nj,jc,jd->ncd", W, A, self.nodes) - a[:, :, None] * nbar[:, None, :]) / s2
-        o_v = (np.einsum("nj,jc,jd->ncd", W, O, self.nodes) - o[:, :, None] * nbar[:, None, :]) / s2
+        ca, co = corner_w @ A, corner_w @ O                   # the corners' values (N, 4, 3)
+        a_v = np.einsum("ncd,nce->nde", ca, cells[2])
+        o_v = np.einsum("ncd,nce->nde", co, cells[2])
         return W, a, o, a_v, o_v
 
     def correction(self, v):
@@ -130,10 +206,12 @@ class KMeansGridModel(CameraModel):
 
     def project_head(self, p_head, jacobian=False):
         p = np.asarray(p_head, dtype=np.float64)
+        if not jacobian:   # per point in the compiled kernel, through the same table
+            n_lon, n_lat = table_shape()
+            return grid_kernel.project_head(np.ascontiguousarray(p).reshape(-1, 3), self.table(), n_lon, n_lat,
+                                            np.deg2rad(TABLE_STEP_DEG), float(self.image_size[0]),
+                                            float(self.image_size[1]), FIXED_POINT_TOL, 50)
         v = self._direction(p)
-        if not jacobian:
-            _, t, _ = self._field(v)
-            return pano.pano_from_head(v + t, self.image_size)
         W, t, o, t_v, o_v = self._field(v, derivative=True)
         q, J_P = pano.pano_from_head(v + t, self.image_size, jacobian=True)
         g = p - o
