@@ -161,3 +161,14 @@ def test_equirect_kernel_is_the_equirectangular_projection(n):
     assert np.max(np.abs(q - ref)) < 1e-9
     at_centre = EquirectModel((2048, 1024), tvec=(1.0, -2.0, 0.5))
     assert np.all(np.isnan(at_centre.projectPoints(np.array([[-1.0, 2.0, -0.5]]), jacobian=False)[0]))
+
+
+def test_kmeans_grid_kernel_reads_the_same_table_as_the_fits(fitted, rng):
+    from panok_cv.geometry import pano
+    m = fitted["kmeans-grid"]
+    p = np.vstack([random_directions(rng, 3000) * rng.uniform(0.8, 20.0, (3000, 1)),
+                   seam_and_pole_directions() * 3.0])
+    q = m.project_head(p)                                    # compiled: the table, bilinear
+    v = m._direction(p)                                      # numpy: the same weights per point (fits)
+    _, t, _ = m._field(v)
+    assert np.max(wrapped_pixel_error(q, pano.pano_from_head(v + t, m.image_size), m.image_size[0])) < 1e-9
