@@ -48,6 +48,7 @@ MERGE_ANGLE = 0.05          # rad: grid-line crossings nearer than this to a kep
 BACKGROUND_WIDTHS = 2.0    # the correction fades beyond this many kernel widths from every node
 FIXED_POINT_TOL = 1e-13    # rad: projection and unprojection iterate to this (3e-11 px)
 TABLE_STEP_DEG = 1.0        # the lookup table's spacing in longitude and latitude (poles included)
+TABLE_FROM_POINTS = 4096    # a projection of this many points builds the table; fewer read it if it is built
 
 
 def table_shape():
@@ -206,12 +207,16 @@ class KMeansGridModel(CameraModel):
 
     def project_head(self, p_head, jacobian=False):
         p = np.asarray(p_head, dtype=np.float64)
-        if not jacobian:   # per point in the compiled kernel, through the same table
+        if not jacobian and (len(p) >= TABLE_FROM_POINTS or self._cache.get("table_key") == self.intrinsics.tobytes()):
+            # per point in the compiled kernel, through the table (built once for these values, 0.1 s)
             n_lon, n_lat = table_shape()
             return grid_kernel.project_head(np.ascontiguousarray(p).reshape(-1, 3), self.table(), n_lon, n_lat,
                                             np.deg2rad(TABLE_STEP_DEG), float(self.image_size[0]),
                                             float(self.image_size[1]), FIXED_POINT_TOL, 50)
         v = self._direction(p)
+        if not jacobian:   # few points, new values (a fit's evaluations): the same model per point
+            _, t, _ = self._field(v)
+            return pano.pano_from_head(v + t, self.image_size)
         W, t, o, t_v, o_v = self._field(v, derivative=True)
         q, J_P = pano.pano_from_head(v + t, self.image_size, jacobian=True)
         g = p - o
