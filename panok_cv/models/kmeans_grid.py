@@ -48,7 +48,7 @@ MERGE_ANGLE = 0.05          # rad: grid-line crossings nearer than this to a kep
 BACKGROUND_WIDTHS = 2.0    # the correction fades beyond this many kernel widths from every node
 FIXED_POINT_TOL = 1e-13    # rad: projection and unprojection iterate to this (3e-11 px)
 TABLE_STEP_DEG = 1.0        # the lookup table's spacing in longitude and latitude (poles included)
-TABLE_FROM_POINTS = 4096    # a projection of this many points builds the table; fewer read it if it is built
+TABLE_FROM_POINTS = 4096    # a call of this many points builds the table, as does a second call with the same values
 
 
 def table_shape():
@@ -173,30 +173,47 @@ class KMeansGridModel(CameraModel):
             self._cache["table_key"] = key
         return self._cache["table"]
 
-    def _field(self, v, derivative=False):
+    def _table_if_reused(self, n):
+        """The table when it pays: for a call of TABLE_FROM_POINTS points or more, or the second call with
+        the same values (a fit's evaluations each have new values: they never build it); else None."""
+        key = self.intrinsics.tobytes()
+        if self._cache.get("table_key") == key or n >= TABLE_FROM_POINTS or self._cache.get("seen_key") == key:
+            return self.table()
+        self._cache["seen_key"] = key
+        return None
+
+    def _field(self, v, derivative=False, node_weights=True):
+        """(W (N, k) or None, t (N, 3), o (N, 3)[, dt/dv, do/dv (N, 3, 3)]) at directions v: the corners'
+        values from the table when it is built, else from the nodes (and W, the nodes' weights, when
+        node_weights: the fits' jacobian needs it)."""
         A, O = self._values()  # direction corrections (k, 3), ray origins (k, 3)
         cells = self.table_cells(v, derivative)
         idx, w = cells[0], cells[1]
-        corner_w = self.node_weights(table_directions()[idx.ravel()]).reshape(len(v), 4, -1)   # (N, 4, k)
-        W = np.einsum("nc,nck->nk", w, corner_w)
-        a, o = W @ A, W @ O
+        W = None
+        table = self._cache["table"] if self._cache.get("table_key") == self.intrinsics.tobytes() else None
+        if table is None or node_weights:
+            corner_w = self.node_weights(table_directions()[idx.ravel()]).reshape(len(v), 4, -1)   # (N, 4, k)
+            W = np.einsum("nc,nck->nk", w, corner_w)
+            corners = np.concatenate([corner_w @ A, corner_w @ O], axis=2)     # (N, 4, 6)
+        else:
+            corners = table[idx]
+        a, o = np.einsum("nc,ncd->nd", w, corners[:, :, :3]), np.einsum("nc,ncd->nd", w, corners[:, :, 3:])
         if not derivative:
             return W, a, o
-        ca, co = corner_w @ A, corner_w @ O                   # the corners' values (N, 4, 3)
-        a_v = np.einsum("ncd,nce->nde", ca, cells[2])
-        o_v = np.einsum("ncd,nce->nde", co, cells[2])
+        a_v = np.einsum("ncd,nce->nde", corners[:, :, :3], cells[2])
+        o_v = np.einsum("ncd,nce->nde", corners[:, :, 3:], cells[2])
         return W, a, o, a_v, o_v
 
     def correction(self, v):
         """Direction correction t(v) (N, 3) and ray origin o(v) (N, 3) at head directions v."""
-        _, a, o = self._field(v)
+        _, a, o = self._field(v, node_weights=False)
         return a, o
 
     # ---- core -----------------------------------------------------------------------------------
     def _direction(self, p):
         v = p / np.linalg.norm(p, axis=1, keepdims=True)
         for _ in range(50):
-            _, _, o = self._field(v)
+            _, _, o = self._field(v, node_weights=False)
             g = p - o
             v_new = g / np.linalg.norm(g, axis=1, keepdims=True)
             step = np.max(np.abs(v_new - v)) if len(v) else 0.0
@@ -207,15 +224,15 @@ class KMeansGridModel(CameraModel):
 
     def project_head(self, p_head, jacobian=False):
         p = np.asarray(p_head, dtype=np.float64)
-        if not jacobian and (len(p) >= TABLE_FROM_POINTS or self._cache.get("table_key") == self.intrinsics.tobytes()):
-            # per point in the compiled kernel, through the table (built once for these values, 0.1 s)
+        table = None if jacobian else self._table_if_reused(len(p))
+        if table is not None:   # per point in the compiled kernel, through the table (0.1 s to build)
             n_lon, n_lat = table_shape()
-            return grid_kernel.project_head(np.ascontiguousarray(p).reshape(-1, 3), self.table(), n_lon, n_lat,
+            return grid_kernel.project_head(np.ascontiguousarray(p).reshape(-1, 3), table, n_lon, n_lat,
                                             np.deg2rad(TABLE_STEP_DEG), float(self.image_size[0]),
                                             float(self.image_size[1]), FIXED_POINT_TOL, 50)
         v = self._direction(p)
         if not jacobian:   # few points, new values (a fit's evaluations): the same model per point
-            _, t, _ = self._field(v)
+            _, t, _ = self._field(v, node_weights=False)
             return pano.pano_from_head(v + t, self.image_size)
         W, t, o, t_v, o_v = self._field(v, derivative=True)
         q, J_P = pano.pano_from_head(v + t, self.image_size, jacobian=True)
@@ -234,10 +251,11 @@ class KMeansGridModel(CameraModel):
 
     def unproject_head(self, q):
         q = np.asarray(q, dtype=np.float64)
+        self._table_if_reused(len(q))
         d = pano.sphere_from_pano(q, self.image_size, radius=1.0)
         v = d
         for _ in range(60):
-            _, t, _ = self._field(v)
+            _, t, _ = self._field(v, node_weights=False)
             # v + t must be parallel to d: v = lam d - t with |v| = 1
             dt = np.einsum("ij,ij->i", d, t)
             lam = dt + np.sqrt(dt * dt - np.einsum("ij,ij->i", t, t) + 1.0)
@@ -246,7 +264,7 @@ class KMeansGridModel(CameraModel):
             v = v_new
             if step < FIXED_POINT_TOL:
                 break
-        _, _, o = self._field(v)
+        _, _, o = self._field(v, node_weights=False)
         return o, v
 
     # ---- fit --------------------------------------------------------------------------------------
