@@ -172,3 +172,12 @@ def test_kmeans_grid_kernel_reads_the_same_table_as_the_fits(fitted, rng):
     v = m._direction(p)                                      # numpy: the same weights per point (fits)
     _, t, _ = m._field(v)
     assert np.max(wrapped_pixel_error(q, pano.pano_from_head(v + t, m.image_size), m.image_size[0])) < 1e-9
+
+
+def test_kmeans_grid_unprojection_kernel_equals_the_per_point_path(fitted, rng):
+    m = fitted["kmeans-grid"].copy_with()                   # new values: no table yet
+    q = rng.uniform([-0.5, -0.5], [m.image_size[0] - 0.5, m.image_size[1] - 0.5], (3000, 2))
+    o_np, d_np = m.unproject_head(q)                        # the first call: per point (numpy)
+    o_k, d_k = m.unproject_head(q)                          # the second: the table, compiled
+    assert m._cache.get("table_key") is not None
+    assert np.max(np.abs(d_np - d_k)) < 1e-12 and np.max(np.abs(o_np - o_k)) < 1e-12

@@ -51,3 +51,32 @@ def project_head(p, table, n_lon, n_lat, step, W, H, tol, max_iterations):
             q[i, 0] = W * (math.atan2(s0, s2) / (2.0 * math.pi) + 0.5) - 0.5
             q[i, 1] = H * (math.atan2(s1, math.hypot(s0, s2)) / math.pi + 0.5) - 0.5
     return q
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def unproject(q, table, n_lon, n_lat, step, W, H, tol, max_iterations):
+    """(origins (N, 3), unit directions (N, 3)) of panorama pixels q (N, 2): the direction v with
+    v + t(v) parallel to the pixel's bearing d (fixed point v = lam d - t(v), |v| = 1), and o(v)."""
+    n = q.shape[0]
+    origins = np.empty((n, 3))
+    dirs = np.empty((n, 3))
+    for block in prange((n + BLOCK - 1) // BLOCK):
+        val = np.empty(6)
+        for i in range(block * BLOCK, min(n, (block + 1) * BLOCK)):
+            lon = ((q[i, 0] + 0.5) / W - 0.5) * 2.0 * math.pi
+            lat = ((q[i, 1] + 0.5) / H - 0.5) * math.pi
+            d0, d1, d2 = math.cos(lat) * math.sin(lon), math.sin(lat), math.cos(lat) * math.cos(lon)
+            v0, v1, v2 = d0, d1, d2
+            for _ in range(max_iterations):
+                _lookup(v0, v1, v2, table, n_lon, n_lat, step, val)
+                dt = d0 * val[0] + d1 * val[1] + d2 * val[2]
+                lam = dt + math.sqrt(dt * dt - (val[0] * val[0] + val[1] * val[1] + val[2] * val[2]) + 1.0)
+                n0, n1, n2 = lam * d0 - val[0], lam * d1 - val[1], lam * d2 - val[2]
+                moved = max(abs(n0 - v0), abs(n1 - v1), abs(n2 - v2))
+                v0, v1, v2 = n0, n1, n2
+                if moved < tol:
+                    break
+            _lookup(v0, v1, v2, table, n_lon, n_lat, step, val)
+            dirs[i, 0], dirs[i, 1], dirs[i, 2] = v0, v1, v2
+            origins[i, 0], origins[i, 1], origins[i, 2] = val[3], val[4], val[5]
+    return origins, dirs

@@ -251,7 +251,12 @@ class KMeansGridModel(CameraModel):
 
     def unproject_head(self, q):
         q = np.asarray(q, dtype=np.float64)
-        self._table_if_reused(len(q))
+        table = self._table_if_reused(len(q))
+        if table is not None:   # per pixel in the compiled kernel, through the table
+            n_lon, n_lat = table_shape()
+            return grid_kernel.unproject(np.ascontiguousarray(q).reshape(-1, 2), table, n_lon, n_lat,
+                                         np.deg2rad(TABLE_STEP_DEG), float(self.image_size[0]),
+                                         float(self.image_size[1]), FIXED_POINT_TOL, 60)
         d = pano.sphere_from_pano(q, self.image_size, radius=1.0)
         v = d
         for _ in range(60):
