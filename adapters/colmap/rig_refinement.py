@@ -152,9 +152,9 @@ def refined_view(model, view, g, A):
     new = copy(view)
     new.head_from_view = Rotation.from_rotvec(g[:3]).as_matrix() @ view.head_from_view
     new.centre = view.centre + g[3:6]
-    rays = view.rays() @ view.head_from_view.T @ A                          # camera frame
-    sample_camera(model, new, lens_mismatch(rays, g[6], g[7]) @ A.T, view.centre)
-    theta = np.arccos(np.clip(view.rays()[:, 2], -1.0, 1.0)).reshape(new.mask.shape)
+    own = view.rays()                                                       # the pixels' rays, view frame
+    sample_camera(model, new, lens_mismatch(own @ view.head_from_view.T @ A, g[6], g[7]) @ A.T, view.centre)
+    theta = np.arccos(np.clip(own[:, 2], -1.0, 1.0)).reshape(new.mask.shape)
     new.mask[theta >= MAX_FISHEYE_THETA] = 0                                # the refined view's own axis
     return new
 

@@ -8,6 +8,7 @@ fixed; for rig views the rig is then refined on the sequence's own observations 
 rotations, centres and lens terms, each held to the calibration by a prior, so the scale stays metric).
 Everything is built in a temporary folder beside the output, which then replaces it in one rename.
 """
+import contextlib
 import os
 import shutil
 import sys
@@ -146,22 +147,25 @@ def head_poses(rec, views, names):
 
 
 class _Stages:
-    """Stage timing and one progress line per stage (tqdm on stderr)."""
+    """Stage timing and one progress bar per stage (tqdm on stderr)."""
 
     def __init__(self, enabled):
         self.enabled, self.seconds = enabled, {}
 
-    def bar(self, name, total, unit):
-        return tqdm(total=total, desc=f"panok sfm: {name}", unit=unit, disable=not self.enabled, file=sys.stderr,
-                    leave=True, dynamic_ncols=True)
+    @contextlib.contextmanager
+    def stage(self, name, total=1, unit="stage"):
+        """Time the block as stage ``name``; yields its progress bar (one step unless ``total``)."""
+        t0 = time.perf_counter()
+        with tqdm(total=total, desc=f"panok sfm: {name}", unit=unit, disable=not self.enabled, file=sys.stderr,
+                  leave=True, dynamic_ncols=True) as bar:
+            yield bar
+            if total == 1 and bar.n == 0:
+                bar.update(1)
+        self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
 
     def run(self, name, fn):
-        t0 = time.perf_counter()
-        with self.bar(name, 1, "stage") as b:
-            out = fn()
-            b.update(1)
-        self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
-        return out
+        with self.stage(name):
+            return fn()
 
 
 def reconstruct(model, panoramas, output, views="auto", matcher="sequential", max_features=DEFAULT_MAX_FEATURES,
@@ -200,15 +204,12 @@ def reconstruct(model, panoramas, output, views="auto", matcher="sequential", ma
 
 def _reconstruct_in(work, model, names, paths, mode, vs, matcher, max_features, refine, seed, stages):
     image_dir, mask_dir, db = work / "images", work / "masks", work / "database.db"
-    t0 = time.perf_counter()
-    with stages.bar("views", len(paths), "pano") as b:
+    with stages.stage("views", len(paths), "pano") as b:
         _write_views(image_dir, mask_dir, names, paths, vs, b)
-    stages.seconds["views"] = time.perf_counter() - t0
 
     pycolmap.set_random_seed(int(seed))
     budget = _feature_budget(vs, max_features)
-    t0 = time.perf_counter()
-    with stages.bar("features", len(vs), "view") as b:
+    with stages.stage("features", len(vs), "view") as b:
         for v, n in zip(vs, budget):
             opts = pycolmap.FeatureExtractionOptions()
             opts.sift.max_num_features = n
@@ -221,7 +222,6 @@ def _reconstruct_in(work, model, names, paths, mode, vs, matcher, max_features, 
                                                            mask_path=str(mask_dir)),
                 extraction_options=opts, device=pycolmap.Device.cpu)
             b.update(1)
-    stages.seconds["features"] = time.perf_counter() - t0
     rigged = len(vs) > 1
     if rigged:
         with pycolmap.Database.open(str(db)) as d:
@@ -262,7 +262,8 @@ def _reconstruct_in(work, model, names, paths, mode, vs, matcher, max_features, 
         except (ValueError, np.linalg.LinAlgError) as e:
             raise ReconstructionError(f"the rig refinement failed ({e}); --no-refine-rig keeps the calibrated rig") \
                 from None
-        _write_views(image_dir, mask_dir, names, paths, vs)
+        with stages.stage("views", len(paths), "pano") as b:    # again, through the refined views
+            _write_views(image_dir, mask_dir, names, paths, vs, b)
     poses = head_poses(rec, vs, names)
     if sum(p is not None for p in poses) < 2:
         raise ReconstructionError(f"no reconstruction: {sum(p is not None for p in poses)} of {len(names)} panoramas "

@@ -21,6 +21,7 @@ from scipy.spatial.transform import Rotation
 
 from . import render_kernel
 from .room import simulate_room
+from .simulator import _direction_from_pixel
 
 ROOM_LO = np.array([-3.2, -2.6, 0.0])
 ROOM_HI = np.array([4.0, 3.0, 2.9])
@@ -119,12 +120,8 @@ def _pixel_directions(image_size, offsets):
     """Unit head-frame directions of every panorama pixel shifted by each sub-pixel offset: (S, H*W, 3)."""
     w, h = image_size
     u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    out = []
-    for du, dv in offsets:
-        lon = ((u.ravel() + du + 0.5) / w - 0.5) * 2 * np.pi
-        lat = ((v.ravel() + dv + 0.5) / h - 0.5) * np.pi
-        out.append(np.column_stack([np.cos(lat) * np.sin(lon), np.sin(lat), np.cos(lat) * np.cos(lon)]))
-    return out
+    q = np.column_stack([u.ravel(), v.ravel()])
+    return [_direction_from_pixel(q + np.array(offset), image_size) for offset in offsets]
 
 
 def render_panoramas(head, poses, scene, image_size=(2048, 1024), rng=None, progress=None):
@@ -178,17 +175,11 @@ class TrueHead:
         c = self.head.true_cameras[i]
         return np.asarray(c.head_from_camera, float), np.asarray(c.centre, float)
 
-    def _directions(self, q):
-        w, h = self.image_size
-        lon = ((q[:, 0] + 0.5) / w - 0.5) * 2 * np.pi
-        lat = ((q[:, 1] + 0.5) / h - 0.5) * np.pi
-        return np.column_stack([np.cos(lat) * np.sin(lon), np.sin(lat), np.cos(lat) * np.cos(lon)])
-
     def camera_of_pixel(self, q):
-        return self.head.owner(self._directions(np.asarray(q, float)))
+        return self.head.owner(_direction_from_pixel(np.asarray(q, float), self.image_size))
 
     def unproject_head(self, q):
-        return self.head.rays_from_pano(self._directions(np.asarray(q, float)))
+        return self.head.rays_from_pano(_direction_from_pixel(np.asarray(q, float), self.image_size))
 
     def project_through_camera(self, p_head, i):
         return self.head.pano_through_camera(p_head, i)

@@ -78,6 +78,14 @@ def _sphere_hit(origin, w, radius):
     return origin + s[:, None] * w
 
 
+def _direction_from_pixel(q, size):
+    """Unit head-frame directions (N, 3) of panorama pixels q (N, 2): the inverse of _pixel_from_direction."""
+    w, h = size
+    lon = ((q[:, 0] + 0.5) / w - 0.5) * 2 * np.pi
+    lat = ((q[:, 1] + 0.5) / h - 0.5) * np.pi
+    return np.column_stack([np.cos(lat) * np.sin(lon), np.sin(lat), np.cos(lat) * np.cos(lon)])
+
+
 def _pixel_from_direction(v, size):
     w, h = size
     lon = np.arctan2(v[:, 0], v[:, 2])

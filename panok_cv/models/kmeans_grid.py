@@ -155,13 +155,6 @@ class KMeansGridModel(CameraModel):
                        -g[:, None] * dfv + (1 - f)[:, None] * dgv, g[:, None] * dfv + f[:, None] * dgv], axis=1)
         return idx, w, dw
 
-    def weights(self, v):
-        """(N, 3) directions -> the model's weights of the K-Means nodes (N, k): the bilinear mix of the
-        node weights at the four table corners around each direction (the table is linear in the nodes'
-        values, so this is the model, not an approximation of it)."""
-        idx, w = self.table_cells(v)
-        return np.einsum("nc,nck->nk", w, self.node_weights(table_directions()[idx.ravel()]).reshape(len(v), 4, -1))
-
     def table(self):
         """The lookup table (n_lat * n_lon, 6): direction correction and ray origin at each table node,
         the Gaussian field of the K-Means nodes' values sampled there (cached for the current values)."""

@@ -22,6 +22,7 @@ and a Ladybug5+ room converges from the Ladybug2 prior. The model does not need 
 Derivatives are analytic (chain of the steps above). Large batches (projectPoints from 50 000 points,
 maps) read a table of the same model (rig_table.py, within 0.02 px); fits and small calls are exact.
 """
+import collections
 import warnings
 
 import cv2
@@ -126,6 +127,12 @@ def _rownorm(x):
     return np.sqrt(np.einsum("ij,ij->i", x, x))
 
 
+# kernels.rig.project_by_owner's constant arguments, in order (unproject takes the same)
+KernelConstants = collections.namedtuple(
+    "KernelConstants", "C A EA M K0 K1 B axis rho rho_far rho_B rho_B_axis rho2_BB rot_norm focal lens_k1 principal "
+                       "sensor surely_cos view_cos W H")
+
+
 @register
 class LadybugRigModel(CameraModel):
     name = "ladybug-rig"
@@ -228,7 +235,8 @@ class LadybugRigModel(CameraModel):
         cams = np.full(len(S), -1, np.int64) if cams is None else \
             np.ascontiguousarray(np.broadcast_to(np.asarray(cams, np.int64), (len(S),)))
         k = self._kernel_constants()
-        return rig_kernel.regions(S, cams, k[0], k[1], k[3], k[4], k[5], k[7], k[9], k[10], k[11], k[12], *k[14:20])
+        return rig_kernel.regions(S, cams, k.C, k.A, k.M, k.K0, k.K1, k.axis, k.rho_far, k.rho_B, k.rho_B_axis,
+                                  k.rho2_BB, k.focal, k.lens_k1, k.principal, k.sensor, k.surely_cos, k.view_cos)
 
     def owner(self, v_head):
         """Camera index owning each panorama direction (N,3) (``regions``)."""
@@ -316,14 +324,15 @@ class LadybugRigModel(CameraModel):
         return chosen, q, consistent if count_owners else None
 
     def _kernel_constants(self):
-        """The per-camera constants of kernels.rig.project_by_owner, in its argument order (cached)."""
+        """The per-camera constants of kernels.rig.project_by_owner, in its argument order, by name
+        (KernelConstants; cached)."""
         key = self.intrinsics.tobytes()
         if self._cache.get("kernel_constants_key") != key:
             k = self._camera_constants()
             rot = self._unpack()[0]
             rho = self.inv_stitch_radius
             c = lambda a: np.ascontiguousarray(a, dtype=np.float64)
-            self._cache["kernel_constants"] = (
+            self._cache["kernel_constants"] = KernelConstants(
                 c(k["C"]), c(k["A"]), c(k["EA"]), c(k["M"]), c(k["K0"]), c(k["K1"]), c(k["B"]), c(k["axis"]), rho,
                 max(rho, 1.0 / FAR_SPHERE_M), c(k["rho_B"]), c(k["rho_B_axis"]), c(k["rho2_BB"]),
                 c(np.linalg.norm(rot, axis=1)), c(k["focal"]), c(k["k1"]), c(k["principal"]), c(k["sensor"]),
@@ -554,7 +563,7 @@ class LadybugRigModel(CameraModel):
         p_head = np.ascontiguousarray(np.asarray(p_world, dtype=np.float64) @ R.T + t)
         chosen, q, _ = self._project_by_owner(p_head)
         k = self._kernel_constants()
-        J_p = rig_kernel.point_jacobian(p_head, chosen, k[0], k[1], k[2], k[4], k[5], k[6], k[8], k[20], k[21])
+        J_p = rig_kernel.point_jacobian(p_head, chosen, k.C, k.A, k.EA, k.K0, k.K1, k.B, k.rho, k.W, k.H)
         return q, rotation.chain_pose(J_p, dR, p_world)
 
     def unproject_head(self, q):
