@@ -60,6 +60,10 @@ def equirect_references(W, H):
             np.array([W / (2 * np.pi), H / np.pi, W / 2 - 0.5, H / 2 - 0.5]))
 
 
+FULL_JACOBIAN_MAX_N = 1_000_000          # the full jacobian alone is gigabytes at 1e7
+SLOW_FULL_JACOBIAN_MAX_N = 100_000       # ... and kmeans-grid's numpy chain takes a minute a call at 1e6
+
+
 def bench_projection(models, room, sizes, repeats, rng):
     import mrcal
     import pycolmap
@@ -68,12 +72,6 @@ def bench_projection(models, room, sizes, repeats, rng):
     fish_K, fish_D = FISH_K, FISH_D
     eq_cam, lonlat = equirect_references(W, H)
     fish_cam = pycolmap.Camera(model="OPENCV_FISHEYE", width=768, height=1024, params=[462, 462, 383.5, 511.5, 0.01, -0.002, 0.0005, 0])
-    rig = models["ladybug-rig"]
-    t0 = time.perf_counter()
-    rig.copy_with(intrinsics=rig.intrinsics).table()
-    rows.append({"what": "project", "n": 0, "name": "ladybug-rig table build (once per model, seconds x 1e9)",
-                 "ns_per_point": (time.perf_counter() - t0) * 1e9, "ratio_to_cv2_fisheye": float("nan")})
-    rig.table()
     for n in sizes:
         p = room_points(n, rng, room)
         m0 = models["equirect"]
@@ -90,16 +88,15 @@ def bench_projection(models, room, sizes, repeats, rng):
         for name, m in models.items():
             cands[f"panok {name}"] = (lambda m=m: m.projectPoints(p, jacobian=False))
             cands[f"panok {name} jacobian=pose"] = (lambda m=m: m.projectPoints(p, jacobian="pose"))
-            if n <= 100_000:
+            if n <= (SLOW_FULL_JACOBIAN_MAX_N if name == "kmeans-grid" else FULL_JACOBIAN_MAX_N):
                 cands[f"panok {name} full jacobian"] = (lambda m=m: m.projectPoints(p, jacobian=True))
-            if m.fast_min_points is not None and n >= m.fast_min_points:   # the table's exact counterpart
-                cands[f"panok {name} exact=True"] = (lambda m=m: m.projectPoints(p, jacobian=False, exact=True))
-        t = median_times(cands, repeats if n < 1e6 else max(3, repeats // 2))
+        t = median_times(cands, repeats if n < 1e6 else 5 if n < 1e7 else 3)
         base, base_min = t["cv2.fisheye.projectPoints"], MINIMA["cv2.fisheye.projectPoints"]
         for k, v in t.items():
             per = v / (len(front) if "OPENCV_FISHEYE img" in k else n) * 1e9
             rows.append({"what": "project", "n": n, "name": k, "ns_per_point": per, "ratio_to_cv2_fisheye": v / base,
                          "ratio_of_fastest": MINIMA[k] / base_min})
+        del p, p_cam, front
     return rows
 
 
@@ -110,14 +107,14 @@ def bench_unprojection(models, room, sizes, repeats, rng):
     fish_K, fish_D = FISH_K, FISH_D
     eq_cam, lonlat = equirect_references(W, H)
     for n in sizes:
-        q = np.column_stack([rng.uniform(0, W - 1, n), rng.uniform(40, H - 41, n)])
+        q = np.column_stack([rng.uniform(-0.5, W - 0.5, n), rng.uniform(-0.5, H - 0.5, n)])
         qf = np.column_stack([rng.uniform(0, 767, n), rng.uniform(0, 1023, n)]).reshape(-1, 1, 2)
         cands = {"cv2.fisheye.undistortPoints": lambda: cv2.fisheye.undistortPoints(qf, fish_K, fish_D),
                  "pycolmap EQUIRECTANGULAR cam_ray_from_img": lambda: eq_cam.cam_ray_from_img(q + 0.5),
                  "mrcal.unproject LONLAT": lambda: mrcal.unproject(q, "LENSMODEL_LONLAT", lonlat)}
         for name, m in models.items():
             cands[f"panok {name} unprojectPoints"] = (lambda m=m: m.unprojectPoints(q))
-        t = median_times(cands, repeats if n < 1e6 else max(2, repeats // 3))
+        t = median_times(cands, repeats if n < 1e6 else 5 if n < 1e7 else 3)
         base = t["cv2.fisheye.undistortPoints"]
         for k, v in t.items():
             rows.append({"what": "unproject", "n": n, "name": k, "ns_per_point": v / n * 1e9, "ratio_to_cv2_fisheye": v / base})
@@ -132,8 +129,6 @@ def bench_maps(models, room, repeats):
     cands = {"cv2.fisheye.initUndistortRectifyMap 1024x1024":
              lambda: cv2.fisheye.initUndistortRectifyMap(K_f, D_f, np.eye(3), K_out, (1024, 1024), cv2.CV_32FC1)}
     for name, m in models.items():
-        if name == "dlt":
-            continue
         cands[f"panok {name} corrected pano {W}x{H}"] = (lambda m=m: m.initUndistortRectifyMap(None, None, (W, H), cv2.CV_32FC1))
         cands[f"panok {name} perspective 1024x1024"] = (lambda m=m: m.initUndistortRectifyMap(None, K_out, (1024, 1024), cv2.CV_32FC1))
     t = median_times(cands, repeats)
@@ -188,6 +183,36 @@ print(peak)
 """
 
 
+COMPILE_CHILD = """
+import sys, time, numpy as np, warnings
+import panok_cv as pk
+warnings.simplefilter('ignore')
+room = pk.datasets.ladybug2_room()
+models = {n: pk.calibrate(room.control.p_world, room.control.q, room.image_size, model=n)[0] for n in ('equirect', 'kmeans-grid')}
+rig = pk.calibrate(room.control.p_world, room.control.q, room.image_size, model='ladybug-rig')[0]
+p = room.check.p_world[:5000]
+t0 = time.perf_counter()
+rig.projectPoints(p, jacobian=False); rig.projectPoints(p, jacobian='pose'); rig.unprojectPoints(room.check.q[:10])
+for m in models.values():
+    m.projectPoints(p, jacobian=False); m.unprojectPoints(room.check.q[:10])
+print(time.perf_counter() - t0)
+"""
+
+
+def bench_compile():
+    """Seconds of the first projections and unprojections of every compiled model in a new process (its fits
+    before, not counted), with an empty kernel cache (NUMBA_CACHE_DIR: they compile) and with the cache."""
+    import tempfile
+    rows = []
+    with tempfile.TemporaryDirectory() as empty:
+        for label, env in (("nothing cached (compiles, writes the cache)", {"NUMBA_CACHE_DIR": empty}),
+                           ("cached (a second process)", {"NUMBA_CACHE_DIR": empty})):
+            out = subprocess.run([sys.executable, "-c", COMPILE_CHILD], capture_output=True, text=True,
+                                 env={**os.environ, **env})
+            rows.append({"what": "compile", "n": 0, "name": label, "seconds": float(out.stdout.strip().splitlines()[-1])})
+    return rows
+
+
 def bench_memory(n=10_000_000):
     rows = []
     for name in pk.model_names():
@@ -202,40 +227,53 @@ def bench_memory(n=10_000_000):
     return rows
 
 
+def processor_name():
+    """The processor's model name (/proc/cpuinfo on Linux, else platform's)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
 def machine():
     import mrcal
+    import numba
     import pycolmap
     import scipy
     import sklearn
-    try:
-        from threadpoolctl import threadpool_info
-        blas = ", ".join(f"{i['internal_api']} {i.get('version')} ({i.get('architecture')})" for i in threadpool_info())
-    except Exception:
-        blas = "unknown"
-    return {"python": platform.python_version(), "machine": platform.machine(), "processor": platform.processor() or "?",
-            "cores": os.cpu_count(), "numpy": np.__version__, "scipy": scipy.__version__, "opencv": cv2.__version__,
-            "pycolmap": pycolmap.__version__, "mrcal": getattr(mrcal, "__version__", "2.5"), "scikit-learn": sklearn.__version__,
-            "blas": blas, "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE", "")}
+    return {"processor": processor_name(), "machine": platform.machine(), "cores": os.cpu_count(),
+            "numba threads": numba.get_num_threads(), "python": platform.python_version(), "numpy": np.__version__,
+            "numba": numba.__version__, "scipy": scipy.__version__, "opencv": cv2.__version__,
+            "pycolmap": pycolmap.__version__, "mrcal": getattr(mrcal, "__version__", "2.5"),
+            "scikit-learn": sklearn.__version__}
 
 
 def targets(rows):
-    """The issue's targets against this run (the model `--model auto` picks on the bundled room: ladybug-rig)."""
-    def ratio(what, name, n=None):
-        hits = [r for r in rows if r["what"] == what and r["name"] == name and (n is None or r["n"] == n)]
-        return hits[-1]["ratio_to_cv2_fisheye"] if hits else float("nan")
-    n = max((r["n"] for r in rows if r["what"] == "project"), default=0)
-    maps = [r for r in rows if r["what"] == "map" and r["name"].startswith("panok ladybug-rig")]
-    def fastest(name):
-        hits = [r for r in rows if r["what"] == "project" and r["name"] == name and r["n"] == n]
-        return hits[-1].get("ratio_of_fastest", float("nan")) if hits else float("nan")
-    got = [("projectPoints, no jacobian (<= 1.0x cv2.fisheye, aim 0.7x): medians", ratio("project", "panok ladybug-rig", n), 1.0),
-           ("the same, fastest repeats", fastest("panok ladybug-rig"), 1.0),
-           ("projectPoints, jacobian='pose' (<= 2x): medians", ratio("project", "panok ladybug-rig jacobian=pose", n), 2.0),
-           ("the same, fastest repeats", fastest("panok ladybug-rig jacobian=pose"), 2.0)]
-    got += [(f"{r['name'][len('panok ladybug-rig '):]} map per pixel (<= 2x cv2.fisheye.initUndistortRectifyMap)",
-             r["ratio_to_cv2_fisheye"], 2.0) for r in maps]
-    lines = [f"## Targets (ladybug-rig, {n} points)", "", "| target | this run | met |", "|---|---|---|"]
+    """Issue "One exact compiled kernel per model"'s acceptance against this run."""
+    def pick(what, name, n=None):
+        return [r for r in rows if r["what"] == what and r["name"] == name and (n is None or r["n"] == n)]
+    sizes = sorted({r["n"] for r in rows if r["what"] == "project" and r["n"] <= 1_000_000})
+    got = []
+    for name, limit in (("ladybug-rig", 1.0), ("kmeans-grid", 1.0), ("equirect", 0.5), ("dlt", 0.5)):
+        worst = max((pick("project", f"panok {name}", n)[0]["ratio_to_cv2_fisheye"] for n in sizes
+                     if pick("project", f"panok {name}", n)), default=float("nan"))
+        got.append((f"{name} projectPoints, worst of N = {', '.join(f'{n:.0e}' for n in sizes)} (<= {limit}x)", worst, limit))
+    for name in ("ladybug-rig", "kmeans-grid"):
+        worst = max((pick("project", f"panok {name} jacobian=pose", n)[0]["ratio_to_cv2_fisheye"] for n in sizes
+                     if pick("project", f"panok {name} jacobian=pose", n)), default=float("nan"))
+        got.append((f"{name} jacobian='pose', worst N (<= 1.5x)", worst, 1.5))
+        un = [r["ratio_to_cv2_fisheye"] for r in rows if r["what"] == "unproject" and r["name"] == f"panok {name} unprojectPoints"]
+        got.append((f"{name} unprojectPoints, worst N (<= 1.0x cv2.fisheye.undistortPoints)", max(un, default=float("nan")), 1.0))
+    got += [(f"{r['name'][len('panok '):]} map per pixel (<= 1.0x cv2.fisheye.initUndistortRectifyMap)",
+             r["ratio_to_cv2_fisheye"], 1.0) for r in rows if r["what"] == "map" and r["name"].startswith("panok")]
+    auto = [r["seconds"] for r in rows if r["what"] == "calibrate" and r["name"].startswith("calibrate auto")]
+    lines = ["## Targets (issue: one exact compiled kernel per model)", "", "| target | this run | met |", "|---|---|---|"]
     lines += [f"| {t} | {v:.2f}x | {'yes' if v <= lim else 'no'} |" for t, v, lim in got]
+    if auto:
+        lines.append(f"| calibrate auto on 92 points (<= 2 s) | {auto[0]:.2f} s | {'yes' if auto[0] <= 2.0 else 'no'} |")
     return lines + [""]
 
 
@@ -243,14 +281,13 @@ def markdown(info, rows):
     lines = ["# panok_cv benchmark results", "", "Written by `benchmarks/run.py` in one process run; medians of "
              "interleaved repeats.", "", "Machine and libraries: " + ", ".join(f"{k} {v}" for k, v in info.items()), ""]
     lines += targets(rows)
-    lines += ["ladybug-rig's projectPoints uses its table (models/rig_table.py) from 50 000 points: within "
-              "fast_tolerance_px (0.02 px; 0.004 px measured) of the exact projection, which `exact=True` gives. "
-              "Fits never use it. cv2.fisheye.projectPoints' own times are bimodal at 1e6 points (120 or 215 ns: "
-              "it always allocates its 2N x 15 jacobian, 240 MB), so both the ratio of medians and the ratio "
-              "of the fastest repeats are given.", "",
-              "Maps (initUndistortRectifyMap) are within 1/32 px of the exact map in geometry.map_pixel_error's "
-              "measure (plain pixels to 60 deg of latitude); the table they read is built once per model "
-              "(its own row above), not in these times.", ""]
+    lines += ["Every panok projection, jacobian and unprojection is exact (compiled kernels, docs/kernels.md); the "
+              "rig's owner cells are built once per model on its first large call (about 40 ms), not in these times. "
+              "Maps interpolate only inside one camera's region and within 1/64 px of the exact map "
+              "(docs/kernels.md, \"Maps\"). cv2.fisheye.projectPoints always allocates its 2N x 15 jacobian, so its "
+              "own times are bimodal at 1e6 points and above: the ratio of medians and the ratio of the fastest "
+              "repeats are both given. pycolmap OPENCV_FISHEYE's img_from_cam is the practical floor (no pose, no "
+              "jacobian).", ""]
     for what, title, cols in (("project", "Projection (ns per point; ratio to cv2.fisheye.projectPoints at the same N)",
                                ["n", "name", "ns_per_point", "ratio_to_cv2_fisheye", "ratio_of_fastest"]),
                               ("unproject", "Unprojection (ns per point; ratio to cv2.fisheye.undistortPoints)",
@@ -258,6 +295,7 @@ def markdown(info, rows):
                               ("map", "Maps (ns per output pixel; ratio to cv2.fisheye.initUndistortRectifyMap per pixel)",
                                ["n", "name", "ns_per_point", "ratio_to_cv2_fisheye"]),
                               ("calibrate", "Calibration (seconds)", ["n", "name", "seconds"]),
+                              ("compile", "First calls in a new process: the kernels' compile cost (seconds)", ["name", "seconds"]),
                               ("memory", "Peak memory beyond the output, projectPoints of N points (bytes; tracemalloc)",
                                ["n", "name", "bytes_beyond_io", "bytes_io"])):
         sel = [r for r in rows if r["what"] == what]
@@ -279,14 +317,15 @@ def main():
     rng = np.random.default_rng(0)
     room = pk.datasets.ladybug2_room()
     models = {n: pk.calibrate(room.control.p_world, room.control.q, room.image_size, model=n)[0] for n in pk.model_names()}
-    sizes = [1000, 10_000] if a.quick else [1000, 100_000, 1_000_000]
+    sizes = [1000, 10_000] if a.quick else [1000, 10_000, 100_000, 1_000_000, 10_000_000]
     rep = 3 if a.quick else 7
     rows = []
     for step, fn in (("projection", lambda: bench_projection(models, room, sizes, rep, rng)),
                      ("unprojection", lambda: bench_unprojection(models, room, sizes, rep, rng)),
                      ("maps", lambda: bench_maps(models, room, 3 if a.quick else 5)),
                      ("calibrate", lambda: bench_calibrate(3 if a.quick else 5, [10_000] if a.quick else [10_000, 100_000])),
-                     ("memory", lambda: bench_memory(100_000 if a.quick else 10_000_000))):
+                     ("memory", lambda: bench_memory(100_000 if a.quick else 10_000_000)),
+                     ("compile", bench_compile)):
         print(f"benchmarks: {step} ...", file=sys.stderr, flush=True)
         rows += fn()
     info = machine()

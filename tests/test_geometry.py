@@ -166,12 +166,3 @@ def test_sphere_pixel_error_scales_du_by_latitude():
     assert g.sphere_pixel_error(q_a, q_b, size)[0] == pytest.approx(ang * 2048 / (2 * np.pi), rel=1e-3)
 
 
-def test_map_pixel_error_is_plain_to_60_degrees_then_joins_the_sphere():
-    size = (2048, 1024)
-    row = lambda lat: (lat / 180.0 + 0.5) * 1024 - 0.5
-    for lat in (0.0, 30.0, -59.0):   # plain pixels, du wrapped across the seam
-        assert g.map_pixel_error([2047.0, row(lat)], [2.0, row(lat)], size) == pytest.approx(3.0)
-    assert g.map_pixel_error([3.0, 515.5], [0.0, 511.5], size) == pytest.approx(5.0)
-    for lat in (60.0, 75.0, -85.0):  # beyond: the sphere's scale, twice (cos 60 = 1/2), continuous at 60
-        q_a, q_b = [104.0, row(lat)], [100.0, row(lat)]
-        assert g.map_pixel_error(q_a, q_b, size) == pytest.approx(2.0 * g.sphere_pixel_error(q_a, q_b, size))

@@ -8,6 +8,7 @@ import pytest
 
 import panok_cv as pk
 from panok_cv.cli import main
+from panok_cv.maps import MAP_TOLERANCE_PX, MapView, cell_corners, exact_map
 from panok_cv.remap import view_rotation, perspective_matrix, view_maps
 
 DEPTH = 3.0
@@ -136,30 +137,45 @@ def test_remap_command_skips_unreadable_images(tmp_path, models):
     assert len(view_maps(m, "cube", size=(64, 64))) == 6
 
 
-@pytest.mark.parametrize("name", ["equirect", "ladybug-rig"])
-def test_fast_maps_equal_exact_maps(name, models):
-    m = models[name]
-    K = perspective_matrix((640, 480), 100.0)
-    views = [(None, None, m.image_size), (view_rotation(-60.0, 35.0), K, (640, 480)),
-             (None, None, (1024, 512)),                        # upright, another size than the model's
-             (view_rotation(180.0, -20.0), K, (640, 480))]     # looking back: the panorama's seam inside
-    for R, P, size in views:
-        fast = m.initUndistortRectifyMap(R, P, size, cv2.CV_32FC1, depth=DEPTH)
-        exact = m.initUndistortRectifyMap(R, P, size, cv2.CV_32FC1, depth=DEPTH, exact=True)
-        err = pk.geometry.map_pixel_error(np.dstack(fast), np.dstack(exact), m.image_size)
-        assert np.nanmax(err) <= 1 / 32, np.nanmax(err)
-        lat = ((exact[1] + 0.5) / m.image_size[1] - 0.5) * 180.0
-        plain = np.hypot(pk.geometry.wrap_du(fast[0] - exact[0], m.image_size[0]), fast[1] - exact[1])
-        assert np.nanmax(plain[np.abs(lat) <= 60.0]) <= 1 / 32          # the plain pixels, up to 60 deg
-        assert np.array_equal(np.isnan(fast[0]), np.isnan(exact[0]))
+def _exact_map(m, R, P, size, depth):
+    """Every pixel through the model's projection (maps.exact_map)."""
+    w, h = size
+    Kinv = None if P is None else np.linalg.inv(P)
+    view = MapView(w, h, Kinv, np.eye(3) if R is None else R)
+    return exact_map(m, view, m._depth(depth))
 
 
 def _assert_map_equals_exact(m, R, P, size, depth):
+    """The map within MAP_TOLERANCE_PX of the exact one at every pixel, in plain panorama pixels (du wrapped
+    across the seam), the poles included; NaN where the exact map is NaN."""
     fast = m.initUndistortRectifyMap(R, P, size, cv2.CV_32FC1, depth=depth)
-    exact = m.initUndistortRectifyMap(R, P, size, cv2.CV_32FC1, depth=depth, exact=True)
-    err = pk.geometry.map_pixel_error(np.dstack(fast), np.dstack(exact), m.image_size)
+    exact = _exact_map(m, R, P, size, depth)
     assert np.array_equal(np.isnan(fast[0]), np.isnan(exact[0]))
-    assert np.nanmax(err) <= 1 / 32, (size, depth, np.nanmax(err))
+    err = np.hypot(pk.geometry.wrap_du(fast[0].astype(float) - exact[0], m.image_size[0]), fast[1] - exact[1])
+    assert np.nanmax(err) <= MAP_TOLERANCE_PX, (size, depth, np.nanmax(err))
+    return fast
+
+
+@pytest.mark.parametrize("name", ["equirect", "ladybug-rig"])
+def test_maps_equal_exact_maps(name, models):
+    m = models[name]
+    K = perspective_matrix((640, 480), 100.0)
+    for R, P, size in [(None, None, m.image_size), (view_rotation(-60.0, 35.0), K, (640, 480)),
+                       (None, None, (1024, 512)),                         # upright, another size than the model's
+                       (view_rotation(180.0, -20.0), K, (640, 480)),      # looking back: the panorama's seam inside
+                       (view_rotation(10.0, 85.0), K, (640, 480))]:       # at the zenith
+        _assert_map_equals_exact(m, R, P, size, DEPTH)
+
+
+def test_rig_maps_interpolate_most_cells(models):
+    """The interpolation path is taken: at the stitching sphere most of a corrected panorama's cells are
+    proven inside one camera and filled (the rest exact)."""
+    m = models["ladybug-rig"]
+    X, Y = cell_corners(m.image_size[0]), cell_corners(m.image_size[1])
+    view = MapView(*m.image_size, None, np.eye(3))
+    one = m.one_camera_cells(view, m.default_depth(), X, Y)
+    assert 0.7 < np.mean(one >= 0) < 1.0          # seams are never proven: exact there
+    assert set(np.unique(one[one >= 0])) == set(range(len(m.layout.cameras)))
 
 
 @pytest.mark.parametrize("head, seed, options", [("ladybug5p", 21, {}),
@@ -182,8 +198,7 @@ def test_rig_maps_equal_exact_maps_at_seams_corners_and_junctions(head, seed, op
 @pytest.mark.parametrize("name", ["ladybug-rig", "kmeans-grid"])
 def test_wide_steep_view_map_equals_exact_map(name):
     """A 150 deg view pitched 80 deg: curvatures of opposite signs along the two axes, where an error
-    peaks at a cell's edges and no single test pixel sees it (a half cell was 0.26 px off, a way-2 cell
-    0.06 px, before their curvature bounds); kmeans-grid's lookup has kinks as well."""
+    peaks at a cell's edges (the edge midpoints are checked for that); kmeans-grid's lookup has kinks."""
     room = pk.datasets.ladybug2_room()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", pk.PanokWarning)

@@ -6,7 +6,9 @@ import pytest
 
 import panok_cv as pk
 from panok_cv.datasets import simulate_room
-from panok_cv.models.ladybug_rig import LadybugRigModel
+from panok_cv.kernels import rig as rig_kernel
+from panok_cv.maps import MAP_TOLERANCE_PX
+from panok_cv.models.ladybug_rig import LadybugRigModel, NO_CELLS
 from panok_cv.rig_accuracy import ROOMS, rig_accuracy_table
 
 
@@ -69,6 +71,12 @@ def test_head_option_and_fix():
         pk.calibrate(room.control.p_world, room.control.q, room.image_size, model="ladybug-rig", fix=["nope"])
 
 
+def _without_cells(model, p_head, count_owners=False):
+    """The kernel without owner cells: every point from its own bounds (kernels.rig._project_general)."""
+    return rig_kernel.project_by_owner(np.ascontiguousarray(p_head, dtype=np.float64), np.eye(3), np.zeros(3),
+                                       count_owners, *NO_CELLS, *model._kernel_constants())
+
+
 def _every_camera(model, p):
     """Brute force: each point through every camera; which own their image, those images, and for a
     point none owns the camera the rule falls back to: of those that see it, the largest seam margin
@@ -98,8 +106,8 @@ def _every_camera(model, p):
 
 @pytest.mark.parametrize("head", ["ladybug2", "ladybug5p"])
 def test_seam_rule_is_first_owner_in_layout_order(head):
-    """The exact projection tries only the cameras that can own a point (a bound on how far its image can
-    move); the result must equal trying every camera."""
+    """The projection tries only the cameras that can own a point (its owner cell's proof, or a bound on
+    how far its image can move); the result must equal trying every camera, points from 0.33 m out."""
     room = simulate_room(31, head=head, offset_m=0.08, stitch_radius_m=5.0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", pk.PanokWarning)
@@ -108,14 +116,15 @@ def test_seam_rule_is_first_owner_in_layout_order(head):
     d = rng.normal(size=(60000, 3))
     p = d / np.linalg.norm(d, axis=1, keepdims=True) / rng.uniform(0.0, 3.0, (len(d), 1))
     owns, q_all, nearest = _every_camera(m, p)
-    chosen, q, consistent = m._project_by_owner(p, count_owners=True)
     expect = np.where(owns.any(axis=1), np.argmax(owns, axis=1), nearest)
-    assert np.array_equal(chosen, expect)
-    assert np.array_equal(consistent, owns.sum(axis=1) == 1)
-    np.testing.assert_allclose(q, q_all[np.arange(len(p)), expect], atol=1e-9)
     twice = owns.sum(axis=1) > 1
     assert twice.sum() > 10 and (~owns.any(axis=1)).sum() > 10   # both kinds of seam point occur
-    assert np.array_equal(m._project_by_owner(p)[0], chosen)
+    # the owner cells (built for a call this large) and each point's own bounds give the same answer
+    for chosen, q, consistent in (m._project_by_owner(p, count_owners=True), _without_cells(m, p, True)):
+        assert np.array_equal(chosen, expect)
+        assert np.array_equal(consistent, owns.sum(axis=1) == 1)
+        np.testing.assert_allclose(q, q_all[np.arange(len(p)), expect], atol=1e-9)
+    assert np.array_equal(m._project_by_owner(p)[0], expect)
 
 
 def test_points_seen_twice_match_the_stitcher():
@@ -194,15 +203,15 @@ def test_an_eight_camera_head_end_to_end(tmp_path):
     assert set(own) == set(range(8))                                   # every camera has its points
     err = pano.wrapped_pixel_error(model.project_world(room.check.p_world), room.check.q_true, room.image_size[0])
     assert np.sqrt(np.mean(err ** 2)) < 0.5
-    # large batches (where a six-camera head reads its table) give the exact projection
+    # large batches (which build the owner cells) give the kernel's answer without them
     rng = np.random.default_rng(3)
     d = rng.normal(size=(60_000, 3))
     p = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(1.0, 8.0, (60_000, 1))
     batch = model.projectPoints(p, jacobian=False)[0].reshape(-1, 2)
-    exact = model.projectPoints(p, jacobian=False, exact=True)[0].reshape(-1, 2)
-    ok = np.all(np.isfinite(exact), axis=1)
-    assert ok.mean() > 0.9 and np.array_equal(np.isfinite(batch), np.isfinite(exact))
-    assert np.max(pano.wrapped_pixel_error(batch[ok], exact[ok], room.image_size[0])) < 1e-9
+    plain = _without_cells(model, model.head_from_world(p))[1]
+    ok = np.all(np.isfinite(plain), axis=1)
+    assert ok.mean() > 0.9 and np.array_equal(np.isfinite(batch), np.isfinite(plain))
+    assert np.max(pano.wrapped_pixel_error(batch[ok], plain[ok], room.image_size[0])) < 1e-9
     # a corrected panorama map against the exact projection of its pixels' rays
     K = np.array([[300.0, 0, 199.5], [0, 300.0, 149.5], [0, 0, 1]])
     mx, my = model.initUndistortRectifyMap(None, K, (400, 300), 5)
@@ -212,6 +221,6 @@ def test_an_eight_camera_head_end_to_end(tmp_path):
     got = np.column_stack([mx.ravel(), my.ravel()])
     good = np.all(np.isfinite(want), axis=1) & (got[:, 0] >= 0)
     assert good.mean() > 0.95
-    assert np.percentile(pano.wrapped_pixel_error(got[good], want[good], room.image_size[0]), 99) < 0.05
+    assert np.max(pano.wrapped_pixel_error(got[good], want[good], room.image_size[0])) <= MAP_TOLERANCE_PX
     _, views = build_views(model, "rig")                               # one virtual camera per camera
     assert [v.camera for v in views] == list(range(8))

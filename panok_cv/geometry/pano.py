@@ -113,21 +113,6 @@ def sphere_pixel_error(q_a, q_b, image_size):
     return np.hypot(wrap_du(d[..., 0], w) * np.cos(lat), d[..., 1])
 
 
-MAP_FULL_LATITUDE = np.deg2rad(60.0)   # map_pixel_error is the plain pixel distance up to this latitude
-
-
-def map_pixel_error(q_a, q_b, image_size):
-    """The maps' measure of a pixel difference (..., 2) -> (...,): plain pixels (du wrapped across the
-    seam) up to MAP_FULL_LATITUDE (60 deg) of latitude (of q_b); beyond it du counts
-    cos(latitude) / cos(60 deg) of itself: a u pixel there spans less than half an equator pixel of the
-    scene, next to the poles nothing (sphere_pixel_error's scale, joined continuously at 60 deg)."""
-    w, h = image_size
-    d = np.asarray(q_a, dtype=np.float64) - np.asarray(q_b, dtype=np.float64)
-    lat = ((np.asarray(q_b, dtype=np.float64)[..., 1] + 0.5) / h - 0.5) * np.pi
-    scale = np.minimum(1.0, np.cos(lat) / np.cos(MAP_FULL_LATITUDE))
-    return np.hypot(wrap_du(d[..., 0], w) * scale, d[..., 1])
-
-
 def wrapped_pixel_error(q_a, q_b, width):
     """Euclidean pixel distance (...,) between two (..., 2) pixel arrays, du wrapped across the seam."""
     d = np.asarray(q_a, dtype=np.float64) - np.asarray(q_b, dtype=np.float64)

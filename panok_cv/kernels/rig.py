@@ -19,17 +19,28 @@ from numba import njit, prange
 
 NOT_SEEN = -3.0
 HALF_PI_LESS_ONE = 0.5 * math.pi - 1.0
-BLOCK = 256   # points per parallel task: its per-camera scratch is allocated once
+BLOCK = 256   # points per block: its steps run stage by stage over the block
+CHUNKS = 64   # parallel tasks of a call (each a run of blocks, its scratch allocated once)
+
+
+# The steps of a point through camera k, each written once; _through composes them for one point, and
+# project_by_owner runs them stage by stage over a block of points (independent transcendental calls in a
+# loop of their own overlap in the processor: 1.5x faster than point by point).
+@njit(cache=True, error_model="numpy", inline="always")
+def _to_camera(x0, x1, x2, k, C, A):
+    """The head-frame point x in camera k's nominal frame, d = A_k^T (x - c_k)."""
+    a0, a1, a2 = x0 - C[k, 0], x1 - C[k, 1], x2 - C[k, 2]
+    return (a0 * A[k, 0, 0] + a1 * A[k, 1, 0] + a2 * A[k, 2, 0], a0 * A[k, 0, 1] + a1 * A[k, 1, 1] + a2 * A[k, 2, 1],
+            a0 * A[k, 0, 2] + a1 * A[k, 1, 2] + a2 * A[k, 2, 2])
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _lens(d0, d1, d2, k0, k1):
-    """theta' = theta (1 + k0 + k1 theta^2) about the axis: the unit direction (x, y, z)."""
-    rho = math.hypot(d0, d1)
-    theta = math.atan2(rho, d2)
+def _bent(d0, d1, radial, theta, k0, k1):
+    """The lens mismatch theta' = theta (1 + k0 + k1 theta^2) about the axis of the camera-frame direction d
+    (radial = |d0, d1|, theta its angle off the axis): the unit direction (x, y, z)."""
     tp = theta * (1.0 + k0 + k1 * theta * theta)
-    if rho > 0.0:
-        e0, e1 = d0 / rho, d1 / rho
+    if radial > 0.0:
+        e0, e1 = d0 / radial, d1 / radial
     else:
         e0, e1 = 1.0, 0.0
     s = math.sin(tp)
@@ -37,19 +48,9 @@ def _lens(d0, d1, d2, k0, k1):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _camera_ray(x0, x1, x2, k, C, A, K0, K1):
-    """The head-frame point x in camera k's nominal frame, d = A_k^T (x - c_k), through its lens mismatch."""
-    a0, a1, a2 = x0 - C[k, 0], x1 - C[k, 1], x2 - C[k, 2]
-    d0 = a0 * A[k, 0, 0] + a1 * A[k, 1, 0] + a2 * A[k, 2, 0]
-    d1 = a0 * A[k, 0, 1] + a1 * A[k, 1, 1] + a2 * A[k, 2, 1]
-    d2 = a0 * A[k, 0, 2] + a1 * A[k, 1, 2] + a2 * A[k, 2, 2]
-    return _lens(d0, d1, d2, K0[k], K1[k])
-
-
-@njit(cache=True, error_model="numpy")
-def _through(x0, x1, x2, k, C, A, EA, K0, K1, B, rho, W, H):
-    """Point x through camera k: the unit stitched direction S (3,) and its pixel (u, v)."""
-    l0, l1, l2 = _camera_ray(x0, x1, x2, k, C, A, K0, K1)
+def _stitched(l0, l1, l2, k, EA, B, rho):
+    """The stitcher's ray w = E_k A_k l from camera k's nominal centre B_k onto the unit sphere (radius
+    rho R = 1): S = rho B + t w, |S| = 1."""
     w0 = EA[k, 0, 0] * l0 + EA[k, 0, 1] * l1 + EA[k, 0, 2] * l2
     w1 = EA[k, 1, 0] * l0 + EA[k, 1, 1] * l1 + EA[k, 1, 2] * l2
     w2 = EA[k, 2, 0] * l0 + EA[k, 2, 1] * l1 + EA[k, 2, 2] * l2
@@ -57,12 +58,33 @@ def _through(x0, x1, x2, k, C, A, EA, K0, K1, B, rho, W, H):
     beta = w0 * b0 + w1 * b1 + w2 * b2
     bb = b0 * b0 + b1 * b1 + b2 * b2
     t = math.sqrt(1.0 - rho * rho * (bb - beta * beta)) - rho * beta
-    s0, s1, s2 = rho * b0 + t * w0, rho * b1 + t * w1, rho * b2 + t * w2
-    lon = math.atan2(s0, s2)
-    lat = math.atan2(s1, math.hypot(s0, s2))
-    u = W * (lon / (2.0 * math.pi) + 0.5) - 0.5
-    v = H * (lat / math.pi + 0.5) - 0.5
-    return s0, s1, s2, u, v
+    return rho * b0 + t * w0, rho * b1 + t * w1, rho * b2 + t * w2
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _pixel_u(s0, s2, W):
+    return W * (math.atan2(s0, s2) / (2.0 * math.pi) + 0.5) - 0.5
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _pixel_v(s0, s1, s2, H):
+    return H * (math.atan2(s1, math.sqrt(s0 * s0 + s2 * s2)) / math.pi + 0.5) - 0.5
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _camera_ray(x0, x1, x2, k, C, A, K0, K1):
+    """The head-frame point x in camera k's nominal frame through its lens mismatch."""
+    d0, d1, d2 = _to_camera(x0, x1, x2, k, C, A)
+    radial = math.sqrt(d0 * d0 + d1 * d1)
+    return _bent(d0, d1, radial, math.atan2(radial, d2), K0[k], K1[k])
+
+
+@njit(cache=True, error_model="numpy")
+def _through(x0, x1, x2, k, C, A, EA, K0, K1, B, rho, W, H):
+    """Point x through camera k: the unit stitched direction S (3,) and its pixel (u, v)."""
+    l0, l1, l2 = _camera_ray(x0, x1, x2, k, C, A, K0, K1)
+    s0, s1, s2 = _stitched(l0, l1, l2, k, EA, B, rho)
+    return s0, s1, s2, _pixel_u(s0, s2, W), _pixel_v(s0, s1, s2, H)
 
 
 @njit(cache=True, error_model="numpy")
@@ -83,7 +105,7 @@ def _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1, principal, senso
     n0 = M[k, 0, 0] * l0 + M[k, 0, 1] * l1 + M[k, 0, 2] * l2
     n1 = M[k, 1, 0] * l0 + M[k, 1, 1] * l1 + M[k, 1, 2] * l2
     n2 = M[k, 2, 0] * l0 + M[k, 2, 1] * l1 + M[k, 2, 2] * l2
-    radial = math.hypot(n0, n1)
+    radial = math.sqrt(n0 * n0 + n1 * n1)
     theta = math.atan2(radial, n2)
     r = focal[k] * (theta + lens_k1[k] * theta * theta * theta)
     if radial > 0.0:
@@ -143,11 +165,126 @@ def _region_margin(s0, s1, s2, k, sc, C, A, M, K0, K1, axis, rho_far, rho_B, rho
     return owns, mine - other
 
 
+@njit(cache=True, error_model="numpy")
+def _project_general(x0, x1, x2, count_owners, cos, score, sc, reach, centre, theta, c_norm, stitch, lipschitz,
+                     surely_angle, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm,
+                     focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H):
+    """(owner, u, v, consistent) of the head-frame point x by the seam rule, from its own bounds alone (the
+    points the owner cells do not decide; scratch arrays over the cameras passed in)."""
+    n_cam = C.shape[0]
+    qu, qv = np.nan, np.nan
+    r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    nearest = 0
+    for k in range(n_cam):
+        cos[k] = _cos_axis(x0, x1, x2, k, C, axis)
+        if cos[k] > cos[nearest]:
+            nearest = k
+    # how far each camera's image of p can lie from p's direction (delta_k: its centre, rotation, lens
+    # mismatch and stitch; bounds cheaper than the functions: asin(y) <= y + (pi/2 - 1) y^3, and theta
+    # from the chord), and the seam scores move at most lipschitz / 2 per radian
+    delta_max = 0.0
+    for k in range(n_cam):
+        y = min(1.0, c_norm[k] / r)
+        centre[k] = y * (1.0 + HALF_PI_LESS_ONE * y * y)
+        chord = math.sqrt(max(0.0, 2.0 - 2.0 * cos[k]))
+        theta[k] = chord * (1.0 + 0.25 * HALF_PI_LESS_ONE * chord * chord)
+        d = theta[k] * (theta[k] * theta[k] * abs(K1[k]) + abs(K0[k])) + centre[k] + rot_norm[k] + \
+            stitch[k]
+        reach[k] = d
+        delta_max = max(delta_max, d)
+    # the common case, decided by the nearest camera alone: it surely sees p, its image S lies in its
+    # region by more than any image of p through another camera can move (so at every such image it
+    # still outscores every other camera), and it surely sees all their sphere points
+    k = nearest
+    if cos[k] >= surely_cos[k]:
+        s0, s1, s2, u, v = _through(x0, x1, x2, k, C, A, EA, K0, K1, B, rho, W, H)
+        _scores(s0, s1, s2, axis, rho_B, rho_B_axis, rho2_BB, sc)
+        other = -np.inf
+        for j in range(n_cam):
+            if j != k and sc[j] > other:
+                other = sc[j]
+        move = delta_max + reach[k]
+        if sc[k] - other > lipschitz * move and surely_angle[k] > 2.0 * move:
+            c_far = _cos_axis(s0 / rho_far, s1 / rho_far, s2 / rho_far, k, C, axis)
+            if c_far > math.cos(surely_angle[k] - 2.0 * move):
+                return k, u, v, True
+    # the general case: the cameras that could own p (within the bound of the best score of a camera
+    # that surely sees every image of p), in the layout's order
+    _scores(x0 / r, x1 / r, x2 / r, axis, rho_B, rho_B_axis, rho2_BB, score)
+    best = -np.inf
+    for k in range(n_cam):
+        if theta[k] + 2.0 * delta_max + 2.0 * centre[k] < surely_angle[k] and score[k] > best:
+            best = score[k]
+    owner_cam, owners = -1, 0
+    for k in range(n_cam):
+        if owner_cam >= 0 and not count_owners:
+            break                   # in the layout's order: the first owner is the one
+        if not cos[k] > view_cos:
+            continue
+        if k != nearest and best - score[k] > reach[k] * lipschitz + 1e-12:
+            continue
+        if not _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1, principal, sensor, surely_cos,
+                     view_cos):
+            continue
+        s0, s1, s2, u, v = _through(x0, x1, x2, k, C, A, EA, K0, K1, B, rho, W, H)
+        owns, _ = _region_margin(s0, s1, s2, k, sc, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis,
+                                 rho2_BB, focal, lens_k1, principal, sensor, surely_cos, view_cos)
+        if owns:
+            owners += 1
+            if owner_cam < 0:
+                owner_cam, qu, qv = k, u, v
+    if owner_cam < 0:
+        # a gap: of the cameras that see p, the one whose image comes nearest its own region; else
+        # the nearest axis
+        gap_margin = -np.inf
+        for k in range(n_cam):
+            if not cos[k] > view_cos or not _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1,
+                                                     principal, sensor, surely_cos, view_cos):
+                continue
+            s0, s1, s2, u, v = _through(x0, x1, x2, k, C, A, EA, K0, K1, B, rho, W, H)
+            _, m = _region_margin(s0, s1, s2, k, sc, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis,
+                                  rho2_BB, focal, lens_k1, principal, sensor, surely_cos, view_cos)
+            if m > gap_margin:
+                owner_cam, gap_margin, qu, qv = k, m, u, v
+        if owner_cam < 0:
+            s0, s1, s2, u, v = _through(x0, x1, x2, nearest, C, A, EA, K0, K1, B, rho, W, H)
+            owner_cam, qu, qv = nearest, u, v
+    return owner_cam, qu, qv, owners == 1
+
+
+@njit(cache=True, error_model="numpy")
+def _through_pairs(x, pair_point, pair_cam, n_pairs, d, C, A, EA, K0, K1, B, rho, W, H):
+    """_through for n_pairs (point, camera) pairs (head-frame points x[pair_point]), stage by stage:
+    d[:, 0:3] gets each pair's stitched direction S, d[:, 3:5] its pixel."""
+    for t in range(n_pairs):
+        i, k = pair_point[t], pair_cam[t]
+        d[t, 0], d[t, 1], d[t, 2] = _to_camera(x[i, 0], x[i, 1], x[i, 2], k, C, A)
+    for t in range(n_pairs):
+        radial = math.sqrt(d[t, 0] * d[t, 0] + d[t, 1] * d[t, 1])
+        d[t, 3], d[t, 4] = radial, math.atan2(radial, d[t, 2])
+    for t in range(n_pairs):
+        k = pair_cam[t]
+        l0, l1, l2 = _bent(d[t, 0], d[t, 1], d[t, 3], d[t, 4], K0[k], K1[k])
+        d[t, 0], d[t, 1], d[t, 2] = _stitched(l0, l1, l2, k, EA, B, rho)
+    for t in range(n_pairs):
+        d[t, 3] = _pixel_u(d[t, 0], d[t, 2], W)
+    for t in range(n_pairs):
+        d[t, 4] = _pixel_v(d[t, 0], d[t, 1], d[t, 2], H)
+
+
 @njit(cache=True, error_model="numpy", parallel=True)
-def project_by_owner(p, count_owners, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB,
-                     rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H):
-    """(chosen (N,), q (N, 2), consistent (N,)) for head-frame points p (N, 3); consistent (exactly one
-    camera owns the point) only if count_owners."""
+def project_by_owner(p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen, cand_r, blind_r, FD, dir_owner, C, A, EA, M, K0, K1, B, axis,
+                     rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal, lens_k1, principal, sensor, surely_cos,
+                     view_cos, W, H):
+    """(chosen (N,), q (N, 2), consistent (N,)) for points p (N, 3) whose head-frame points are R p + T
+    (the pose: R (3, 3), T (3,)); consistent (exactly one camera owns the point) only if count_owners.
+    F, sure_cam ... cand_r: the model's owner cells
+    (``owner_cells``; F = 0: none), and FD, dir_owner its direction cells (``direction_cells``).
+
+    Per block of BLOCK points: a point whose cell's sure tier holds at its distance goes through that
+    camera; one whose cell proves a few candidates through each of them (the first in the layout's order
+    that sees it and whose image lies in its own region owns it); these images stage by stage together
+    (_through_pairs). The rest (and a candidates' point that none owns: a gap) by _project_general."""
     n, n_cam = p.shape[0], C.shape[0]
     chosen = np.empty(n, np.int64)
     q = np.empty((n, 2))
@@ -162,91 +299,90 @@ def project_by_owner(p, count_owners, C, A, EA, M, K0, K1, B, axis, rho, rho_far
     stitch = np.empty(n_cam)
     for k in range(n_cam):
         stitch[k] = math.asin(min(1.0, rho * b_norm[k]))
-    for block in prange((n + BLOCK - 1) // BLOCK):
-        # per-camera scratch, once per block of points (not per point, not (N, n_cam) arrays)
+    n_blocks = (n + BLOCK - 1) // BLOCK
+    n_chunks = min(n_blocks, CHUNKS)
+    for chunk in prange(n_chunks):
+        # scratch once per chunk of blocks (not per point, not (N, n_cam) arrays)
         cos, score, sc = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam)
         reach, centre, theta = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam)
-        for i in range(block * BLOCK, min(n, (block + 1) * BLOCK)):
-            x0, x1, x2 = p[i, 0], p[i, 1], p[i, 2]
-            r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-            nearest = 0
-            for k in range(n_cam):
-                cos[k] = _cos_axis(x0, x1, x2, k, C, axis)
-                if cos[k] > cos[nearest]:
-                    nearest = k
-            # how far each camera's image of p can lie from p's direction (delta_k: its centre, rotation, lens
-            # mismatch and stitch; bounds cheaper than the functions: asin(y) <= y + (pi/2 - 1) y^3, and theta
-            # from the chord), and the seam scores move at most lipschitz / 2 per radian
-            delta_max = 0.0
-            for k in range(n_cam):
-                y = min(1.0, c_norm[k] / r)
-                centre[k] = y * (1.0 + HALF_PI_LESS_ONE * y * y)
-                chord = math.sqrt(max(0.0, 2.0 - 2.0 * cos[k]))
-                theta[k] = chord * (1.0 + 0.25 * HALF_PI_LESS_ONE * chord * chord)
-                d = theta[k] * (theta[k] * theta[k] * abs(K1[k]) + abs(K0[k])) + centre[k] + rot_norm[k] + \
-                    stitch[k]
-                reach[k] = d
-                delta_max = max(delta_max, d)
-            # the common case, decided by the nearest camera alone: it surely sees p, its image S lies in its
-            # region by more than any image of p through another camera can move (so at every such image it
-            # still outscores every other camera), and it surely sees all their sphere points
-            k = nearest
-            if cos[k] >= surely_cos[k]:
-                s0, s1, s2, u, v = _through(x0, x1, x2, k, C, A, EA, K0, K1, B, rho, W, H)
-                _scores(s0, s1, s2, axis, rho_B, rho_B_axis, rho2_BB, sc)
-                other = -np.inf
-                for j in range(n_cam):
-                    if j != k and sc[j] > other:
-                        other = sc[j]
-                move = delta_max + reach[k]
-                if sc[k] - other > lipschitz * move and surely_angle[k] > 2.0 * move:
-                    c_far = _cos_axis(s0 / rho_far, s1 / rho_far, s2 / rho_far, k, C, axis)
-                    if c_far > math.cos(surely_angle[k] - 2.0 * move):
-                        chosen[i], q[i, 0], q[i, 1], consistent[i] = k, u, v, True
+        kind = np.empty(BLOCK, np.int8)          # 0: general, 1: sure, 2: candidates, 3: blind
+        seen = np.empty(BLOCK, np.int64)         # candidates: the cameras that surely see the point
+        first = np.empty(BLOCK + 1, np.int64)    # point j's pairs: first[j] .. first[j + 1] - 1
+        pair_point = np.empty(BLOCK * MAX_CANDIDATES, np.int64)
+        pair_cam = np.empty(BLOCK * MAX_CANDIDATES, np.int64)
+        d = np.empty((BLOCK * MAX_CANDIDATES, 5))
+        x = np.empty((BLOCK, 3))
+        for block in range(chunk * n_blocks // n_chunks, (chunk + 1) * n_blocks // n_chunks):
+            lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
+            n_pairs = 0
+            for j in range(hi - lo):
+                first[j], kind[j] = n_pairs, 0
+                for a in range(3):
+                    x[j, a] = R[a, 0] * p[lo + j, 0] + R[a, 1] * p[lo + j, 1] + R[a, 2] * p[lo + j, 2] + T[a]
+                x0, x1, x2 = x[j, 0], x[j, 1], x[j, 2]
+                r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+                if F == 0 or not (r > 0.0 and r < np.inf):
+                    continue
+                cell = _cube_cell(x0, x1, x2, F)
+                if r >= sure_r[cell]:          # one camera owns every point of the cell this far (or takes it)
+                    k = sure_cam[cell]
+                    kind[j], pair_point[n_pairs], pair_cam[n_pairs] = (1, j, k) if k >= 0 else (3, j, -2 - k)
+                    n_pairs += 1
+                    continue
+                if r >= blind_r[cell]:         # no camera sees it: the axis nearest its direction from the centres
+                    nearest, best = 0, -np.inf
+                    for k in range(n_cam):
+                        c = _cos_axis(x0, x1, x2, k, C, axis)
+                        if c > best:
+                            nearest, best = k, c
+                    kind[j], pair_point[n_pairs], pair_cam[n_pairs] = 3, j, nearest
+                    n_pairs += 1
+                    continue
+                level = -1                     # the fewest candidates proven for points this far
+                for lv in range(cand_r.shape[1]):
+                    if r >= cand_r[cell, lv]:
+                        level = lv
+                if level >= 0:                 # no camera outside the mask owns a point of the cell this far
+                    kind[j], seen[j] = 2, cand_seen[cell, level]
+                    for k in range(n_cam):
+                        if (cand[cell, level] >> k) & 1:
+                            pair_point[n_pairs], pair_cam[n_pairs] = j, k
+                            n_pairs += 1
+            first[hi - lo] = n_pairs
+            _through_pairs(x, pair_point, pair_cam, n_pairs, d, C, A, EA, K0, K1, B, rho, W, H)
+            for j in range(hi - lo):
+                i = lo + j
+                x0, x1, x2 = x[j, 0], x[j, 1], x[j, 2]
+                if kind[j] == 1 or kind[j] == 3:
+                    t = first[j]
+                    chosen[i], q[i, 0], q[i, 1], consistent[i] = pair_cam[t], d[t, 3], d[t, 4], kind[j] == 1
+                    continue
+                if kind[j] == 2:
+                    owner_cam, owners = -1, 0
+                    for t in range(first[j], first[j + 1]):
+                        k = pair_cam[t]
+                        if owner_cam >= 0 and not count_owners:
+                            break
+                        if not (seen[j] >> k) & 1 and not _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal,
+                                                                lens_k1, principal, sensor, surely_cos, view_cos):
+                            continue
+                        s0, s1, s2 = d[t, 0], d[t, 1], d[t, 2]
+                        o = dir_owner[_cube_cell(s0, s1, s2, FD)]
+                        if o < 0:
+                            o = _owner_of_direction(s0, s1, s2, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis,
+                                                    rho2_BB, focal, lens_k1, principal, sensor, surely_cos,
+                                                    view_cos, sc)
+                        if o == k:
+                            owners += 1
+                            if owner_cam < 0:
+                                owner_cam, q[i, 0], q[i, 1] = k, d[t, 3], d[t, 4]
+                    if owner_cam >= 0:
+                        chosen[i], consistent[i] = owner_cam, owners == 1
                         continue
-            # the general case: the cameras that could own p (within the bound of the best score of a camera
-            # that surely sees every image of p), in the layout's order
-            _scores(x0 / r, x1 / r, x2 / r, axis, rho_B, rho_B_axis, rho2_BB, score)
-            best = -np.inf
-            for k in range(n_cam):
-                if theta[k] + 2.0 * delta_max + 2.0 * centre[k] < surely_angle[k] and score[k] > best:
-                    best = score[k]
-            owner_cam, owners = -1, 0
-            for k in range(n_cam):
-                if owner_cam >= 0 and not count_owners:
-                    break                   # in the layout's order: the first owner is the one
-                if not cos[k] > view_cos:
-                    continue
-                if k != nearest and best - score[k] > reach[k] * lipschitz + 1e-12:
-                    continue
-                if not _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1, principal, sensor, surely_cos,
-                             view_cos):
-                    continue
-                s0, s1, s2, u, v = _through(x0, x1, x2, k, C, A, EA, K0, K1, B, rho, W, H)
-                owns, _ = _region_margin(s0, s1, s2, k, sc, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis,
-                                         rho2_BB, focal, lens_k1, principal, sensor, surely_cos, view_cos)
-                if owns:
-                    owners += 1
-                    if owner_cam < 0:
-                        owner_cam, q[i, 0], q[i, 1] = k, u, v
-            if owner_cam < 0:
-                # a gap: of the cameras that see p, the one whose image comes nearest its own region; else
-                # the nearest axis
-                gap_margin = -np.inf
-                for k in range(n_cam):
-                    if not cos[k] > view_cos or not _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1,
-                                                             principal, sensor, surely_cos, view_cos):
-                        continue
-                    s0, s1, s2, u, v = _through(x0, x1, x2, k, C, A, EA, K0, K1, B, rho, W, H)
-                    _, m = _region_margin(s0, s1, s2, k, sc, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis,
-                                          rho2_BB, focal, lens_k1, principal, sensor, surely_cos, view_cos)
-                    if m > gap_margin:
-                        owner_cam, gap_margin, q[i, 0], q[i, 1] = k, m, u, v
-                if owner_cam < 0:
-                    s0, s1, s2, u, v = _through(x0, x1, x2, nearest, C, A, EA, K0, K1, B, rho, W, H)
-                    owner_cam, q[i, 0], q[i, 1] = nearest, u, v
-            chosen[i] = owner_cam
-            consistent[i] = owners == 1
+                chosen[i], q[i, 0], q[i, 1], consistent[i] = _project_general(
+                    x0, x1, x2, count_owners, cos, score, sc, reach, centre, theta, c_norm, stitch, lipschitz,
+                    surely_angle, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm,
+                    focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H)
     return chosen, q, consistent
 
 
@@ -274,45 +410,79 @@ def _owner_of_direction(s0, s1, s2, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B
             return j_best
 
 
+@njit(cache=True, error_model="numpy")
+def _unbent(tp, k0, k1):
+    """theta with theta (1 + k0 + k1 theta^2) = tp (the lens mismatch inverted): from the series inverse
+    x (1 - c x^2 + 3 c^2 x^4 - 12 c^3 x^6), x = tp / a, c = k1 / a, a = 1 + k0 (within 1e-3 rad for
+    |c x^2| <= 0.1), two Halley steps (cubic: below 1e-15 rad), then Newton until its step is below 1e-15
+    (one step, unless the start was poor)."""
+    a = 1.0 + k0
+    x = tp / a
+    cx2 = k1 / a * x * x
+    th = x * (1.0 - cx2 * (1.0 - cx2 * (3.0 - 12.0 * cx2))) if abs(cx2) <= 0.1 else x
+    for _ in range(2):
+        f = th * (a + k1 * th * th) - tp
+        g = a + 3.0 * k1 * th * th
+        th -= 2.0 * f * g / (2.0 * g * g - 6.0 * f * k1 * th)
+    for _ in range(40):
+        step = (th * (a + k1 * th * th) - tp) / (a + 3.0 * k1 * th * th)
+        th -= step
+        if abs(step) < 1e-15:
+            break
+    return th
+
+
 @njit(cache=True, error_model="numpy", parallel=True)
-def unproject(q, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal, lens_k1,
-              principal, sensor, surely_cos, view_cos, W, H):
+def unproject(q, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal,
+              lens_k1, principal, sensor, surely_cos, view_cos, W, H):
     """(owner (N,), origins (N, 3), unit directions (N, 3)) of panorama pixels q (N, 2), head frame: the
-    owning camera's centre and the ray whose stitched image is the pixel (the lens mismatch inverted by
-    Newton on theta' = theta (1 + k0 + k1 theta^2)). Arguments as project_by_owner's."""
+    owning camera's centre and the ray whose stitched image is the pixel (the lens mismatch inverted,
+    _unbent). FD, dir_owner: the direction cells (FD = 0: none); the rest as project_by_owner's. Stage by
+    stage over blocks of pixels, as project_by_owner."""
     n, n_cam = q.shape[0], C.shape[0]
     owner = np.empty(n, np.int64)
     origins = np.empty((n, 3))
     dirs = np.empty((n, 3))
-    for block in prange((n + BLOCK - 1) // BLOCK):
+    n_blocks = (n + BLOCK - 1) // BLOCK
+    n_chunks = min(n_blocks, CHUNKS)
+    for chunk in prange(n_chunks):
         sc = np.empty(n_cam)
-        for i in range(block * BLOCK, min(n, (block + 1) * BLOCK)):
-            lon = ((q[i, 0] + 0.5) / W - 0.5) * 2.0 * math.pi
-            lat = ((q[i, 1] + 0.5) / H - 0.5) * math.pi
-            s0, s1, s2 = math.cos(lat) * math.sin(lon), math.sin(lat), math.cos(lat) * math.cos(lon)
-            k = _owner_of_direction(s0, s1, s2, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB, focal,
-                                    lens_k1, principal, sensor, surely_cos, view_cos, sc)
-            owner[i] = k
-            w0, w1, w2 = s0 - rho * B[k, 0], s1 - rho * B[k, 1], s2 - rho * B[k, 2]   # from the stitch origin
-            d0 = EA[k, 0, 0] * w0 + EA[k, 1, 0] * w1 + EA[k, 2, 0] * w2                # (E A)^T w
-            d1 = EA[k, 0, 1] * w0 + EA[k, 1, 1] * w1 + EA[k, 2, 1] * w2
-            d2 = EA[k, 0, 2] * w0 + EA[k, 1, 2] * w1 + EA[k, 2, 2] * w2
-            radial = math.hypot(d0, d1)
-            tp = math.atan2(radial, d2)
-            th = tp / (1.0 + K0[k])
-            for _ in range(40):
-                step = (th * (1.0 + K0[k] + K1[k] * th * th) - tp) / (1.0 + K0[k] + 3.0 * K1[k] * th * th)
-                th -= step
-                if abs(step) < 1e-15:
-                    break
-            if radial > 0.0:
-                e0, e1 = d0 / radial, d1 / radial
-            else:
-                e0, e1 = 1.0, 0.0
-            c0, c1, c2 = math.sin(th) * e0, math.sin(th) * e1, math.cos(th)
-            for a in range(3):
-                dirs[i, a] = A[k, a, 0] * c0 + A[k, a, 1] * c1 + A[k, a, 2] * c2
-                origins[i, a] = C[k, a]
+        d = np.empty((BLOCK, 5))
+        for block in range(chunk * n_blocks // n_chunks, (chunk + 1) * n_blocks // n_chunks):
+            lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
+            for j in range(hi - lo):                        # the pixel's unit direction S
+                lat = ((q[lo + j, 1] + 0.5) / H - 0.5) * math.pi
+                d[j, 0], d[j, 1] = math.cos(lat), math.sin(lat)
+            for j in range(hi - lo):
+                lon = ((q[lo + j, 0] + 0.5) / W - 0.5) * 2.0 * math.pi
+                d[j, 2] = d[j, 0] * math.cos(lon)
+                d[j, 0] *= math.sin(lon)
+            for j in range(hi - lo):                        # its owner; (E A)^T (S - rho B) in the camera frame
+                i = lo + j
+                s0, s1, s2 = d[j, 0], d[j, 1], d[j, 2]
+                k = dir_owner[_cube_cell(s0, s1, s2, FD)] if FD > 0 else -1
+                if k < 0:
+                    k = _owner_of_direction(s0, s1, s2, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB,
+                                            focal, lens_k1, principal, sensor, surely_cos, view_cos, sc)
+                owner[i] = k
+                w0, w1, w2 = s0 - rho * B[k, 0], s1 - rho * B[k, 1], s2 - rho * B[k, 2]
+                d[j, 0] = EA[k, 0, 0] * w0 + EA[k, 1, 0] * w1 + EA[k, 2, 0] * w2
+                d[j, 1] = EA[k, 0, 1] * w0 + EA[k, 1, 1] * w1 + EA[k, 2, 1] * w2
+                d[j, 2] = EA[k, 0, 2] * w0 + EA[k, 1, 2] * w1 + EA[k, 2, 2] * w2
+                d[j, 3] = math.sqrt(d[j, 0] * d[j, 0] + d[j, 1] * d[j, 1])
+            for j in range(hi - lo):
+                d[j, 4] = math.atan2(d[j, 3], d[j, 2])
+            for j in range(hi - lo):
+                k = owner[lo + j]
+                d[j, 4] = _unbent(d[j, 4], K0[k], K1[k])
+            for j in range(hi - lo):
+                i, k = lo + j, owner[lo + j]
+                th, radial = d[j, 4], d[j, 3]
+                e0, e1 = (d[j, 0] / radial, d[j, 1] / radial) if radial > 0.0 else (1.0, 0.0)
+                c0, c1, c2 = math.sin(th) * e0, math.sin(th) * e1, math.cos(th)
+                for a in range(3):
+                    dirs[i, a] = A[k, a, 0] * c0 + A[k, a, 1] * c1 + A[k, a, 2] * c2
+                    origins[i, a] = C[k, a]
     return owner, origins, dirs
 
 
@@ -340,23 +510,42 @@ def regions(S, cams, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB,
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def point_jacobian(p, cams, C, A, EA, K0, K1, B, rho, W, H):
-    """d(u, v)/d p_head (N, 2, 3) of head-frame points p (N, 3) through their cameras cams (N,): the chain
-    of the lens mismatch, the rotation mismatch, the stitcher's sphere hit from its origin and the
-    panorama's longitude and latitude (LadybugRigModel._through_camera's analytic jacobian, per point)."""
+def project_through(p, R, T, cams, C, A, EA, K0, K1, B, rho, W, H):
+    """Pixels (N, 2) of points p (N, 3) (head frame R p + T) through their cameras cams (N,), whether or
+    not these own them."""
     n = p.shape[0]
-    J = np.empty((n, 2, 3))
+    q = np.empty((n, 2))
+    for i in prange(n):
+        P0, P1, P2 = p[i, 0], p[i, 1], p[i, 2]
+        x0 = R[0, 0] * P0 + R[0, 1] * P1 + R[0, 2] * P2 + T[0]
+        x1 = R[1, 0] * P0 + R[1, 1] * P1 + R[1, 2] * P2 + T[1]
+        x2 = R[2, 0] * P0 + R[2, 1] * P1 + R[2, 2] * P2 + T[2]
+        _, _, _, q[i, 0], q[i, 1] = _through(x0, x1, x2, cams[i], C, A, EA, K0, K1, B, rho, W, H)
+    return q
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def pose_jacobian(p, R, T, dR, cams, C, A, EA, K0, K1, B, rho, W, H):
+    """d(u, v)/d(rvec, tvec) (N, 2, 6) of points p (N, 3) (head frame R p + T; dR (3, 3, 3), [i, j, k] =
+    dR_ij / dr_k) through their cameras cams (N,): the chain of the lens mismatch, the rotation mismatch,
+    the stitcher's sphere hit from its origin and the panorama's longitude and latitude
+    (LadybugRigModel._through_camera's analytic jacobian, per point), then the pose."""
+    n = p.shape[0]
+    J = np.empty((n, 2, 6))
     for block in prange((n + BLOCK - 1) // BLOCK):
         Jl = np.empty((3, 3))
         M1 = np.empty((3, 3))
+        d = np.empty(3)
         for i in range(block * BLOCK, min(n, (block + 1) * BLOCK)):
             k = cams[i]
-            a0, a1, a2 = p[i, 0] - C[k, 0], p[i, 1] - C[k, 1], p[i, 2] - C[k, 2]
-            d = np.empty(3)
+            P0, P1, P2 = p[i, 0], p[i, 1], p[i, 2]
+            a0 = R[0, 0] * P0 + R[0, 1] * P1 + R[0, 2] * P2 + T[0] - C[k, 0]
+            a1 = R[1, 0] * P0 + R[1, 1] * P1 + R[1, 2] * P2 + T[1] - C[k, 1]
+            a2 = R[2, 0] * P0 + R[2, 1] * P1 + R[2, 2] * P2 + T[2] - C[k, 2]
             for c in range(3):
                 d[c] = a0 * A[k, 0, c] + a1 * A[k, 1, c] + a2 * A[k, 2, c]          # A^T (p - C)
             # the lens mismatch theta' = theta (1 + k0 + k1 theta^2) and its jacobian Jl = dd'/dd
-            rho_d = math.hypot(d[0], d[1])
+            rho_d = math.sqrt(d[0] * d[0] + d[1] * d[1])
             r2 = rho_d * rho_d + d[2] * d[2]
             theta = math.atan2(rho_d, d[2])
             tp = theta * (1.0 + K0[k] + K1[k] * theta * theta)
@@ -406,7 +595,281 @@ def point_jacobian(p, cams, C, A, EA, K0, K1, B, rho, W, H):
                 m0 = Dw0[0] * M1[0, c] + Dw0[1] * M1[1, c] + Dw0[2] * M1[2, c]    # d/d d
                 m1 = Dw1[0] * M1[0, c] + Dw1[1] * M1[1, c] + Dw1[2] * M1[2, c]
                 M1[0, c], M1[1, c] = m0, m1
-            for c in range(3):                                                     # times A^T (d = A^T a)
-                J[i, 0, c] = M1[0, 0] * A[k, c, 0] + M1[0, 1] * A[k, c, 1] + M1[0, 2] * A[k, c, 2]
-                J[i, 1, c] = M1[1, 0] * A[k, c, 0] + M1[1, 1] * A[k, c, 1] + M1[1, 2] * A[k, c, 2]
+            for c in range(3):            # dq/dt = dq/dp_head: times A^T (d = A^T a)
+                J[i, 0, 3 + c] = M1[0, 0] * A[k, c, 0] + M1[0, 1] * A[k, c, 1] + M1[0, 2] * A[k, c, 2]
+                J[i, 1, 3 + c] = M1[1, 0] * A[k, c, 0] + M1[1, 1] * A[k, c, 1] + M1[1, 2] * A[k, c, 2]
+            for c in range(3):            # dq/dr_c = dq/dp_head (dR_c p)
+                v0 = dR[0, 0, c] * P0 + dR[0, 1, c] * P1 + dR[0, 2, c] * P2
+                v1 = dR[1, 0, c] * P0 + dR[1, 1, c] * P1 + dR[1, 2, c] * P2
+                v2 = dR[2, 0, c] * P0 + dR[2, 1, c] * P1 + dR[2, 2, c] * P2
+                J[i, 0, c] = J[i, 0, 3] * v0 + J[i, 0, 4] * v1 + J[i, 0, 5] * v2
+                J[i, 1, c] = J[i, 1, 3] * v0 + J[i, 1, 4] * v1 + J[i, 1, 5] * v2
     return J
+
+
+# ---- owner cells: which cameras can own the points of a cube-map cell of directions, proven per cell ----
+CELL_SAFETY = 1e-9   # rad and score units added to every bound of the cell proofs (rounding)
+MAX_CANDIDATES = 4   # the most cameras of a cell's candidate masks (their levels: at most 4, 3, 2, 1)
+MAX_CELL_CAMERAS = 63   # the candidate masks' bits
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _cube_cell(d0, d1, d2, F):
+    """The cube-map cell (F x F per face, 6 faces) holding the direction d (any length > 0): the face of
+    its largest component, then the gnomonic coordinates of the other two."""
+    a0, a1, a2 = abs(d0), abs(d1), abs(d2)
+    if a0 >= a1 and a0 >= a2:
+        face, m, s, t = (0 if d0 > 0 else 1), a0, d1, d2
+    elif a1 >= a2:
+        face, m, s, t = (2 if d1 > 0 else 3), a1, d0, d2
+    else:
+        face, m, s, t = (4 if d2 > 0 else 5), a2, d0, d1
+    i = min(max(int((s / m + 1.0) * 0.5 * F), 0), F - 1)
+    j = min(max(int((t / m + 1.0) * 0.5 * F), 0), F - 1)
+    return (face * F + i) * F + j
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _face_direction(face, s, t):
+    """The unit direction of gnomonic coordinates (s, t) on a cube face (_cube_cell's numbering)."""
+    if face < 2:
+        x0, x1, x2 = (1.0 if face == 0 else -1.0), s, t
+    elif face < 4:
+        x0, x1, x2 = s, (1.0 if face == 2 else -1.0), t
+    else:
+        x0, x1, x2 = s, t, (1.0 if face == 4 else -1.0)
+    n = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    return x0 / n, x1 / n, x2 / n
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _angle(a0, a1, a2, b0, b1, b2):
+    """The angle between two directions (atan2 of cross and dot: accurate at every angle)."""
+    c0, c1, c2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    return math.atan2(math.sqrt(c0 * c0 + c1 * c1 + c2 * c2), a0 * b0 + a1 * b1 + a2 * b2)
+
+
+@njit(cache=True, error_model="numpy")
+def _cell_cap(cell, F):
+    """(centre direction, angular radius) of a cap holding the whole cube cell: the direction of the cell's
+    middle and the largest angle to its corners (a cell is a convex spherical quadrilateral)."""
+    face, rest = cell // (F * F), cell % (F * F)
+    i, j = rest // F, rest % F
+    h = 2.0 / F
+    c0, c1, c2 = _face_direction(face, -1.0 + (i + 0.5) * h, -1.0 + (j + 0.5) * h)
+    eps = 0.0
+    for di in range(2):
+        for dj in range(2):
+            e0, e1, e2 = _face_direction(face, -1.0 + (i + di) * h, -1.0 + (j + dj) * h)
+            eps = max(eps, _angle(c0, c1, c2, e0, e1, e2))
+    return c0, c1, c2, eps + CELL_SAFETY
+
+
+@njit(cache=True, error_model="numpy")
+def _lens_lipschitz(theta_max, k0, k1):
+    """How much the lens mismatch theta' = theta (1 + k0 + k1 theta^2) can stretch angles between directions
+    within theta_max of the axis (inf beyond 2.8 rad): radially |1 + k0 + 3 k1 theta^2|, across
+    sin(theta') / sin(theta) <= 1 + |theta cot theta| |k0 + k1 theta^2| (|theta cot theta| <= 1 to pi/2,
+    increasing beyond)."""
+    if theta_max > 2.8:
+        return np.inf
+    radial = 1.0 + abs(k0) + 3.0 * abs(k1) * theta_max * theta_max
+    tc = 1.0 if theta_max <= 0.5 * math.pi else max(1.0, abs(theta_max / math.tan(theta_max)))
+    return max(radial, 1.0 + tc * (abs(k0) + abs(k1) * theta_max * theta_max))
+
+
+SEES, MISSES, UNSURE = 1, -1, 0
+
+
+@njit(cache=True, error_model="numpy")
+def _sight_cap(x0, x1, x2, rad, k, C, A, M, K0, K1, axis, rot_norm, focal, lens_k1, principal, sensor,
+               surely_angle, view_angle):
+    """SEES: camera k sees (as _sees) every point whose direction from its centre lies within rad of the
+    point x's; MISSES: none of them; else UNSURE. Decided by the view limit, the inscribed circle, or k's raw
+    image of x far enough inside (outside) its sensor for the raw projection's stretch over rad (the lens
+    mismatch, then the nominal fisheye r = f (t + k1 t^3): f max(1 + 3 |k1| t^2, (t + |k1| t^3) / sin t)
+    per radian)."""
+    a = _angle(x0 - C[k, 0], x1 - C[k, 1], x2 - C[k, 2], axis[k, 0], axis[k, 1], axis[k, 2])
+    t_max = a + rad + CELL_SAFETY
+    if a - rad - CELL_SAFETY > view_angle:
+        return MISSES
+    if t_max < surely_angle[k]:
+        return SEES
+    tn = t_max * (1.0 + abs(K0[k]) + abs(K1[k]) * t_max * t_max) + rot_norm[k]   # the bent ray's angle, at most
+    if tn > 2.8:
+        return UNSURE
+    l0, l1, l2 = _camera_ray(x0, x1, x2, k, C, A, K0, K1)
+    n0 = M[k, 0, 0] * l0 + M[k, 0, 1] * l1 + M[k, 0, 2] * l2
+    n1 = M[k, 1, 0] * l0 + M[k, 1, 1] * l1 + M[k, 1, 2] * l2
+    n2 = M[k, 2, 0] * l0 + M[k, 2, 1] * l1 + M[k, 2, 2] * l2
+    radial = math.sqrt(n0 * n0 + n1 * n1)
+    t = math.atan2(radial, n2)
+    r = focal[k] * (t + lens_k1[k] * t * t * t)
+    e0, e1 = (n0 / radial, n1 / radial) if radial > 0.0 else (1.0, 0.0)
+    u, v = principal[k, 0] + r * e0, principal[k, 1] + r * e1
+    margin = min(min(u + 0.5, sensor[k, 0] - 0.5 - u), min(v + 0.5, sensor[k, 1] - 0.5 - v))
+    k1 = abs(lens_k1[k])
+    stretch = focal[k] * max(1.0 + 3.0 * k1 * tn * tn, (tn + k1 * tn ** 3) / math.sin(tn) if tn > 0.0 else 1.0)
+    move = _lens_lipschitz(t_max, K0[k], K1[k]) * stretch * rad + 1e-6
+    if margin > move and t_max < view_angle:
+        return SEES
+    if margin < -move:
+        return MISSES
+    return UNSURE
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def owner_cells(F, depths, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal,
+                lens_k1, principal, sensor, surely_cos, view_cos, W, H):
+    """Per cube cell of directions (F x F per face), what the seam rule gives for the cell's points, proven
+    from bounds (docs/kernels.md, "Owner cells"):
+
+    - sure_cam, sure_r: the one camera that owns every head-frame point of the cell at a distance >= sure_r
+      from the head centre (inf: none), seeing it surely; or -2 - k where no camera sees those points and
+      camera k's axis is the nearest to every one (they go through k, owned by none);
+    - cand, cand_r (n_cell, MAX_CANDIDATES): level l, a bit mask of at most MAX_CANDIDATES - l cameras
+      outside which no camera owns a point of the cell at a distance >= cand_r[:, l];
+    - cand_seen: of those, a mask of the cameras that surely see every such point;
+    - blind_r: from this distance on no camera sees a point of the cell (the nearest axis takes it).
+
+    depths (ascending): the distances tried for sure_r and cand_r."""
+    n_cell, n_cam = 6 * F * F, C.shape[0]
+    sure_cam = np.full(n_cell, -1, np.int64)
+    sure_r = np.full(n_cell, np.inf)
+    cand = np.zeros((n_cell, MAX_CANDIDATES), np.int64)
+    cand_seen = np.zeros((n_cell, MAX_CANDIDATES), np.int64)
+    cand_r = np.full((n_cell, MAX_CANDIDATES), np.inf)
+    blind_r = np.full(n_cell, np.inf)
+    c_norm, gfar, l_hit = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam)
+    surely_angle = np.empty(n_cam)
+    view_angle = math.acos(view_cos)
+    b_max = 0.0
+    for k in range(n_cam):
+        c_norm[k] = math.sqrt(C[k, 0] ** 2 + C[k, 1] ** 2 + C[k, 2] ** 2)
+        b = rho * math.sqrt(B[k, 0] ** 2 + B[k, 1] ** 2 + B[k, 2] ** 2)
+        b_max = max(b_max, b)
+        l_hit[k] = (1.0 + b) / math.sqrt(max(1e-12, 1.0 - b * b))       # the sphere hit's stretch of angles
+        gfar[k] = 1.0 / max(1e-12, 1.0 - rho_far * c_norm[k])            # S -> its sphere point seen from c_k
+        surely_angle[k] = min(math.acos(min(1.0, surely_cos[k])), view_angle)
+    lipschitz = 2.0 / max(1e-6, 1.0 - b_max)                              # a margin's change per radian of S
+    far = 1e12
+    for cell in prange(n_cell):
+        c0, c1, c2, eps = _cell_cap(cell, F)
+        sc = np.empty(n_cam)
+        # each camera's image S_j of the cell's far centre and the scores there
+        theta_c = np.empty(n_cam)
+        score_at = np.empty((n_cam, n_cam))
+        S = np.empty((n_cam, 3))
+        for j in range(n_cam):
+            theta_c[j] = _angle(c0, c1, c2, axis[j, 0], axis[j, 1], axis[j, 2])
+            S[j, 0], S[j, 1], S[j, 2], _, _ = _through(c0 * far, c1 * far, c2 * far, j, C, A, EA, K0, K1, B, rho,
+                                                       W, H)
+            _scores(S[j, 0], S[j, 1], S[j, 2], axis, rho_B, rho_B_axis, rho2_BB, sc)
+            for m in range(n_cam):
+                score_at[j, m] = sc[m]
+        reach = np.empty(n_cam)
+        for r0 in depths:
+            if r0 <= 1.05 * c_norm.max():
+                continue
+            mask, seen, n_mask, only, blind = 0, 0, 0, -1, True
+            for j in range(n_cam):
+                cen = math.asin(c_norm[j] / r0) if r0 < np.inf else 0.0   # p - c_j against p's direction
+                reach[j] = _lens_lipschitz(theta_c[j] + eps + cen, K0[j], K1[j]) * l_hit[j] * (eps + cen)
+                if blind and _sight_cap(c0 * far, c1 * far, c2 * far, eps + cen, j, C, A, M, K0, K1, axis, rot_norm,
+                                        focal, lens_k1, principal, sensor, surely_angle, view_angle) != MISSES:
+                    blind = False
+                if theta_c[j] - eps - cen > view_angle + CELL_SAFETY:
+                    continue                       # j does not see the cell's points
+                # j's image of any cell point lies within reach[j] of S_j: there a camera that surely sees its
+                # sphere point outscores j (j's image is outside j's region)
+                outside = False
+                for m in range(n_cam):
+                    if m != j and score_at[j, m] - score_at[j, j] > lipschitz * reach[j] + CELL_SAFETY and \
+                            _sight_cap(S[j, 0] / rho_far, S[j, 1] / rho_far, S[j, 2] / rho_far, reach[j] * gfar[m], m,
+                                       C, A, M, K0, K1, axis, rot_norm, focal, lens_k1, principal, sensor,
+                                       surely_angle, view_angle) == SEES:
+                        outside = True
+                        break
+                if not outside:
+                    mask |= 1 << j
+                    n_mask += 1
+                    only = j
+                    if _sight_cap(c0 * far, c1 * far, c2 * far, eps + cen, j, C, A, M, K0, K1, axis, rot_norm, focal,
+                                  lens_k1, principal, sensor, surely_angle, view_angle) == SEES:
+                        seen |= 1 << j
+            if blind and blind_r[cell] == np.inf:
+                blind_r[cell] = r0
+            if blind and sure_r[cell] == np.inf:
+                # no camera sees the points: the nearest axis from the camera centres takes them; sure where one
+                # axis is nearer than every other for every point of the cell (sure_cam -2 - k: not owned)
+                k = np.argmin(theta_c)
+                ok = True
+                for j in range(n_cam):
+                    cen_k = math.asin(c_norm[k] / r0) if r0 < np.inf else 0.0
+                    cen_j = math.asin(c_norm[j] / r0) if r0 < np.inf else 0.0
+                    if j != k and not theta_c[k] + eps + cen_k + CELL_SAFETY < theta_c[j] - eps - cen_j:
+                        ok = False
+                if ok:
+                    sure_cam[cell], sure_r[cell] = -2 - k, r0
+                    break
+            for level in range(MAX_CANDIDATES):
+                if n_mask <= MAX_CANDIDATES - level and cand_r[cell, level] == np.inf:
+                    cand[cell, level], cand_seen[cell, level], cand_r[cell, level] = mask, seen, r0
+            if n_mask == 1 and (seen >> only) & 1:
+                # the one candidate owns the points: its image lies in its region (it outscores every other
+                # camera within reach of S_k, and surely sees the sphere points there)
+                k = only
+                other = -np.inf
+                for m in range(n_cam):
+                    if m != k:
+                        other = max(other, score_at[k, m])
+                if score_at[k, k] - other > lipschitz * reach[k] + CELL_SAFETY and \
+                        _sight_cap(S[k, 0] / rho_far, S[k, 1] / rho_far, S[k, 2] / rho_far, reach[k] * gfar[k], k, C,
+                                   A, M, K0, K1, axis, rot_norm, focal, lens_k1, principal, sensor, surely_angle,
+                                   view_angle) == SEES:
+                    sure_cam[cell], sure_r[cell] = k, r0
+                    break
+    return sure_cam, sure_r, cand, cand_seen, cand_r, blind_r
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def direction_cells(F, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal, lens_k1,
+                    principal, sensor, surely_cos, view_cos):
+    """Per cube cell of stitched directions (F x F per face): the camera whose region holds every direction
+    of the cell (-1: not one), proven from bounds: it is the nearest axis by more than the cell can move the
+    scores, and surely sees every sphere point of the cell, or no camera sees any (docs/kernels.md, "Owner
+    cells")."""
+    n_cell, n_cam = 6 * F * F, C.shape[0]
+    owner = np.full(n_cell, -1, np.int8)
+    gfar, surely_angle = np.empty(n_cam), np.empty(n_cam)
+    view_angle = math.acos(view_cos)
+    b_max = 0.0
+    for k in range(n_cam):
+        b_max = max(b_max, math.sqrt(rho2_BB[k]))
+        gfar[k] = 1.0 / max(1e-12, 1.0 - rho_far * math.sqrt(C[k, 0] ** 2 + C[k, 1] ** 2 + C[k, 2] ** 2))
+        surely_angle[k] = min(math.acos(min(1.0, surely_cos[k])), view_angle)
+    lipschitz = 2.0 / max(1e-6, 1.0 - b_max)
+    for cell in prange(n_cell):
+        c0, c1, c2, eps = _cell_cap(cell, F)
+        sc = np.empty(n_cam)
+        _scores(c0, c1, c2, axis, rho_B, rho_B_axis, rho2_BB, sc)
+        k = np.argmax(sc)
+        other = -np.inf
+        for j in range(n_cam):
+            if j != k:
+                other = max(other, sc[j])
+        if not sc[k] - other > lipschitz * eps + CELL_SAFETY:
+            continue
+        X0, X1, X2 = c0 / rho_far, c1 / rho_far, c2 / rho_far
+        sight = _sight_cap(X0, X1, X2, eps * gfar[k], k, C, A, M, K0, K1, axis, rot_norm, focal, lens_k1, principal,
+                           sensor, surely_angle, view_angle)
+        if sight == SEES:
+            owner[cell] = k
+        elif sight == MISSES:             # the nearest axis of all, if no camera sees any sphere point here
+            for j in range(n_cam):
+                if j != k and _sight_cap(X0, X1, X2, eps * gfar[j], j, C, A, M, K0, K1, axis, rot_norm, focal,
+                                         lens_k1, principal, sensor, surely_angle, view_angle) != MISSES:
+                    break
+            else:
+                owner[cell] = k
+    return owner

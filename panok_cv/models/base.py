@@ -13,10 +13,9 @@ import numpy as np
 from .._checks import as_points, as_vector, as_image_size, as_matrix
 from ..errors import InputError
 from ..geometry import pano, rotation, point_on_ray_at_distance
-from ..maps import MAP_CELL_PX, MapView, interpolated_map
+from ..maps import MapView, interpolated_map
 
 _CHUNK = 1 << 16  # points per block in batch calls: memory stays constant in N
-TABLE_BLOCK = 1 << 16  # points per block through a model's table (its temporaries stay in cache)
 
 
 class CameraModel:
@@ -39,7 +38,7 @@ class CameraModel:
         self.intrinsics = values
         self.info = {}        # fit report, stored with the model
         self.control = None   # the control points it was fitted on: dict(ids, p_world, q)
-        self._cache = {}      # derived data (tables), rebuilt when the intrinsics change
+        self._cache = {}      # derived data (kernel constants, cells, tables), rebuilt when the intrinsics change
 
     # ---- what each model implements -------------------------------------------------------------
     def intrinsic_names(self):
@@ -68,24 +67,10 @@ class CameraModel:
         seams), or None for a model without physical cameras."""
         return None
 
-    def project_head_table(self, p_head, jacobian=False):
-        """A model with a tabulated projection (within ``fast_tolerance_px`` of project_head) answers a
-        block of points from it: q (N, 2), dq/dp (N, 2, 3) if jacobian (else None), and the indices of
-        the points it leaves to project_head (their rows are NaN). Models without one: exact, none left."""
-        if jacobian:
-            q, J_p, _ = self.project_head(p_head, jacobian=True)
-            return q, J_p, np.zeros(0, np.intp)
-        return self.project_head(p_head), None, np.zeros(0, np.intp)
-
-    def map_samples(self, p_head, exact=False, cameras=True):
-        """For maps: raw pixels (N, 2) of head-frame points, and the camera (N,) each went through
-        (None for models of one camera: nothing in their maps jumps; cameras=False: not needed, the
-        samples are not interpolated between). Models with a table answer from it unless exact, within
-        ``fast_tolerance_px`` in the maps' measure (geometry.map_pixel_error)."""
-        return self.project_head(p_head), None
-
-    fast_tolerance_px = 0.0   # how far project_head_table may be from project_head
-    fast_min_points = None    # calls with at least this many points use project_head_table (None: never)
+    def one_camera_cells(self, view, depth, X, Y):
+        """For maps (maps.interpolated_map): (ncy, ncx) the camera through which every pixel of each map
+        cell (corners X, Y) goes, -1 where that is not proven. Models without seams: camera 0 everywhere."""
+        return np.zeros((len(Y) - 1, len(X) - 1), np.int64)
 
     def structure(self):
         """Non-parameter data that defines the model (nodes, layout...): JSON-ready dict."""
@@ -159,36 +144,6 @@ class CameraModel:
             return q, J_pose
         return q, np.concatenate([J_pose, J_i], axis=2)
 
-    def _project_world_table(self, p_world, rvec, tvec, pose_jacobian):
-        """project_world through the model's table in cache-sized blocks (the pose chain per block too),
-        then the exact path, in blocks as well, for every point the table left."""
-        r = self.rvec if rvec is None else as_vector(rvec, 3, "rvec")
-        t = self.tvec if tvec is None else as_vector(tvec, 3, "tvec")
-        R, dR = rotation.rotation_and_jacobian(r)
-        Rt = np.hstack([R, np.reshape(t, (3, 1))])
-        n = len(p_world)
-        q = np.empty((n, 2))
-        J = np.empty((n, 2, 6)) if pose_jacobian else None
-        left = []
-        for s in range(0, n, TABLE_BLOCK):
-            pw = np.ascontiguousarray(p_world[s:s + TABLE_BLOCK], dtype=np.float64)
-            # R p + t: cv2.transform (float64) costs a tenth of numpy's (N, 3) @ (3, 3) here
-            p_head = cv2.transform(pw.reshape(-1, 1, 3), Rt).reshape(-1, 3)
-            qb, Jb, lb = self.project_head_table(p_head, pose_jacobian)
-            q[s:s + TABLE_BLOCK] = qb
-            if pose_jacobian:
-                J[s:s + TABLE_BLOCK] = rotation.chain_pose(Jb, dR, pw)
-            if len(lb):
-                left.append(lb + s)
-        if left:
-            left = np.concatenate(left)
-            exact = lambda a: self.project_world(a, r, t, jacobian="pose" if pose_jacobian else False)
-            if pose_jacobian:
-                q[left], J[left] = self._chunked(exact, p_world[left], (2,), (2, 6))
-            else:
-                q[left] = self._chunked(exact, p_world[left], (2,))
-        return (q, J) if pose_jacobian else q
-
     def unproject_world(self, q):
         """Pixels (N, 2) -> rays in the ROOM frame (the calibrated pose applied): origins (N, 3), unit
         directions (N, 3). unprojectPoints gives them in the head frame."""
@@ -210,34 +165,22 @@ class CameraModel:
         return point_on_ray_at_distance(o, d, depth)
 
     # ---- the OpenCV-compatible layer ----------------------------------------------------------------
-    def projectPoints(self, objectPoints, rvec=None, tvec=None, jacobian=True, exact=False):
+    def projectPoints(self, objectPoints, rvec=None, tvec=None, jacobian=True):
         """cv2.projectPoints-style: -> (imagePoints (N,1,2) float64, jacobian (2N, 6 + n) or None).
 
         rvec, tvec default to the calibrated pose. Rows of the jacobian alternate u, v per point as in
         OpenCV; columns are rvec (3), tvec (3), then the intrinsics. jacobian: True, "pose" or False.
-        Points the model cannot project come back NaN. Batches of at least ``fast_min_points`` points
-        (models with a tabulated projection: see ``fast_tolerance_px``) without the intrinsics columns
-        use the table unless ``exact``. Large batches run in blocks (memory stays constant in N).
+        Points the model cannot project come back NaN. Exact (each model's compiled kernel); memory
+        beyond the output stays constant in N.
         """
         p = as_points(objectPoints, 3, "objectPoints")
-        table = self._use_table(len(p), exact)
         if not jacobian:
-            if table:
-                q = self._project_world_table(p, rvec, tvec, False)
-            else:
-                q = self._chunked(lambda a: self.project_world(a, rvec, tvec), p, (2,))
-            return q.reshape(-1, 1, 2), None
+            return self._chunked(lambda a: self.project_world(a, rvec, tvec), p, (2,)).reshape(-1, 1, 2), None
         if jacobian == "pose":
-            if table:
-                q, J = self._project_world_table(p, rvec, tvec, True)
-            else:
-                q, J = self._chunked(lambda a: self.project_world(a, rvec, tvec, jacobian="pose"), p, (2,), (2, 6))
+            q, J = self._chunked(lambda a: self.project_world(a, rvec, tvec, jacobian="pose"), p, (2,), (2, 6))
             return q.reshape(-1, 1, 2), J.reshape(-1, 6)
         q, J = self.project_world(p, rvec, tvec, jacobian=jacobian)
         return q.reshape(-1, 1, 2), J.reshape(-1, J.shape[2])
-
-    def _use_table(self, n, exact):
-        return (not exact) and self.fast_min_points is not None and n >= self.fast_min_points
 
     def unprojectPoints(self, imagePoints):
         """Pixels (N,2)/(N,1,2)/(1,N,2) -> (origins (N,3), directions (N,3) unit) in the HEAD frame (as
@@ -268,49 +211,27 @@ class CameraModel:
             out[X[:, 2] <= 0] = np.nan
         return out.reshape(-1, 1, 2)
 
-    def initUndistortRectifyMap(self, R, newCameraMatrix, size, m1type, depth=None, exact=False):
+    def initUndistortRectifyMap(self, R, newCameraMatrix, size, m1type, depth=None):
         """Maps for cv2.remap (use borderMode=cv2.BORDER_WRAP on panoramas).
 
         newCameraMatrix None: the corrected equirectangular panorama of ``size`` (w, h); a 3x3 matrix: a
         perspective view of ``size``. R rotates the output view (None = identity), as in OpenCV the output
         ray d maps to R^T d in the head frame. m1type: cv2.CV_32FC1 (map1 = u, map2 = v), CV_32FC2 or
-        CV_16SC2. Non-central models take depth= (m). The raw pixel is sampled on a grid of 8-pixel
-        cells (map_samples: through the model's table, if it has one) and each cell filled by
-        interpolation where its tests allow, pixel by pixel at seams where they do not
-        (maps.interpolated_map): the map is within MAP_TOLERANCE_PX (1/32 px, cv2.remap's own step)
-        of the exact one (tested), in geometry.map_pixel_error's measure: plain pixels up to 60 deg of
-        latitude, beyond that du counting cos(latitude) / cos(60 deg) of itself (a u pixel next to a
-        pole spans next to nothing of the scene). exact=True computes every pixel through the exact
-        projection.
+        CV_16SC2. Non-central models take depth= (m). Cells of 8 pixels inside one camera's region are
+        interpolated where that is within MAP_TOLERANCE_PX (1/64 px) of the exact map, every other pixel
+        is exact (maps.interpolated_map; maps.exact_map computes every pixel).
         """
         w, h = as_image_size(size, "size")
         if m1type not in (cv2.CV_32FC1, cv2.CV_16SC2, cv2.CV_32FC2):
             raise InputError(f"m1type: expected cv2.CV_32FC1, cv2.CV_32FC2 or cv2.CV_16SC2, got {m1type!r}")
         Rm = np.eye(3) if R is None else as_matrix(R, (3, 3), "R")
         Kinv = None if newCameraMatrix is None else np.linalg.inv(as_matrix(newCameraMatrix, (3, 3), "newCameraMatrix"))
-        D = self._depth(depth)
-        view = MapView(w, h, Kinv, Rm)
-
-        def samples_of(qo, cameras=True):
-            d = view.directions(qo)
-            return self._chunked(lambda a: self._map_samples_or_none(a if D is None else D * a, exact, cameras), d,
-                                 (2,), ())
-
-        if exact or w * h <= 4 * MAP_CELL_PX ** 2:
-            uu, vv = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-            q = samples_of(np.column_stack([uu.ravel(), vv.ravel()]))[0]
-            mapx, mapy = q[:, 0].reshape(h, w).astype(np.float32), q[:, 1].reshape(h, w).astype(np.float32)
-        else:
-            mapx, mapy = interpolated_map(self.image_size, samples_of, view)
+        mapx, mapy = interpolated_map(self, MapView(w, h, Kinv, Rm), self._depth(depth))
         if m1type == cv2.CV_32FC1:
             return mapx, mapy
         if m1type == cv2.CV_32FC2:
             return np.dstack([mapx, mapy]), None
         return cv2.convertMaps(mapx, mapy, cv2.CV_16SC2)
-
-    def _map_samples_or_none(self, p_head, exact, cameras=True):
-        q, cam = self.map_samples(p_head, exact, cameras)
-        return q, (np.zeros(len(q)) if cam is None else cam)
 
     # ---- helpers --------------------------------------------------------------------------------
     def _depth(self, depth):

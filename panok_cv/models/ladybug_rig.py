@@ -19,8 +19,8 @@ far sphere); the pose.
 The nominal layout (``--head``) gives A_i and the prior means; Gaussian priors are weak (0.5 deg, 5 mm
 about the scaled layout, 1 %, 0.03; s free, 1/R within 0.1/m) so that one panorama's 92 points suffice
 and a Ladybug5+ room converges from the Ladybug2 prior. The model does not need the lenses' focal lengths: only the mismatch is fitted.
-Derivatives are analytic (chain of the steps above). Large batches (projectPoints from 50 000 points,
-maps) read a table of the same model (rig_table.py, within 0.02 px); fits and small calls are exact.
+Derivatives are analytic (chain of the steps above). The projection, its pose jacobian and the
+unprojection are compiled kernels (kernels/rig.py), exact for any number of cameras.
 """
 import collections
 import warnings
@@ -36,8 +36,7 @@ from ..heads import load_head, HeadLayout
 from .base import CameraModel
 from .equirect import EquirectModel
 from .registry import register
-from .rig_table import RigTable, TABLE_TOLERANCE_PX, MAX_CAMERAS as TABLE_MAX_CAMERAS
-from ..kernels import rig as rig_kernel
+from ..kernels import maps as map_kernel, rig as rig_kernel
 
 PER_CAMERA = ("rx", "ry", "rz", "x", "y", "z", "k0", "k1")
 # Priors (1-sigma) about the nominal layout. Camera centres are c_i = s c_i,nominal + (x, y, z)_i: one free
@@ -60,8 +59,15 @@ VIEW_LIMIT = np.deg2rad(110.0)
 _GATHER_MAX_POINTS = 8192   # below it, per-point cameras go in one gathered pass, above it per camera
 # a control point this far off a fit (the larger of: px; times the Euclidean noise) says the fit is wrong there
 WRONG_BASIN_MIN_PX, WRONG_BASIN_SIGMAS = 2.0, 8.0
-COVERAGE_EDGE_RAD = 0.06   # map samples this near a camera's coverage limit are not interpolated across (maps)
 FAR_SPHERE_M = 1e4          # a stitching sphere at infinity is taken at this radius for what a camera sees
+OWNER_CELLS = 64            # owner cells per cube face side (about 1.4 deg; kernels.rig.owner_cells)
+DIRECTION_CELLS = 256       # direction cells per cube face side (about 0.35 deg; kernels.rig.direction_cells)
+CELL_DEPTHS = np.array([0.15, 0.2, 0.3, 0.4, 0.5, 0.7, 1.0, 1.4, 2.0, 3.0, 4.5, 7.0, 10.0, 20.0, 50.0, 200.0, np.inf])
+CELLS_FROM_POINTS = 4096    # a call this large builds the owner cells (about 40 ms) at once
+IDENTITY, ZERO = np.eye(3), np.zeros(3)   # the pose of head-frame points
+NO_CELLS = (0, np.empty(0, np.int64), np.empty(0), np.empty((0, rig_kernel.MAX_CANDIDATES), np.int64),
+            np.empty((0, rig_kernel.MAX_CANDIDATES), np.int64), np.empty((0, rig_kernel.MAX_CANDIDATES)), np.empty(0),
+            0, np.empty(0, np.int8))   # the kernels without cells
 
 
 def _unit_sphere_hit(b, w, rho, jacobian=True):
@@ -143,7 +149,7 @@ class LadybugRigModel(CameraModel):
         self.layout = load_head("ladybug2") if layout is None else layout
         self.frames = np.array([np.asarray(c.head_from_camera, float) for c in self.layout.cameras])
         self.nominal_centres = np.array([np.asarray(c.centre, float) for c in self.layout.cameras])
-        self.owner_hint = None
+        self.fixed_owners = None   # (p_world, owners (N,)): a fit's cameras for its control points
         super().__init__(image_size, rvec, tvec, params if params is not None else self.nominal_parameters())
 
     # ---- parameters ---------------------------------------------------------------------------
@@ -298,30 +304,53 @@ class LadybugRigModel(CameraModel):
         return pano.pano_from_head(S, self.image_size), S
 
     def _owners_for(self, p, with_consistency=False):
-        """The camera each point goes through (see _project_by_owner); with_consistency: also whether
-        exactly one camera owns it (False in a stitching gap, and where it appears twice at a seam)."""
-        if self.owner_hint is not None and len(self.owner_hint) == len(p) and not with_consistency:
-            return self.owner_hint
+        """The camera each head-frame point goes through (see _project_by_owner); with_consistency: also
+        whether exactly one camera owns it (False in a stitching gap, and where it appears twice at a seam)."""
         chosen, _, consistent = self._project_by_owner(p, count_owners=with_consistency)
         if not with_consistency:
             return chosen
         return chosen, consistent
 
-    def _project_by_owner(self, p, count_owners=False):
+    def _project_by_owner(self, p, count_owners=False, R=None, t=None):
         """(owner (N,), pixels (N, 2), consistent (N,) or None) by the stitcher's seam rule, per point in
-        the compiled kernel (kernels/rig.py, whose docstring states the rule).
+        the compiled kernel (kernels/rig.py, whose docstring states the rule); p head-frame points, or
+        room points with the pose R (3, 3), t (3,).
 
-        Each point goes through every camera that could own it (a bound on how far its image can move
-        prunes the rest); a camera owns the point when it sees it (on its sensor, within VIEW_LIMIT) and
-        its image lands in that camera's region of the panorama (of the cameras that see the sphere
-        point, the nearest axis). A point near a seam can land in two cameras' regions (it appears twice:
-        each is where that camera's pixels put it): the first owning camera in the layout's order is
-        returned. A point no camera owns (a stitching gap) takes the camera that sees it whose image
-        comes nearest its own region; one no camera sees, the axis nearest its direction from that
-        camera's centre. count_owners: also flag the points that exactly one camera owns."""
+        Each point goes through every camera that could own it (its owner cell, or a bound on how far its
+        image can move, prunes the rest); a camera owns the point when it sees it (on its sensor, within
+        VIEW_LIMIT) and its image lands in that camera's region of the panorama (of the cameras that see
+        the sphere point, the nearest axis). A point near a seam can land in two cameras' regions (it
+        appears twice: each is where that camera's pixels put it): the first owning camera in the
+        layout's order is returned. A point no camera owns (a stitching gap) takes the camera that sees it
+        whose image comes nearest its own region; one no camera sees, the axis nearest its direction from
+        that camera's centre. count_owners: also flag the points that exactly one camera owns."""
         p = np.ascontiguousarray(p, dtype=np.float64).reshape(-1, 3)
-        chosen, q, consistent = rig_kernel.project_by_owner(p, bool(count_owners), *self._kernel_constants())
+        R = IDENTITY if R is None else np.ascontiguousarray(R, dtype=np.float64)
+        t = ZERO if t is None else np.ascontiguousarray(t, dtype=np.float64)
+        chosen, q, consistent = rig_kernel.project_by_owner(p, R, t, bool(count_owners), *self._owner_cells(len(p)),
+                                                            *self._kernel_constants())
         return chosen, q, consistent if count_owners else None
+
+    def _owner_cells(self, n):
+        """(F, sure_cam, sure_r, cand, cand_seen, cand_r, blind_r, FD, dir_owner): kernels.rig.owner_cells (F = OWNER_CELLS per
+        cube face side) and direction_cells (FD = DIRECTION_CELLS) of this model, when they pay: for a call
+        of CELLS_FROM_POINTS points or more, or the second call with the same values (a fit's evaluations
+        each have new values: they never build them); else F = FD = 0 (none). Exact either way: the cells
+        only spare the kernels work."""
+        key = self.intrinsics.tobytes()
+        if self._cache.get("cells_key") != key:
+            if n < CELLS_FROM_POINTS and self._cache.get("cells_seen_key") != key or \
+                    len(self.frames) > rig_kernel.MAX_CELL_CAMERAS:
+                self._cache["cells_seen_key"] = key
+                return NO_CELLS
+            k = self._kernel_constants()
+            self._cache["cells"] = ((OWNER_CELLS,) + rig_kernel.owner_cells(OWNER_CELLS, CELL_DEPTHS, *k) +
+                                    (DIRECTION_CELLS, rig_kernel.direction_cells(
+                                        DIRECTION_CELLS, k.C, k.A, k.M, k.K0, k.K1, k.axis, k.rho_far, k.rho_B,
+                                        k.rho_B_axis, k.rho2_BB, k.rot_norm, k.focal, k.lens_k1, k.principal,
+                                        k.sensor, k.surely_cos, k.view_cos)))
+            self._cache["cells_key"] = key
+        return self._cache["cells"]
 
     def _kernel_constants(self):
         """The per-camera constants of kernels.rig.project_by_owner, in its argument order, by name
@@ -341,56 +370,14 @@ class LadybugRigModel(CameraModel):
             self._cache["kernel_constants_key"] = key
         return self._cache["kernel_constants"]
 
-    # ---- the tabulated projection (large batches, maps) --------------------------------------------
-    view_limit = VIEW_LIMIT
-    fast_tolerance_px = 2 * TABLE_TOLERANCE_PX   # cells tested to half the table's tolerance; worst seen 0.018
-    fast_min_points = 50_000                     # below that the exact projection costs less than the table
-
-    def table(self):
-        """The tabulated projection (rig_table.RigTable) of this model, built on first use (about 0.7 s)."""
-        key = self.intrinsics.tobytes()
-        if self._cache.get("table_key") != key:
-            self._cache["table"], self._cache["table_key"] = RigTable(self), key
-        return self._cache["table"]
-
-    def _use_table(self, n, exact):
-        """The table holds at most TABLE_MAX_CAMERAS cameras: a larger head is always projected exactly."""
-        return len(self.frames) <= TABLE_MAX_CAMERAS and super()._use_table(n, exact)
-
-    def project_head_table(self, p_head, jacobian=False):
-        return self.table().project_block(p_head, jacobian)
-
-    def map_samples(self, p_head, exact=False, cameras=True):
-        """Raw pixels of head-frame points for maps, and (cameras) the camera each went through; a sample
-        within COVERAGE_EDGE_RAD of a camera's coverage limit (its own, or that of the nearest-axis camera
-        at its sphere point: there the seam rule can hand the point to another camera in a sliver
-        narrower than a map cell) gets a code of its own (negative, not repeated within 4M samples), so
-        that no map cell interpolates across it."""
-        p = np.asarray(p_head, dtype=np.float64)
-        if exact:
-            chosen, q, _ = self._project_by_owner(p)
-            return q, chosen
-        if len(self.frames) > TABLE_MAX_CAMERAS:
-            chosen, q, _ = self._project_by_owner(p)
-        else:
-            q, chosen, rest = self.table().map_block(p)
-            if len(rest):
-                chosen[rest], q[rest], _ = self._project_by_owner(p[rest])
-        if not cameras:
-            return q, chosen
-        ok = np.flatnonzero(np.all(np.isfinite(q), axis=1))
-        S = pano.sphere_from_pano(q[ok], self.image_size, radius=1.0)
-        nearest = np.argmax(self._seam_scores(S, unit=True), axis=1)
-        rho = max(self.inv_stitch_radius, 1.0 / FAR_SPHERE_M)
-        limit = COVERAGE_EDGE_RAD * self._camera_constants()["focal"]
-        edge = ok[(np.abs(self.sensor_margin(S / rho, nearest)) < limit[nearest]) |
-                  (self.sensor_margin(p[ok], chosen[ok]) < limit[chosen[ok]])]
-        if len(edge):
-            start = self._cache.get("edge_codes", 0)
-            self._cache["edge_codes"] = (start + len(edge)) % (1 << 22)   # float32-exact codes in the maps
-            chosen = chosen.astype(np.int64)
-            chosen[edge] = -1 - (start + np.arange(len(edge))) % (1 << 22)
-        return q, chosen
+    # ---- maps ---------------------------------------------------------------------------------------
+    def one_camera_cells(self, view, depth, X, Y):
+        """For maps: the camera through which every pixel of each map cell goes at ``depth``, proven by the
+        owner cells' sure tier (kernels.maps.one_camera_cells), -1 where not."""
+        cells = self._owner_cells(CELLS_FROM_POINTS)
+        if cells[0] == 0 or depth is None:
+            return np.full((len(Y) - 1, len(X) - 1), -1, np.int64)
+        return map_kernel.one_camera_cells(X, Y, float(depth), *view.kernel_arguments(), *cells[:3])
 
     # ---- the raw cameras (for exports) ------------------------------------------------------------
     def head_from_sensor(self, i):
@@ -524,21 +511,21 @@ class LadybugRigModel(CameraModel):
         return order[np.arange(len(order)), np.argmin(err, axis=1)]
 
     def project_head(self, p_head, jacobian=False):
+        if not jacobian:
+            return self._project_by_owner(p_head)[1]
         p = np.asarray(p_head, dtype=np.float64)
-        if not jacobian and (self.owner_hint is None or len(self.owner_hint) != len(p)):
-            return self._project_by_owner(p)[1]
-        own = self._owners_for(p)
-        n, n_cam = len(p), len(self.frames)
+        return self._project_through_owners(p, self._owners_for(p))
+
+    def _project_through_owners(self, p, own):
+        """(q, dq/dp_head, dq/d intrinsics) of head-frame points p through the cameras own (N,): the
+        analytic chain (_through_camera) per camera."""
+        n = len(p)
         q = np.full((n, 2), np.nan)
-        if jacobian:
-            J_p = np.full((n, 2, 3), np.nan)
-            J_i = np.zeros((n, 2, self.n_intrinsics))
-        for i in range(n_cam):
+        J_p = np.full((n, 2, 3), np.nan)
+        J_i = np.zeros((n, 2, self.n_intrinsics))
+        for i in range(len(self.frames)):
             m = own == i
             if not m.any():
-                continue
-            if not jacobian:
-                q[m] = self._through_camera(p[m], i)[0]
                 continue
             qi, _, jp, jr, jc, jb, jk, jR = self._through_camera(p[m], i, jacobian=True)
             q[m], J_p[m] = qi, jp
@@ -548,29 +535,40 @@ class LadybugRigModel(CameraModel):
             J_i[m, :, base + 6:base + 8] = jk
             J_i[m, :, SCALE] = (jc + jb) @ self.nominal_centres[i]
             J_i[m, :, INV_RADIUS] = jR
-        if jacobian:
-            return q, J_p, J_i
-        return q
+        return q, J_p, J_i
 
     def project_world(self, p_world, rvec=None, tvec=None, jacobian=False):
-        """As the base class; the pose jacobian from the compiled kernels (kernels.rig.point_jacobian
-        through each point's camera by the seam rule), the full one (fits) from the numpy chain."""
-        if jacobian != "pose":
-            return super().project_world(p_world, rvec, tvec, jacobian)
+        """As the base class, the pose applied in the compiled kernels (kernels.rig.project_by_owner,
+        pose_jacobian); the intrinsics' jacobian (fits) from the numpy chain. Each point goes through its
+        owner by the seam rule, or, for the very array a fit fixed them for (``fixed_owners``: (p_world,
+        owners)), through those."""
         r = self.rvec if rvec is None else as_vector(rvec, 3, "rvec")
         t = self.tvec if tvec is None else as_vector(tvec, 3, "tvec")
         R, dR = rotation.rotation_and_jacobian(r)
-        p_head = np.ascontiguousarray(np.asarray(p_world, dtype=np.float64) @ R.T + t)
-        chosen, q, _ = self._project_by_owner(p_head)
+        fixed = self.fixed_owners
+        own = fixed[1] if fixed is not None and fixed[0] is p_world else None
+        p = np.ascontiguousarray(p_world, dtype=np.float64).reshape(-1, 3)
         k = self._kernel_constants()
-        J_p = rig_kernel.point_jacobian(p_head, chosen, k.C, k.A, k.EA, k.K0, k.K1, k.B, k.rho, k.W, k.H)
-        return q, rotation.chain_pose(J_p, dR, p_world)
+        if jacobian is True:
+            p_head = p @ R.T + t
+            q, J_p, J_i = self._project_through_owners(p_head, self._owners_for(p_head) if own is None else own)
+            return q, np.concatenate([rotation.chain_pose(J_p, dR, p), J_i], axis=2)
+        if own is None:
+            own, q, _ = self._project_by_owner(p, R=R, t=t)
+        else:
+            q = rig_kernel.project_through(p, R, t, np.ascontiguousarray(own, dtype=np.int64), k.C, k.A, k.EA, k.K0,
+                                           k.K1, k.B, k.rho, k.W, k.H)
+        if not jacobian:
+            return q
+        return q, rig_kernel.pose_jacobian(p, R, t, np.ascontiguousarray(dR), own, k.C, k.A, k.EA, k.K0, k.K1, k.B,
+                                           k.rho, k.W, k.H)
 
     def unproject_head(self, q):
         """Rays (origins, unit directions; head frame) of panorama pixels q (N, 2): the owning camera's
         centre and the ray its pixels put there (kernels.rig.unproject)."""
         q = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 2)
-        _, origins, dirs = rig_kernel.unproject(q, *self._kernel_constants())
+        FD, dir_owner = self._owner_cells(len(q))[-2:]
+        _, origins, dirs = rig_kernel.unproject(q, FD, dir_owner, *self._kernel_constants())
         return origins, dirs
 
     def in_domain(self, p_head):
@@ -590,9 +588,9 @@ class LadybugRigModel(CameraModel):
         residuals and RMS by the fitted model's own ownership rule."""
         fit = refine(model, p_world, q, robust=True, noise_px=max(noise_px, 1.0), covariance=False, **opts)
         m = fit.model
-        m.owner_hint = m.best_owners(m.head_from_world(p_world), q, candidates=candidates)
+        m.fixed_owners = (p_world, m.best_owners(m.head_from_world(p_world), q, candidates=candidates))
         fit = refine(m, p_world, q, robust=robust, noise_px=noise_px, covariance=covariance, **opts)
-        fit.model.owner_hint = None
+        fit.model.fixed_owners = None
         fit.residuals = fit.model.residuals(p_world, q)
         fit.rms_px = float(np.sqrt(np.mean(np.sum(fit.residuals ** 2, axis=1))))
         return fit
@@ -626,8 +624,8 @@ class LadybugRigModel(CameraModel):
             free &= ~np.array([n.endswith((".x", ".y", ".z")) or n == "inv_stitch_radius" for n in names])
         # seams from the observations, then once more from the fitted model
         v_obs = pano.sphere_from_pano(q, image_size, radius=1.0)
-        model.owner_hint = model.owner(v_obs)
-        counts = np.bincount(model.owner_hint, minlength=len(layout.cameras))
+        model.fixed_owners = (p_world, model.owner(v_obs))
+        counts = np.bincount(model.fixed_owners[1], minlength=len(layout.cameras))
         for cam, n in zip(layout.cameras, counts):
             if n < MIN_POINTS_PER_CAMERA:
                 msg = (f"ladybug-rig: {cam.name} sees only {n} control point(s); its parameters rest on the prior "
@@ -651,7 +649,7 @@ class LadybugRigModel(CameraModel):
                 best = trial
         if best is not None:
             model = best.model
-            model.owner_hint = model.owner(v_obs)
+            model.fixed_owners = (p_world, model.owner(v_obs))
         # continuation: a well-conditioned, robust first fit (residuals weighted as 1 px noise, Cauchy so
         # that a seam point given the wrong camera cannot drag it), each control point's camera re-chosen
         # from it by residual, then the MAP fit at the real noise

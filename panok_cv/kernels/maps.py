@@ -1,0 +1,157 @@
+"""initUndistortRectifyMap's one interpolation path, compiled (numba): which map cells lie inside one
+camera's region, and the bilinear fill of the cells whose exact samples allow it (docs/kernels.md, "Maps").
+
+A map cell spans the pixels between two corner columns and two corner rows of a grid (MAP_CELL_PX
+apart); the model is sampled exactly at the corners, at the edges' midpoints and at the centre (a grid at
+half the spacing). A cell is filled by bilinear interpolation (of its corners, or of its four half
+cells' corners) when every one of its pixels goes through one camera (proven, for models with seams)
+and the interpolation's error at its five inner samples allows it (``fill``); every other pixel is
+computed exactly by the caller.
+"""
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from .rig import _cube_cell
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _view_direction(x, y, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat):
+    """The head-frame unit direction R^T d of the view's pixel (x, y): d from the ideal panorama's
+    longitude and latitude tables (equirect) or K^-1 (x, y, 1) normalised."""
+    if equirect:
+        d0, d1, d2 = cos_lat[y] * sin_lon[x], sin_lat[y], cos_lat[y] * cos_lon[x]
+    else:
+        d0 = Kinv[0, 0] * x + Kinv[0, 1] * y + Kinv[0, 2]
+        d1 = Kinv[1, 0] * x + Kinv[1, 1] * y + Kinv[1, 2]
+        d2 = Kinv[2, 0] * x + Kinv[2, 1] * y + Kinv[2, 2]
+        n = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        d0, d1, d2 = d0 / n, d1 / n, d2 / n
+    return (R[0, 0] * d0 + R[1, 0] * d1 + R[2, 0] * d2, R[0, 1] * d0 + R[1, 1] * d1 + R[2, 1] * d2,
+            R[0, 2] * d0 + R[1, 2] * d1 + R[2, 2] * d2)
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def one_camera_cells(X, Y, depth, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat, F, sure_cam, sure_r):
+    """(ncy, ncx) int64: the camera through which every pixel of each map cell goes, by the owner cells'
+    sure tier (kernels.rig.owner_cells: the owner, or the camera that takes points none sees) at the
+    map's depth, or -1 where that is not proven for every pixel. X (ncx + 1,), Y (ncy + 1,): the cells'
+    corner columns and rows."""
+    ncx, ncy = len(X) - 1, len(Y) - 1
+    out = np.full((ncy, ncx), -1, np.int64)
+    for cy in prange(ncy):
+        y_end = Y[cy + 1] + 1 if cy == ncy - 1 else Y[cy + 1]
+        for cx in range(ncx):
+            x_end = X[cx + 1] + 1 if cx == ncx - 1 else X[cx + 1]
+            cam = -2
+            for y in range(Y[cy], y_end):
+                for x in range(X[cx], x_end):
+                    d0, d1, d2 = _view_direction(x, y, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat)
+                    cell = _cube_cell(d0, d1, d2, F)
+                    k = sure_cam[cell] if depth >= sure_r[cell] else -1
+                    if k <= -2:                 # seen by no camera, taken by one
+                        k = -2 - k
+                    if k < 0 or (cam >= 0 and k != cam):
+                        cam = -1
+                        break
+                    cam = k
+                if cam == -1:
+                    break
+            out[cy, cx] = cam
+    return out
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _near(u, ref, W):
+    """u moved by whole panorama widths next to ref (W = 0: not a panorama coordinate)."""
+    if W > 0.0:
+        return u - W * math.floor((u - ref) / W + 0.5)
+    return u
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _bilinear(fx, fy, a00, a10, a01, a11):
+    return (1 - fy) * ((1 - fx) * a00 + fx * a10) + fy * ((1 - fx) * a01 + fx * a11)
+
+
+@njit(cache=True, error_model="numpy")
+def _fill_rect(mapx, mapy, x0, x1, x_end, y0, y1, y_end, u00, u10, u01, u11, v00, v10, v01, v11, W):
+    """Pixels x0 .. x_end - 1, y0 .. y_end - 1 bilinear between the corners (x0, y0) .. (x1, y1)."""
+    for y in range(y0, y_end):
+        fy = (y - y0) / (y1 - y0)
+        for x in range(x0, x_end):
+            fx = (x - x0) / (x1 - x0)
+            u = _bilinear(fx, fy, u00, u10, u01, u11)
+            if W > 0.0 and not -0.5 <= u < W - 0.5:
+                u -= W * math.floor((u + 0.5) / W)
+            mapx[y, x] = u
+            mapy[y, x] = _bilinear(fx, fy, v00, v10, v01, v11)
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def fill(samples, xs, ys, cell_ok, W, tolerance, mapx, mapy):
+    """Fill mapx, mapy (h, w) float32 in the cells that allow it; the other pixels are left NaN.
+
+    samples (2 ncy + 1, 2 ncx + 1, 2): the exact map at the pixels xs (2 ncx + 1,) x ys (2 ncy + 1,): the
+    cells' corners (even indices), edge midpoints and centres (odd); cell_ok (ncy, ncx): the cells that
+    may be interpolated (one camera). The bilinear interpolation of a cell's four corners (u taken across
+    the panorama's seam, W its width) errs at its five inner samples by e: a cell with e <= tolerance / 2
+    is filled from its corners; one with e <= 2 tolerance as four half cells, each from its own corners
+    (the 3 x 3 samples), whose error is e / 4 (a bilinear interpolation's error scales with the square
+    of the cell). Returns the number of cells filled whole and as half cells."""
+    ncx, ncy = (len(xs) - 1) // 2, (len(ys) - 1) // 2
+    whole = np.zeros(ncy, np.int64)
+    halves = np.zeros(ncy, np.int64)
+    for cy in prange(ncy):
+        u = np.empty((3, 3))
+        v = np.empty((3, 3))
+        for cx in range(ncx):
+            if not cell_ok[cy, cx]:
+                continue
+            iy, ix = 2 * cy, 2 * cx
+            ref = samples[iy, ix, 0]
+            finite = True
+            for a in range(3):
+                for b in range(3):
+                    u[a, b] = _near(samples[iy + a, ix + b, 0], ref, W)
+                    v[a, b] = samples[iy + a, ix + b, 1]
+                    if not (math.isfinite(u[a, b]) and math.isfinite(v[a, b])):
+                        finite = False
+            if not finite:
+                continue
+            x0, x1, y0, y1 = xs[ix], xs[ix + 2], ys[iy], ys[iy + 2]
+            err = 0.0
+            for a in range(3):
+                for b in range(3):
+                    if a == 1 or b == 1:        # an inner sample: the interpolation's error there
+                        fx, fy = (xs[ix + b] - x0) / (x1 - x0), (ys[iy + a] - y0) / (y1 - y0)
+                        err = max(err, abs(_bilinear(fx, fy, u[0, 0], u[0, 2], u[2, 0], u[2, 2]) - u[a, b]),
+                                  abs(_bilinear(fx, fy, v[0, 0], v[0, 2], v[2, 0], v[2, 2]) - v[a, b]))
+            last_x, last_y = cx == ncx - 1, cy == ncy - 1
+            if err <= 0.5 * tolerance:
+                whole[cy] += 1
+                _fill_rect(mapx, mapy, x0, x1, x1 + 1 if last_x else x1, y0, y1, y1 + 1 if last_y else y1,
+                           u[0, 0], u[0, 2], u[2, 0], u[2, 2], v[0, 0], v[0, 2], v[2, 0], v[2, 2], W)
+            elif err <= 2.0 * tolerance:
+                halves[cy] += 1
+                for a in range(2):
+                    for b in range(2):
+                        hx0, hx1, hy0, hy1 = xs[ix + b], xs[ix + b + 1], ys[iy + a], ys[iy + a + 1]
+                        if hx1 == hx0 or hy1 == hy0:
+                            continue
+                        _fill_rect(mapx, mapy, hx0, hx1, hx1 + 1 if last_x and b == 1 else hx1, hy0, hy1,
+                                   hy1 + 1 if last_y and a == 1 else hy1, u[a, b], u[a, b + 1], u[a + 1, b],
+                                   u[a + 1, b + 1], v[a, b], v[a, b + 1], v[a + 1, b], v[a + 1, b + 1], W)
+    return whole.sum(), halves.sum()
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def view_directions(x, y, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat):
+    """(N, 3) head-frame unit directions of the view's pixels (x, y) (N,) int."""
+    n = len(x)
+    d = np.empty((n, 3))
+    for i in prange(n):
+        d[i, 0], d[i, 1], d[i, 2] = _view_direction(x[i], y[i], equirect, Kinv, R, cos_lon, sin_lon, cos_lat,
+                                                    sin_lat)
+    return d
