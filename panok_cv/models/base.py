@@ -16,6 +16,7 @@ from ..geometry import pano, rotation, point_on_ray_at_distance
 from ..maps import MapView, interpolated_map
 
 _CHUNK = 1 << 16  # points per block in batch calls: memory stays constant in N
+BUILD_AFTER_POINTS = 4096   # a model's derived kernel data is built once its calls with the same values reach this
 
 
 class CameraModel:
@@ -71,6 +72,16 @@ class CameraModel:
         """For maps (maps.interpolated_map): (ncy, ncx) the camera through which every pixel of each map
         cell (corners X, Y) goes, -1 where that is not proven. Models without seams: camera 0 everywhere."""
         return np.zeros((len(Y) - 1, len(X) - 1), np.int64)
+
+    def _worth_building(self, what, n):
+        """Whether derived data ``what`` (a cache name) pays for the current values: once calls with the same
+        intrinsics have asked for BUILD_AFTER_POINTS points in all (one call of that many at once; a fit's
+        evaluations each have new values and never reach it)."""
+        key = self.intrinsics.tobytes()
+        count = self._cache.get(what + "_count")
+        total = (count[1] if count is not None and count[0] == key else 0) + n
+        self._cache[what + "_count"] = (key, total)
+        return total >= BUILD_AFTER_POINTS
 
     def structure(self):
         """Non-parameter data that defines the model (nodes, layout...): JSON-ready dict."""

@@ -48,7 +48,6 @@ MERGE_ANGLE = 0.05          # rad: grid-line crossings nearer than this to a kep
 BACKGROUND_WIDTHS = 2.0    # the correction fades beyond this many kernel widths from every node
 FIXED_POINT_TOL = 1e-13    # rad: projection and unprojection iterate to this (3e-11 px)
 TABLE_STEP_DEG = 1.0        # the lookup table's spacing in longitude and latitude (poles included)
-TABLE_FROM_POINTS = 4096    # a call of this many points builds the table, as does a second call with the same values
 
 
 def table_shape():
@@ -167,12 +166,10 @@ class KMeansGridModel(CameraModel):
         return self._cache["table"]
 
     def _table_if_reused(self, n):
-        """The table when it pays: for a call of TABLE_FROM_POINTS points or more, or the second call with
-        the same values (a fit's evaluations each have new values: they never build it); else None."""
-        key = self.intrinsics.tobytes()
-        if self._cache.get("table_key") == key or n >= TABLE_FROM_POINTS or self._cache.get("seen_key") == key:
+        """The table when it pays (base._worth_building: calls of 4096 points with the same values; a fit's
+        evaluations each have new values: they never build it); else None."""
+        if self._cache.get("table_key") == self.intrinsics.tobytes() or self._worth_building("table", n):
             return self.table()
-        self._cache["seen_key"] = key
         return None
 
     def _field(self, v, derivative=False, node_weights=True):

@@ -63,7 +63,6 @@ FAR_SPHERE_M = 1e4          # a stitching sphere at infinity is taken at this ra
 OWNER_CELLS = 64            # owner cells per cube face side (about 1.4 deg; kernels.rig.owner_cells)
 DIRECTION_CELLS = 256       # direction cells per cube face side (about 0.35 deg; kernels.rig.direction_cells)
 CELL_DEPTHS = np.array([0.15, 0.2, 0.3, 0.4, 0.5, 0.7, 1.0, 1.4, 2.0, 3.0, 4.5, 7.0, 10.0, 20.0, 50.0, 200.0, np.inf])
-CELLS_FROM_POINTS = 4096    # a call this large builds the owner cells (about 40 ms) at once
 IDENTITY, ZERO = np.eye(3), np.zeros(3)   # the pose of head-frame points
 NO_CELLS = (0, np.empty(0, np.int64), np.empty(0), np.empty((0, rig_kernel.MAX_CANDIDATES), np.int64),
             np.empty((0, rig_kernel.MAX_CANDIDATES), np.int64), np.empty((0, rig_kernel.MAX_CANDIDATES)), np.empty(0),
@@ -332,16 +331,13 @@ class LadybugRigModel(CameraModel):
         return chosen, q, consistent if count_owners else None
 
     def _owner_cells(self, n):
-        """(F, sure_cam, sure_r, cand, cand_seen, cand_r, blind_r, FD, dir_owner): kernels.rig.owner_cells (F = OWNER_CELLS per
-        cube face side) and direction_cells (FD = DIRECTION_CELLS) of this model, when they pay: for a call
-        of CELLS_FROM_POINTS points or more, or the second call with the same values (a fit's evaluations
-        each have new values: they never build them); else F = FD = 0 (none). Exact either way: the cells
-        only spare the kernels work."""
+        """(F, sure_cam, sure_r, cand, cand_seen, cand_r, blind_r, FD, dir_owner): kernels.rig.owner_cells (F =
+        OWNER_CELLS per cube face side) and direction_cells (FD = DIRECTION_CELLS) of this model, once they
+        pay (base._worth_building: calls of 4096 points with the same values; about 40 ms to build); until
+        then F = FD = 0 (none). Exact either way: the cells only spare the kernels work."""
         key = self.intrinsics.tobytes()
         if self._cache.get("cells_key") != key:
-            if n < CELLS_FROM_POINTS and self._cache.get("cells_seen_key") != key or \
-                    len(self.frames) > rig_kernel.MAX_CELL_CAMERAS:
-                self._cache["cells_seen_key"] = key
+            if len(self.frames) > rig_kernel.MAX_CELL_CAMERAS or not self._worth_building("cells", n):
                 return NO_CELLS
             k = self._kernel_constants()
             self._cache["cells"] = ((OWNER_CELLS,) + rig_kernel.owner_cells(OWNER_CELLS, CELL_DEPTHS, *k) +
@@ -374,7 +370,7 @@ class LadybugRigModel(CameraModel):
     def one_camera_cells(self, view, depth, X, Y):
         """For maps: the camera through which every pixel of each map cell goes at ``depth``, proven by the
         owner cells' sure tier (kernels.maps.one_camera_cells), -1 where not."""
-        cells = self._owner_cells(CELLS_FROM_POINTS)
+        cells = self._owner_cells(view.w * view.h)
         if cells[0] == 0 or depth is None:
             return np.full((len(Y) - 1, len(X) - 1), -1, np.int64)
         return map_kernel.one_camera_cells(X, Y, float(depth), *view.kernel_arguments(), *cells[:3])
