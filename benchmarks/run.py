@@ -28,8 +28,13 @@ HERE = Path(__file__).resolve().parent
 MINIMA = {}   # name -> the fastest repeat of the last median_times call (cv2.fisheye's times are bimodal)
 
 
-def median_times(candidates, repeats):
-    """{name: median seconds} of zero-argument callables, interleaved; the fastest repeats in MINIMA."""
+def median_times(candidates, repeats, warmup=1):
+    """{name: median seconds} of zero-argument callables, interleaved, after ``warmup`` calls of each (the
+    steady state: a model builds its kernel data once its calls reach 4096 points); the fastest repeats in
+    MINIMA."""
+    for fn in candidates.values():
+        for _ in range(warmup):
+            fn()
     times = {n: [] for n in candidates}
     for _ in range(repeats):
         for n, fn in candidates.items():
@@ -61,7 +66,7 @@ def equirect_references(W, H):
 
 
 FULL_JACOBIAN_MAX_N = 1_000_000          # the full jacobian alone is gigabytes at 1e7
-SLOW_FULL_JACOBIAN_MAX_N = 100_000       # ... and kmeans-grid's numpy chain takes a minute a call at 1e6
+SLOW_JACOBIAN_MAX_N = 100_000            # kmeans-grid's full jacobian is a numpy chain (30-50 us a point): 1e5 at most
 
 
 def bench_projection(models, room, sizes, repeats, rng):
@@ -88,9 +93,9 @@ def bench_projection(models, room, sizes, repeats, rng):
         for name, m in models.items():
             cands[f"panok {name}"] = (lambda m=m: m.projectPoints(p, jacobian=False))
             cands[f"panok {name} jacobian=pose"] = (lambda m=m: m.projectPoints(p, jacobian="pose"))
-            if n <= (SLOW_FULL_JACOBIAN_MAX_N if name == "kmeans-grid" else FULL_JACOBIAN_MAX_N):
+            if n <= (SLOW_JACOBIAN_MAX_N if name == "kmeans-grid" else FULL_JACOBIAN_MAX_N):
                 cands[f"panok {name} full jacobian"] = (lambda m=m: m.projectPoints(p, jacobian=True))
-        t = median_times(cands, repeats if n < 1e6 else 5 if n < 1e7 else 3)
+        t = median_times(cands, repeats if n < 1e6 else 5 if n < 1e7 else 3, warmup=5 if n < 4096 else 1)
         base, base_min = t["cv2.fisheye.projectPoints"], MINIMA["cv2.fisheye.projectPoints"]
         for k, v in t.items():
             per = v / (len(front) if "OPENCV_FISHEYE img" in k else n) * 1e9
@@ -114,7 +119,7 @@ def bench_unprojection(models, room, sizes, repeats, rng):
                  "mrcal.unproject LONLAT": lambda: mrcal.unproject(q, "LENSMODEL_LONLAT", lonlat)}
         for name, m in models.items():
             cands[f"panok {name} unprojectPoints"] = (lambda m=m: m.unprojectPoints(q))
-        t = median_times(cands, repeats if n < 1e6 else 5 if n < 1e7 else 3)
+        t = median_times(cands, repeats if n < 1e6 else 5 if n < 1e7 else 3, warmup=5 if n < 4096 else 1)
         base = t["cv2.fisheye.undistortPoints"]
         for k, v in t.items():
             rows.append({"what": "unproject", "n": n, "name": k, "ns_per_point": v / n * 1e9, "ratio_to_cv2_fisheye": v / base})

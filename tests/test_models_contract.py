@@ -6,6 +6,7 @@ import pytest
 
 import panok_cv as pk
 from panok_cv.geometry import wrapped_pixel_error
+from panok_cv.models.base import CameraModel
 from conftest import random_directions, seam_and_pole_directions
 
 
@@ -181,3 +182,17 @@ def test_kmeans_grid_unprojection_kernel_equals_the_per_point_path(fitted, rng):
     o_k, d_k = m.unproject_head(q)                          # the second: the table, compiled
     assert m._cache.get("table_key") is not None
     assert np.max(np.abs(d_np - d_k)) < 1e-12 and np.max(np.abs(o_np - o_k)) < 1e-12
+
+
+def test_kmeans_grid_pose_kernel_equals_the_numpy_chain(fitted, rng):
+    """Through its built table kmeans-grid projects room points and their pose jacobian in the compiled
+    kernels (kernels.kmeans_grid.project, pose_jacobian): the numpy chain's pixels and pose columns."""
+    m = fitted["kmeans-grid"].copy_with()
+    m.table()
+    p = np.vstack([random_directions(rng, 2000) * rng.uniform(0.8, 20.0, (2000, 1)), seam_and_pole_directions() * 3.0])
+    q_numpy, J_numpy = CameraModel.project_world(m, p, jacobian=True)
+    q, J = m.project_world(p, jacobian="pose")
+    assert np.max(wrapped_pixel_error(q, q_numpy, m.image_size[0])) < 1e-9
+    assert np.max(wrapped_pixel_error(m.project_world(p), q_numpy, m.image_size[0])) < 1e-9
+    ok = np.all(np.isfinite(J_numpy), axis=(1, 2))
+    np.testing.assert_allclose(J[ok], J_numpy[ok, :, :6], rtol=1e-8, atol=1e-8 * np.abs(J_numpy[ok, :, :6]).max())

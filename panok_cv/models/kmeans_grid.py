@@ -25,12 +25,13 @@ import functools
 
 import numpy as np
 
+from .._checks import as_vector
 from ..errors import InputError
 from ..fitting import refine, free_mask
-from ..geometry import pano, elliptic_from_sphere, lonlat_from_sphere, sphere_from_lonlat
+from ..geometry import pano, elliptic_from_sphere, lonlat_from_sphere, sphere_from_lonlat, rotation_and_jacobian
 from ..kmeans import kmeans_segmentation, choose_k, DISTANCES
 from ..photogrammetry import principal_frame
-from .base import CameraModel
+from .base import BUILD_AFTER_POINTS, CameraModel
 from .equirect import EquirectModel
 from .registry import register
 from ..kernels import kmeans_grid as grid_kernel
@@ -48,6 +49,7 @@ MERGE_ANGLE = 0.05          # rad: grid-line crossings nearer than this to a kep
 BACKGROUND_WIDTHS = 2.0    # the correction fades beyond this many kernel widths from every node
 FIXED_POINT_TOL = 1e-13    # rad: projection and unprojection iterate to this (3e-11 px)
 TABLE_STEP_DEG = 1.0        # the lookup table's spacing in longitude and latitude (poles included)
+IDENTITY, ZERO = np.eye(3), np.zeros(3)   # the pose of head-frame points
 
 
 def table_shape():
@@ -165,6 +167,28 @@ class KMeansGridModel(CameraModel):
             self._cache["table_key"] = key
         return self._cache["table"]
 
+    def _kernel_table(self):
+        """(table, n_lon, n_lat, step, W, H, tol, max_iterations): the kernels' arguments after the points."""
+        n_lon, n_lat = table_shape()
+        return (self.table(), n_lon, n_lat, np.deg2rad(TABLE_STEP_DEG), float(self.image_size[0]),
+                float(self.image_size[1]), FIXED_POINT_TOL, 50)
+
+    def project_world(self, p_world, rvec=None, tvec=None, jacobian=False):
+        """As the base class; once the table is built (or pays at once: BUILD_AFTER_POINTS), without a
+        jacobian and with the pose jacobian in the compiled kernels (the pose applied there too: kernels.kmeans_grid.project,
+        pose_jacobian)."""
+        p = np.asarray(p_world, dtype=np.float64)
+        built = self._cache.get("table_key") == self.intrinsics.tobytes()
+        if jacobian not in (False, "pose") or not (built or len(p) >= BUILD_AFTER_POINTS):
+            return super().project_world(p_world, rvec, tvec, jacobian)   # project_head counts the call
+        r = self.rvec if rvec is None else as_vector(rvec, 3, "rvec")
+        t = self.tvec if tvec is None else as_vector(tvec, 3, "tvec")
+        R, dR = rotation_and_jacobian(r)
+        p = np.ascontiguousarray(p).reshape(-1, 3)
+        if not jacobian:
+            return grid_kernel.project(p, R, t, *self._kernel_table())
+        return grid_kernel.pose_jacobian(p, R, t, np.ascontiguousarray(dR), *self._kernel_table())
+
     def _table_if_reused(self, n):
         """The table when it pays (base._worth_building: calls of 4096 points with the same values; a fit's
         evaluations each have new values: they never build it); else None."""
@@ -216,10 +240,7 @@ class KMeansGridModel(CameraModel):
         p = np.asarray(p_head, dtype=np.float64)
         table = None if jacobian else self._table_if_reused(len(p))
         if table is not None:   # per point in the compiled kernel, through the table (0.1 s to build)
-            n_lon, n_lat = table_shape()
-            return grid_kernel.project_head(np.ascontiguousarray(p).reshape(-1, 3), table, n_lon, n_lat,
-                                            np.deg2rad(TABLE_STEP_DEG), float(self.image_size[0]),
-                                            float(self.image_size[1]), FIXED_POINT_TOL, 50)
+            return grid_kernel.project(np.ascontiguousarray(p).reshape(-1, 3), IDENTITY, ZERO, *self._kernel_table())
         v = self._direction(p)
         if not jacobian:   # few points, new values (a fit's evaluations): the same model per point
             _, t, _ = self._field(v, node_weights=False)
