@@ -40,9 +40,14 @@ def _lookup(v0, v1, v2, table, n_lon, n_lat, step, out):
 
 
 @njit(cache=True, error_model="numpy")
-def _directions(x, m, v, moving, table, n_lon, n_lat, step, tol, max_iterations):
-    """v[:m] = the fixed points v = normalize(x - o(v)) of head-frame points x[:m], each iteration over the
-    points still moving (independent lookups overlap in the processor)."""
+def _directions(p, lo, hi, R, T, x, v, moving, table, n_lon, n_lat, step, tol, max_iterations):
+    """x[:m] = the head-frame points R p + T of p[lo:hi] (m = hi - lo), v[:m] their fixed points
+    v = normalize(x - o(v)), each iteration over the points still moving (independent lookups overlap in
+    the processor)."""
+    m = hi - lo
+    for j in range(m):
+        for k in range(3):
+            x[j, k] = R[k, 0] * p[lo + j, 0] + R[k, 1] * p[lo + j, 1] + R[k, 2] * p[lo + j, 2] + T[k]
     for j in range(m):
         r = math.sqrt(x[j, 0] * x[j, 0] + x[j, 1] * x[j, 1] + x[j, 2] * x[j, 2])
         v[j, 0], v[j, 1], v[j, 2] = x[j, 0] / r, x[j, 1] / r, x[j, 2] / r
@@ -86,10 +91,7 @@ def project(p, R, T, table, n_lon, n_lat, step, W, H, tol, max_iterations):
         moving = np.empty(BLOCK, np.bool_)
         for block in range(chunk * n_blocks // n_chunks, (chunk + 1) * n_blocks // n_chunks):
             lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
-            for j in range(hi - lo):
-                for k in range(3):
-                    x[j, k] = R[k, 0] * p[lo + j, 0] + R[k, 1] * p[lo + j, 1] + R[k, 2] * p[lo + j, 2] + T[k]
-            _directions(x, hi - lo, v, moving, table, n_lon, n_lat, step, tol, max_iterations)
+            _directions(p, lo, hi, R, T, x, v, moving, table, n_lon, n_lat, step, tol, max_iterations)
             for j in range(hi - lo):
                 a, b, c, d, wa, wb, wc, wd = _cell(v[j, 0], v[j, 1], v[j, 2], n_lon, n_lat, step)
                 q[lo + j, 0], q[lo + j, 1] = _pixel(v[j, 0] + _read(table, 0, a, b, c, d, wa, wb, wc, wd),
@@ -128,10 +130,7 @@ def pose_jacobian(p, R, T, dR, table, n_lon, n_lat, step, W, H, tol, max_iterati
         A, B = np.empty((3, 3)), np.empty((3, 3))
         for block in range(chunk * n_blocks // n_chunks, (chunk + 1) * n_blocks // n_chunks):
             lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
-            for j in range(hi - lo):
-                for k in range(3):
-                    x[j, k] = R[k, 0] * p[lo + j, 0] + R[k, 1] * p[lo + j, 1] + R[k, 2] * p[lo + j, 2] + T[k]
-            _directions(x, hi - lo, v, moving, table, n_lon, n_lat, step, tol, max_iterations)
+            _directions(p, lo, hi, R, T, x, v, moving, table, n_lon, n_lat, step, tol, max_iterations)
             for j in range(hi - lo):
                 i = lo + j
                 v0, v1, v2 = v[j, 0], v[j, 1], v[j, 2]

@@ -93,6 +93,21 @@ def _cos_axis(x0, x1, x2, k, C, axis):
     return (a0 * axis[k, 0] + a1 * axis[k, 1] + a2 * axis[k, 2]) / math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _raw_pixel(x0, x1, x2, k, C, A, M, K0, K1, focal, lens_k1, principal):
+    """Camera k's raw pixel (u, v) of the head-frame point x: its fitted geometry and lens mismatch, then
+    the layout's nominal lens r = f (theta + k1 theta^3) (LadybugRigModel.raw_from_head, per point)."""
+    l0, l1, l2 = _camera_ray(x0, x1, x2, k, C, A, K0, K1)
+    n0 = M[k, 0, 0] * l0 + M[k, 0, 1] * l1 + M[k, 0, 2] * l2
+    n1 = M[k, 1, 0] * l0 + M[k, 1, 1] * l1 + M[k, 1, 2] * l2
+    n2 = M[k, 2, 0] * l0 + M[k, 2, 1] * l1 + M[k, 2, 2] * l2
+    radial = math.sqrt(n0 * n0 + n1 * n1)
+    theta = math.atan2(radial, n2)
+    r = focal[k] * (theta + lens_k1[k] * theta * theta * theta)
+    e0, e1 = (n0 / radial, n1 / radial) if radial > 0.0 else (1.0, 0.0)
+    return principal[k, 0] + r * e0, principal[k, 1] + r * e1
+
+
 @njit(cache=True, error_model="numpy")
 def _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1, principal, sensor, surely_cos, view_cos):
     """Camera k sees the head-frame point x: within the view limit and on its sensor (through raw_from_head)."""
@@ -101,19 +116,7 @@ def _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1, principal, senso
         return False
     if c >= surely_cos[k]:
         return True
-    l0, l1, l2 = _camera_ray(x0, x1, x2, k, C, A, K0, K1)
-    n0 = M[k, 0, 0] * l0 + M[k, 0, 1] * l1 + M[k, 0, 2] * l2
-    n1 = M[k, 1, 0] * l0 + M[k, 1, 1] * l1 + M[k, 1, 2] * l2
-    n2 = M[k, 2, 0] * l0 + M[k, 2, 1] * l1 + M[k, 2, 2] * l2
-    radial = math.sqrt(n0 * n0 + n1 * n1)
-    theta = math.atan2(radial, n2)
-    r = focal[k] * (theta + lens_k1[k] * theta * theta * theta)
-    if radial > 0.0:
-        e0, e1 = n0 / radial, n1 / radial
-    else:
-        e0, e1 = 1.0, 0.0
-    u = principal[k, 0] + r * e0
-    v = principal[k, 1] + r * e1
+    u, v = _raw_pixel(x0, x1, x2, k, C, A, M, K0, K1, focal, lens_k1, principal)
     return u >= -0.5 and u <= sensor[k, 0] - 0.5 and v >= -0.5 and v <= sensor[k, 1] - 0.5
 
 
@@ -698,15 +701,7 @@ def _sight_cap(x0, x1, x2, rad, k, C, A, M, K0, K1, axis, rot_norm, focal, lens_
     tn = t_max * (1.0 + abs(K0[k]) + abs(K1[k]) * t_max * t_max) + rot_norm[k]   # the bent ray's angle, at most
     if tn > 2.8:
         return UNSURE
-    l0, l1, l2 = _camera_ray(x0, x1, x2, k, C, A, K0, K1)
-    n0 = M[k, 0, 0] * l0 + M[k, 0, 1] * l1 + M[k, 0, 2] * l2
-    n1 = M[k, 1, 0] * l0 + M[k, 1, 1] * l1 + M[k, 1, 2] * l2
-    n2 = M[k, 2, 0] * l0 + M[k, 2, 1] * l1 + M[k, 2, 2] * l2
-    radial = math.sqrt(n0 * n0 + n1 * n1)
-    t = math.atan2(radial, n2)
-    r = focal[k] * (t + lens_k1[k] * t * t * t)
-    e0, e1 = (n0 / radial, n1 / radial) if radial > 0.0 else (1.0, 0.0)
-    u, v = principal[k, 0] + r * e0, principal[k, 1] + r * e1
+    u, v = _raw_pixel(x0, x1, x2, k, C, A, M, K0, K1, focal, lens_k1, principal)
     margin = min(min(u + 0.5, sensor[k, 0] - 0.5 - u), min(v + 0.5, sensor[k, 1] - 0.5 - v))
     k1 = abs(lens_k1[k])
     stretch = focal[k] * max(1.0 + 3.0 * k1 * tn * tn, (tn + k1 * tn ** 3) / math.sin(tn) if tn > 0.0 else 1.0)
