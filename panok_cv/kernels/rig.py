@@ -613,7 +613,7 @@ def pose_jacobian(p, R, T, dR, cams, C, A, EA, K0, K1, B, rho, W, H):
 # ---- owner cells: which cameras can own the points of a cube-map cell of directions, proven per cell ----
 CELL_SAFETY = 1e-9   # rad and score units added to every bound of the cell proofs (rounding)
 MAX_CANDIDATES = 4   # the most cameras of a cell's candidate masks (their levels: at most 4, 3, 2, 1)
-MAX_CELL_CAMERAS = 63   # the candidate masks' bits
+MAX_CELL_CAMERAS = 63   # the candidate masks' bits (and sure_cam's int8: -2 - k for k < 63)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -729,12 +729,14 @@ def owner_cells(F, depths, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rh
 
     depths (ascending): the distances tried for sure_r and cand_r."""
     n_cell, n_cam = 6 * F * F, C.shape[0]
-    sure_cam = np.full(n_cell, -1, np.int64)
-    sure_r = np.full(n_cell, np.inf)
+    # small types (the sure tier's two arrays stay in a core's cache: 5 bytes a cell); the depths are exact
+    # in float32 (LadybugRigModel.CELL_DEPTHS), so a comparison with them is the proof's
+    sure_cam = np.full(n_cell, -1, np.int8)
+    sure_r = np.full(n_cell, np.inf, np.float32)
     cand = np.zeros((n_cell, MAX_CANDIDATES), np.int64)
     cand_seen = np.zeros((n_cell, MAX_CANDIDATES), np.int64)
-    cand_r = np.full((n_cell, MAX_CANDIDATES), np.inf)
-    blind_r = np.full(n_cell, np.inf)
+    cand_r = np.full((n_cell, MAX_CANDIDATES), np.inf, np.float32)
+    blind_r = np.full(n_cell, np.inf, np.float32)
     c_norm, gfar, l_hit = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam)
     surely_angle = np.empty(n_cam)
     view_angle = math.acos(view_cos)
