@@ -162,7 +162,8 @@ def pose_jacobian(p, R, T, dR, table, n_lon, n_lat, step, W, H, tol, max_iterati
                         B[r, k] = ((1.0 if r == k else 0.0) - vv[r] * vv[k]) / gn
                 for r in range(3):
                     for k in range(3):
-                        A[r, k] = (1.0 if r == k else 0.0) + B[r, 0] * ov[0, k] + B[r, 1] * ov[1, k] + B[r, 2] * ov[2, k]
+                        A[r, k] = (1.0 if r == k else 0.0) + B[r, 0] * ov[0, k] + B[r, 1] * ov[1, k] + \
+                            B[r, 2] * ov[2, k]
                 det = _det3(A[0, 0], A[0, 1], A[0, 2], A[1, 0], A[1, 1], A[1, 2], A[2, 0], A[2, 1], A[2, 2])
                 # the panorama pixel's jacobian at s (not unit)
                 hxz2 = s0 * s0 + s2 * s2

@@ -1,16 +1,17 @@
 """The ladybug-rig projection by the stitcher's seam rule, per point, compiled (numba).
 
 The per-point work of ``LadybugRigModel._project_by_owner`` (docs/conventions.md, "Camera seams"),
-written once: for each point, the cameras that could own it (a bound on how far its image can move),
-each one's image (lens mismatch, rotation mismatch, the stitcher's ray from its nominal centre onto the
+written once: for each point, the cameras that could own it (its owner cell's proof, docs/kernels.md
+"Owner cells", or a bound on how far its image can move), each one's image (lens mismatch, rotation mismatch, the stitcher's ray from its nominal centre onto the
 sphere, the panorama pixel), whether the camera sees the point (within the view limit and on its sensor
 through the layout's lens), and whether the image lands in that camera's region (of the cameras that see
 the sphere point, the nearest axis from its stitch centre). The first owner in the layout's order is
 returned; a point no camera owns takes the seeing camera whose image comes nearest its own region, and a
 point no camera sees the nearest axis. Any number of cameras. Constants come from
-``LadybugRigModel._kernel_constants``; the entry points are ``project_by_owner`` (room points) and
-``regions`` (panorama directions: which camera owns each, and a camera's seam margin) and
-``unproject`` (panorama pixels: the owning camera's ray).
+``LadybugRigModel._kernel_constants``; the entry points are ``project_by_owner`` (points and a pose),
+``pose_jacobian`` and ``project_through`` (points through given cameras), ``regions`` (panorama
+directions: which camera owns each, and a camera's seam margin), ``unproject`` (panorama pixels: the
+owning camera's ray), and ``owner_cells`` / ``direction_cells`` (the cells' proofs, built once a model).
 """
 import math
 
@@ -276,9 +277,9 @@ def _through_pairs(x, pair_point, pair_cam, n_pairs, d, C, A, EA, K0, K1, B, rho
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def project_by_owner(p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen, cand_r, blind_r, FD, dir_owner, C, A, EA, M, K0, K1, B, axis,
-                     rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal, lens_k1, principal, sensor, surely_cos,
-                     view_cos, W, H):
+def project_by_owner(p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen, cand_r, blind_r, FD, dir_owner,
+                     C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal, lens_k1,
+                     principal, sensor, surely_cos, view_cos, W, H):
     """(chosen (N,), q (N, 2), consistent (N,)) for points p (N, 3) whose head-frame points are R p + T
     (the pose: R (3, 3), T (3,)); consistent (exactly one camera owns the point) only if count_owners.
     F, sure_cam ... cand_r: the model's owner cells

@@ -175,8 +175,8 @@ class KMeansGridModel(CameraModel):
 
     def project_world(self, p_world, rvec=None, tvec=None, jacobian=False):
         """As the base class; once the table is built (or pays at once: BUILD_AFTER_POINTS), without a
-        jacobian and with the pose jacobian in the compiled kernels (the pose applied there too: kernels.kmeans_grid.project,
-        pose_jacobian)."""
+        jacobian and with the pose jacobian in the compiled kernels (the pose applied there too:
+        kernels.kmeans_grid.project, pose_jacobian)."""
         p = np.asarray(p_world, dtype=np.float64)
         built = self._cache.get("table_key") == self.intrinsics.tobytes()
         if jacobian not in (False, "pose") or not (built or len(p) >= BUILD_AFTER_POINTS):

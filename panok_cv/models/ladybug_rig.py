@@ -63,7 +63,8 @@ FAR_SPHERE_M = 1e4          # a stitching sphere at infinity is taken at this ra
 OWNER_CELLS = 64            # owner cells per cube face side (about 1.4 deg; kernels.rig.owner_cells)
 DIRECTION_CELLS = 256       # direction cells per cube face side (about 0.35 deg; kernels.rig.direction_cells)
 # the owner cells' ladder of depths (m), each exact in float32 (the cells store them so)
-CELL_DEPTHS = np.array([0.125, 0.1875, 0.25, 0.375, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.5, 7.0, 10.0, 20.0, 50.0, 200.0, np.inf])
+CELL_DEPTHS = np.array([0.125, 0.1875, 0.25, 0.375, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.5, 7.0, 10.0, 20.0, 50.0, 200.0,
+                        np.inf])
 IDENTITY, ZERO = np.eye(3), np.zeros(3)   # the pose of head-frame points
 NO_CELLS = (0, np.empty(0, np.int8), np.empty(0, np.float32), np.empty((0, rig_kernel.MAX_CANDIDATES), np.int64),
             np.empty((0, rig_kernel.MAX_CANDIDATES), np.int64), np.empty((0, rig_kernel.MAX_CANDIDATES), np.float32),
