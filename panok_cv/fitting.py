@@ -4,6 +4,7 @@ Residuals are pixels (du wrapped across the seam); prior terms (theta - theta0) 
 observed parameters near their nominal values. The jacobian comes from the models' analytic ones.
 """
 import fnmatch
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -167,8 +168,24 @@ def parameter_covariance(model, p_world, q_obs, free=None, prior_sigma=None, fix
     return {"names": names, "matrix": cov.tolist(), "noise_px": float(np.sqrt(noise2))}
 
 
-def refine(model, p_world, q_obs, free=None, prior_sigma=None, prior_mean=None, robust=False,
-           noise_px=0.3, max_nfev=200, fix_pose=False, bounds=None, covariance=True):
+@functools.lru_cache(maxsize=1)
+def _blas_threads():
+    """The process's BLAS thread pools (threadpoolctl), found once (the first fit)."""
+    from threadpoolctl import ThreadpoolController
+    return ThreadpoolController()
+
+
+def refine(model, p_world, q_obs, **options):
+    """Refine pose and intrinsics of ``model`` to observed pixels (``_refine`` has the options). Returns a
+    :class:`FitResult`. BLAS runs on one thread meanwhile: a fit's matrices are small (at most a few
+    hundred parameters), and BLAS threads there only contend with each other and with the compiled
+    kernels' threads (calibrate --model auto on 92 points took 4.5 s with them, 2.1 s without, here)."""
+    with _blas_threads().limit(limits=1, user_api="blas"):
+        return _refine(model, p_world, q_obs, **options)
+
+
+def _refine(model, p_world, q_obs, free=None, prior_sigma=None, prior_mean=None, robust=False,
+            noise_px=0.3, max_nfev=200, fix_pose=False, bounds=None, covariance=True):
     """Refine pose and intrinsics of ``model`` to observed pixels. Returns a :class:`FitResult`.
 
     free: (n,) bool mask of intrinsics to fit (default all). prior_sigma: (n,) 1-sigma of a Gaussian
