@@ -8,6 +8,8 @@ everywhere) and the interpolation is within MAP_TOLERANCE_PX / 2 of the exact ma
 samples (kernels.maps.fill); every other pixel is the exact map (the model's projection). docs/kernels.md
 ("Maps") gives the error bound and how it is tested.
 """
+import functools
+
 import numpy as np
 
 from .geometry import pano
@@ -33,8 +35,9 @@ class MapView:
             d /= np.linalg.norm(d, axis=1, keepdims=True)
         return d @ self.R  # R^T d, row-wise
 
+    @functools.cached_property
     def kernel_arguments(self):
-        """(equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat): the view for kernels.maps."""
+        """(equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat): the view for kernels.maps (once a view)."""
         lon = ((np.arange(self.w) + 0.5) / self.w - 0.5) * (2 * np.pi)
         lat = ((np.arange(self.h) + 0.5) / self.h - 0.5) * np.pi
         Kinv = np.eye(3) if self.Kinv is None else np.ascontiguousarray(self.Kinv, dtype=np.float64)
@@ -52,7 +55,7 @@ def exact_map(model, view, depth):
     """(mapx, mapy) float32: every pixel of the view through the model's projection (at depth m for
     non-central models)."""
     uu, vv = np.meshgrid(np.arange(view.w), np.arange(view.h))
-    q = _samples(model, depth, map_kernel.view_directions(uu.ravel(), vv.ravel(), *view.kernel_arguments()))
+    q = _samples(model, depth, map_kernel.view_directions(uu.ravel(), vv.ravel(), *view.kernel_arguments))
     return q[:, 0].reshape(view.h, view.w).astype(np.float32), q[:, 1].reshape(view.h, view.w).astype(np.float32)
 
 
@@ -68,7 +71,7 @@ def interpolated_map(model, view, depth):
     ys = np.empty(2 * len(Y) - 1, np.int64)
     ys[0::2], ys[1::2] = Y, (Y[:-1] + Y[1:]) // 2
     GX, GY = np.meshgrid(xs, ys)
-    args = view.kernel_arguments()
+    args = view.kernel_arguments
     samples = _samples(model, depth, map_kernel.view_directions(GX.ravel(), GY.ravel(), *args))
     samples = samples.reshape(len(ys), len(xs), 2)
     cell_ok = model.one_camera_cells(view, depth, X, Y) >= 0

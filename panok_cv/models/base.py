@@ -16,6 +16,7 @@ from ..geometry import pano, rotation, point_on_ray_at_distance
 from ..maps import MapView, interpolated_map
 
 _CHUNK = 1 << 16  # points per block in batch calls: memory stays constant in N
+IDENTITY, ZERO = np.eye(3), np.zeros(3)   # the pose of head-frame points, for kernels that take one
 BUILD_AFTER_POINTS = 4096   # a model's derived kernel data is built once its calls with the same values reach this
 
 

@@ -31,7 +31,7 @@ from ..fitting import refine, free_mask
 from ..geometry import pano, elliptic_from_sphere, lonlat_from_sphere, sphere_from_lonlat, rotation_and_jacobian
 from ..kmeans import kmeans_segmentation, choose_k, DISTANCES
 from ..photogrammetry import principal_frame
-from .base import BUILD_AFTER_POINTS, CameraModel
+from .base import BUILD_AFTER_POINTS, IDENTITY, ZERO, CameraModel
 from .equirect import EquirectModel
 from .registry import register
 from ..kernels import kmeans_grid as grid_kernel
@@ -49,7 +49,6 @@ MERGE_ANGLE = 0.05          # rad: grid-line crossings nearer than this to a kep
 BACKGROUND_WIDTHS = 2.0    # the correction fades beyond this many kernel widths from every node
 FIXED_POINT_TOL = 1e-13    # rad: projection and unprojection iterate to this (3e-11 px)
 TABLE_STEP_DEG = 1.0        # the lookup table's spacing in longitude and latitude (poles included)
-IDENTITY, ZERO = np.eye(3), np.zeros(3)   # the pose of head-frame points
 
 
 def table_shape():
@@ -159,27 +158,29 @@ class KMeansGridModel(CameraModel):
     def table(self):
         """The lookup table (n_lat * n_lon, 6): direction correction and ray origin at each table node,
         the Gaussian field of the K-Means nodes' values sampled there (cached for the current values)."""
-        key = self.intrinsics.tobytes()
-        if self._cache.get("table_key") != key:
+        if not self._table_built():
             A, O = self._values()
             W = self.node_weights(table_directions())
             self._cache["table"] = np.ascontiguousarray(np.hstack([W @ A, W @ O]))
-            self._cache["table_key"] = key
+            self._cache["table_key"] = self.intrinsics.tobytes()
         return self._cache["table"]
 
-    def _kernel_table(self):
+    def _table_built(self):
+        """The table is built for the current values."""
+        return self._cache.get("table_key") == self.intrinsics.tobytes()
+
+    def _kernel_table(self, max_iterations=50):
         """(table, n_lon, n_lat, step, W, H, tol, max_iterations): the kernels' arguments after the points."""
         n_lon, n_lat = table_shape()
         return (self.table(), n_lon, n_lat, np.deg2rad(TABLE_STEP_DEG), float(self.image_size[0]),
-                float(self.image_size[1]), FIXED_POINT_TOL, 50)
+                float(self.image_size[1]), FIXED_POINT_TOL, max_iterations)
 
     def project_world(self, p_world, rvec=None, tvec=None, jacobian=False):
         """As the base class; once the table is built (or pays at once: BUILD_AFTER_POINTS), without a
         jacobian and with the pose jacobian in the compiled kernels (the pose applied there too:
         kernels.kmeans_grid.project, pose_jacobian)."""
         p = np.asarray(p_world, dtype=np.float64)
-        built = self._cache.get("table_key") == self.intrinsics.tobytes()
-        if jacobian not in (False, "pose") or not (built or len(p) >= BUILD_AFTER_POINTS):
+        if jacobian not in (False, "pose") or not (self._table_built() or len(p) >= BUILD_AFTER_POINTS):
             return super().project_world(p_world, rvec, tvec, jacobian)   # project_head counts the call
         r = self.rvec if rvec is None else as_vector(rvec, 3, "rvec")
         t = self.tvec if tvec is None else as_vector(tvec, 3, "tvec")
@@ -192,7 +193,7 @@ class KMeansGridModel(CameraModel):
     def _table_if_reused(self, n):
         """The table when it pays (base._worth_building: calls of 4096 points with the same values; a fit's
         evaluations each have new values: they never build it); else None."""
-        if self._cache.get("table_key") == self.intrinsics.tobytes() or self._worth_building("table", n):
+        if self._table_built() or self._worth_building("table", n):
             return self.table()
         return None
 
@@ -204,7 +205,7 @@ class KMeansGridModel(CameraModel):
         cells = self.table_cells(v, derivative)
         idx, w = cells[0], cells[1]
         W = None
-        table = self._cache["table"] if self._cache.get("table_key") == self.intrinsics.tobytes() else None
+        table = self._cache["table"] if self._table_built() else None
         if table is None or node_weights:
             corner_w = self.node_weights(table_directions()[idx.ravel()]).reshape(len(v), 4, -1)   # (N, 4, k)
             W = np.einsum("nc,nck->nk", w, corner_w)
@@ -262,12 +263,8 @@ class KMeansGridModel(CameraModel):
 
     def unproject_head(self, q):
         q = np.asarray(q, dtype=np.float64)
-        table = self._table_if_reused(len(q))
-        if table is not None:   # per pixel in the compiled kernel, through the table
-            n_lon, n_lat = table_shape()
-            return grid_kernel.unproject(np.ascontiguousarray(q).reshape(-1, 2), table, n_lon, n_lat,
-                                         np.deg2rad(TABLE_STEP_DEG), float(self.image_size[0]),
-                                         float(self.image_size[1]), FIXED_POINT_TOL, 60)
+        if self._table_if_reused(len(q)) is not None:   # per pixel in the compiled kernel, through the table
+            return grid_kernel.unproject(np.ascontiguousarray(q).reshape(-1, 2), *self._kernel_table(60))
         d = pano.sphere_from_pano(q, self.image_size, radius=1.0)
         v = d
         for _ in range(60):

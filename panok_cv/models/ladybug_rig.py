@@ -33,7 +33,7 @@ from ..errors import PanokWarning, CalibrationError
 from ..fitting import refine, free_mask, OUTLIER_SIGMAS
 from ..geometry import pano, rotation
 from ..heads import load_head, HeadLayout
-from .base import CameraModel
+from .base import IDENTITY, ZERO, CameraModel
 from .equirect import EquirectModel
 from .registry import register
 from ..kernels import maps as map_kernel, rig as rig_kernel
@@ -65,7 +65,6 @@ DIRECTION_CELLS = 256       # direction cells per cube face side (about 0.35 deg
 # the owner cells' ladder of depths (m), each exact in float32 (the cells store them so)
 CELL_DEPTHS = np.array([0.125, 0.1875, 0.25, 0.375, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.5, 7.0, 10.0, 20.0, 50.0, 200.0,
                         np.inf])
-IDENTITY, ZERO = np.eye(3), np.zeros(3)   # the pose of head-frame points
 NO_CELLS = (0, np.empty(0, np.int8), np.empty(0, np.float32), np.empty((0, rig_kernel.MAX_CANDIDATES), np.int64),
             np.empty((0, rig_kernel.MAX_CANDIDATES), np.int64), np.empty((0, rig_kernel.MAX_CANDIDATES), np.float32),
             np.empty(0, np.float32), 0, np.empty(0, np.int8))   # the kernels without cells
@@ -288,22 +287,6 @@ class LadybugRigModel(CameraModel):
         J_R = np.einsum("nij,nj->ni", JP, dS_drho)            # d/d(1/R)
         return q, S, J_p, J_r, J_c, J_b, J_k, J_R
 
-    def _through_cameras(self, p, cams):
-        """_through_camera without jacobian for points each with its own camera cams (N,): (q, S), one
-        pass whatever the cameras (per-camera constants gathered per point), or for many points a pass
-        per camera (there matrix products cost less than the gathers)."""
-        if len(p) > _GATHER_MAX_POINTS:
-            q, S = np.empty((len(p), 2)), np.empty((len(p), 3))
-            for cam in np.unique(cams):
-                m = np.flatnonzero(cams == cam)
-                q[m], S[m] = self._through_camera(p[m], cam)
-            return q, S
-        k = self._camera_constants()
-        d = np.einsum("ni,nij->nj", p - k["C"][cams], k["A"][cams])
-        w = np.einsum("nj,nkj->nk", lens_mismatch(d, k["K0"][cams], k["K1"][cams]), k["EA"][cams])
-        S = _unit_sphere_hit(k["B"][cams], w, self.inv_stitch_radius, jacobian=False)
-        return pano.pano_from_head(S, self.image_size), S
-
     def _owners_for(self, p, with_consistency=False):
         """The camera each head-frame point goes through (see _project_by_owner); with_consistency: also
         whether exactly one camera owns it (False in a stitching gap, and where it appears twice at a seam)."""
@@ -375,7 +358,7 @@ class LadybugRigModel(CameraModel):
         cells = self._owner_cells(view.w * view.h)
         if cells[0] == 0 or depth is None:
             return np.full((len(Y) - 1, len(X) - 1), -1, np.int64)
-        return map_kernel.one_camera_cells(X, Y, float(depth), *view.kernel_arguments(), *cells[:3])
+        return map_kernel.one_camera_cells(X, Y, float(depth), *view.kernel_arguments, *cells[:3])
 
     # ---- the raw cameras (for exports) ------------------------------------------------------------
     def head_from_sensor(self, i):
