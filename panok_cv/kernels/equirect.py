@@ -7,6 +7,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from .elementary import atan2
+
 BLOCK = 1024
 PARALLEL_FROM = 2048
 
@@ -22,8 +24,8 @@ def _project_range(p, R, t, W, H, q, start, stop):
             q[i, 0] = np.nan
             q[i, 1] = np.nan
             continue
-        q[i, 0] = W * (math.atan2(x, z) / (2.0 * math.pi) + 0.5) - 0.5
-        q[i, 1] = H * (math.atan2(y, math.hypot(x, z)) / math.pi + 0.5) - 0.5
+        q[i, 0] = W * (atan2(x, z) / (2.0 * math.pi) + 0.5) - 0.5
+        q[i, 1] = H * (atan2(y, math.hypot(x, z)) / math.pi + 0.5) - 0.5
 
 
 @njit(cache=True, error_model="numpy")

@@ -1,29 +1,37 @@
 """The ``kmeans-grid`` projection, per point, compiled (numba): the ray-origin offset o(v) and the
 direction correction t(v) read bilinearly from the model's lookup table (KMeansGridModel.table:
 TABLE_STEP_DEG in longitude and latitude, longitude wrapping, the poles' rows included), the direction
-v = normalize(p - o(v)) by fixed-point iteration (``_directions``), the pixel q = pano(v + t(v));
-``project`` and ``pose_jacobian`` take room points and the pose, ``unproject`` pixels."""
+v = normalize(p - o(v)) (``_directions``), the pixel q = pano(v + t(v)); ``project`` and
+``pose_jacobian`` take room points and the pose, ``unproject`` pixels. Both fixed points are solved by
+Newton's step in the table's coordinates (``_solve``), stage by stage over blocks of points."""
 import math
 
 import numpy as np
 from numba import njit, prange
 
-BLOCK = 256   # points per block: each iteration runs over the block's points still moving
+from .elementary import atan2, sincos
+
+BLOCK = 256   # points per block: each stage of the fixed point runs over the block's points
 CHUNKS = 64   # parallel tasks of a call (each a run of blocks, its scratch allocated once)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _cell(v0, v1, v2, n_lon, n_lat, step):
-    """The table cell of unit direction v: its four rows and their bilinear weights."""
-    fu = (math.atan2(v0, v2) + math.pi) / step
-    fv = (math.atan2(v1, math.sqrt(v0 * v0 + v2 * v2)) + 0.5 * math.pi) / step
-    fv = min(max(fv, 0.0), n_lat - 1 - 1e-9)
+def _coordinates(g0, g1, g2, n_lat, step):
+    """The table coordinates (fu, fv) of the direction of g (any length): longitude and latitude in table
+    steps from (-180, -90) deg, fv clipped into the last row of cells."""
+    fu = (atan2(g0, g2) + math.pi) / step
+    fv = (atan2(g1, math.sqrt(g0 * g0 + g2 * g2)) + 0.5 * math.pi) / step
+    return fu, min(max(fv, 0.0), n_lat - 1 - 1e-9)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _corners(fu, fv, n_lon):
+    """The table cell at coordinates (fu, fv): its four rows and the position (f, g) inside it."""
     i0, j0 = int(math.floor(fu)), int(math.floor(fv))
     f, g = fu - i0, fv - j0
     i0 %= n_lon
     i1 = (i0 + 1) % n_lon
-    return (j0 * n_lon + i0, j0 * n_lon + i1, (j0 + 1) * n_lon + i0, (j0 + 1) * n_lon + i1,
-            (1 - f) * (1 - g), f * (1 - g), (1 - f) * g, f * g)
+    return j0 * n_lon + i0, j0 * n_lon + i1, (j0 + 1) * n_lon + i0, (j0 + 1) * n_lon + i1, f, g
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -32,51 +40,124 @@ def _read(table, m, a, b, c, d, wa, wb, wc, wd):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _lookup(v0, v1, v2, table, n_lon, n_lat, step, out):
-    """out[:] = the table's six values at unit direction v, bilinear in its cell."""
-    a, b, c, d, wa, wb, wc, wd = _cell(v0, v1, v2, n_lon, n_lat, step)
-    for m in range(6):
-        out[m] = _read(table, m, a, b, c, d, wa, wb, wc, wd)
+def _cell_slopes(table, m, a, b, c, d, f, g):
+    """d/dfu and d/dfv of column m's bilinear value in the cell (a, b, c, d) at (f, g)."""
+    return ((1 - g) * (table[b, m] - table[a, m]) + g * (table[d, m] - table[c, m]),
+            (1 - f) * (table[c, m] - table[a, m]) + f * (table[d, m] - table[b, m]))
+
+
+# Rows of a block's scratch (SCRATCH_ROWS x BLOCK, one column a point: the stages' loops run over
+# contiguous rows, which the compiler vectorises). Both fixed points solve F(z) = z for the table
+# coordinates z of a direction, F(z) = the coordinates of a vector g(z) read through the table at z: X the
+# point (or the pixel's bearing), Z = z, G = g(z), GU / GV = dg/dzu, dg/dzv, FC = F(z), DONE.
+X0, X1, X2, ZU, ZV, G0, G1, G2, GU0, GU1, GU2, GV0, GV1, GV2, FU, FV, DONE = range(17)
+SCRATCH_ROWS = 17
 
 
 @njit(cache=True, error_model="numpy")
-def _directions(p, lo, hi, R, T, x, v, moving, table, n_lon, n_lat, step, tol, max_iterations):
-    """x[:m] = the head-frame points R p + T of p[lo:hi] (m = hi - lo), v[:m] their fixed points
-    v = normalize(x - o(v)), each iteration over the points still moving (independent lookups overlap in
-    the processor)."""
-    m = hi - lo
+def _origins(S, m, table, n_lon):
+    """Projection's g: g(z) = x - o(z) (o bilinear in the table cell at z) and its slopes, for m points."""
     for j in range(m):
+        a, b, c, d, f, g = _corners(S[ZU, j], S[ZV, j], n_lon)
+        wa, wb, wc, wd = (1 - f) * (1 - g), f * (1 - g), (1 - f) * g, f * g
         for k in range(3):
-            x[j, k] = R[k, 0] * p[lo + j, 0] + R[k, 1] * p[lo + j, 1] + R[k, 2] * p[lo + j, 2] + T[k]
+            S[G0 + k, j] = S[X0 + k, j] - _read(table, 3 + k, a, b, c, d, wa, wb, wc, wd)
+            ou, ov = _cell_slopes(table, 3 + k, a, b, c, d, f, g)
+            S[GU0 + k, j], S[GV0 + k, j] = -ou, -ov
+
+
+@njit(cache=True, error_model="numpy")
+def _bearings(S, m, table, n_lon):
+    """Unprojection's g: the unit g(z) = lam d - t(z) with g + t(z) parallel to the pixel's bearing d
+    (lam = d.t + sqrt((d.t)^2 - |t|^2 + 1)), and its slopes, for m pixels."""
     for j in range(m):
-        r = math.sqrt(x[j, 0] * x[j, 0] + x[j, 1] * x[j, 1] + x[j, 2] * x[j, 2])
-        v[j, 0], v[j, 1], v[j, 2] = x[j, 0] / r, x[j, 1] / r, x[j, 2] / r
-        moving[j] = True
+        a, b, c, d, f, g = _corners(S[ZU, j], S[ZV, j], n_lon)
+        wa, wb, wc, wd = (1 - f) * (1 - g), f * (1 - g), (1 - f) * g, f * g
+        t0, t1, t2 = (_read(table, 0, a, b, c, d, wa, wb, wc, wd), _read(table, 1, a, b, c, d, wa, wb, wc, wd),
+                      _read(table, 2, a, b, c, d, wa, wb, wc, wd))
+        d0, d1, d2 = S[X0, j], S[X1, j], S[X2, j]
+        dt = d0 * t0 + d1 * t1 + d2 * t2
+        root = math.sqrt(dt * dt - (t0 * t0 + t1 * t1 + t2 * t2) + 1.0)
+        lam = dt + root
+        S[G0, j], S[G1, j], S[G2, j] = lam * d0 - t0, lam * d1 - t1, lam * d2 - t2
+        # dlam/dt = d + (dt d - t) / root; dg/dz = d (dlam/dt . dt/dz) - dt/dz
+        l0, l1, l2 = d0 + (dt * d0 - t0) / root, d1 + (dt * d1 - t1) / root, d2 + (dt * d2 - t2) / root
+        tu0, tv0 = _cell_slopes(table, 0, a, b, c, d, f, g)
+        tu1, tv1 = _cell_slopes(table, 1, a, b, c, d, f, g)
+        tu2, tv2 = _cell_slopes(table, 2, a, b, c, d, f, g)
+        lu, lv = l0 * tu0 + l1 * tu1 + l2 * tu2, l0 * tv0 + l1 * tv1 + l2 * tv2
+        S[GU0, j], S[GU1, j], S[GU2, j] = lu * d0 - tu0, lu * d1 - tu1, lu * d2 - tu2
+        S[GV0, j], S[GV1, j], S[GV2, j] = lv * d0 - tv0, lv * d1 - tv1, lv * d2 - tv2
+
+
+@njit(cache=True, error_model="numpy")
+def _newton_step(S, m, n_lon, n_lat, step, tol):
+    """Stage: F(z) = the coordinates of g(z); a point with |F(z) - z| < tol (as an angle) is done (its z,
+    hence its g and F, frozen), the others take Newton's step (I - dF/dz) dz = F(z) - z, dF/dz =
+    dF/dg dg/dz. Returns how many are not done."""
+    left = 0
+    for j in range(m):
+        g0, g1, g2 = S[G0, j], S[G1, j], S[G2, j]
+        fu, fv = _coordinates(g0, g1, g2, n_lat, step)
+        S[FU, j], S[FV, j] = fu, fv
+        zu, zv = S[ZU, j], S[ZV, j]
+        ru, rv = fu - zu, fv - zv
+        ru -= n_lon * np.floor(ru / n_lon + 0.5)          # longitude wraps
+        rho2 = g0 * g0 + g2 * g2
+        gg = rho2 + g1 * g1
+        rho = math.sqrt(rho2)
+        done = (S[DONE, j] > 0.0) | (max(abs(ru) * rho / math.sqrt(gg), abs(rv)) * step < tol)
+        su, sv = 1.0 / (rho2 * step), 1.0 / (gg * rho * step)
+        j00 = su * (g2 * S[GU0, j] - g0 * S[GU2, j])
+        j01 = su * (g2 * S[GV0, j] - g0 * S[GV2, j])
+        j10 = sv * (-g0 * g1 * S[GU0, j] + rho2 * S[GU1, j] - g2 * g1 * S[GU2, j])
+        j11 = sv * (-g0 * g1 * S[GV0, j] + rho2 * S[GV1, j] - g2 * g1 * S[GV2, j])
+        det = (1.0 - j00) * (1.0 - j11) - j01 * j10
+        newton = abs(det) > 0.5                             # else (never seen) the plain step z <- F(z)
+        du = ((1.0 - j11) * ru + j01 * rv) / det if newton else ru
+        dv = (j10 * ru + (1.0 - j00) * rv) / det if newton else rv
+        zu_new = zu + du
+        zu_new -= n_lon * np.floor(zu_new / n_lon)
+        S[ZU, j] = zu if done else zu_new
+        S[ZV, j] = zv if done else min(max(zv + dv, 0.0), n_lat - 1 - 1e-9)
+        S[DONE, j] = 1.0 if done else 0.0
+        left += 0 if done else 1
+    return left
+
+
+@njit(cache=True, error_model="numpy")
+def _solve(S, m, bearings, table, n_lon, n_lat, step, tol, max_iterations):
+    """F(z) = z for the block's m columns from z = the coordinates of X (the projection's g: _origins,
+    the unprojection's: _bearings). Newton's step with the cell's slopes: 3-4 evaluations where the plain
+    iteration z <- F(z) takes 7-10 (it contracts by |dg/dz| / |g|); the same fixed point. Each column's
+    steps depend on that column alone: the answer does not depend on the block's other points."""
+    for j in range(m):
+        S[ZU, j], S[ZV, j] = _coordinates(S[X0, j], S[X1, j], S[X2, j], n_lat, step)
+        S[DONE, j] = 0.0
     for _ in range(max_iterations):
-        left = 0
-        for j in range(m):
-            if not moving[j]:
-                continue
-            a, b, c, d, wa, wb, wc, wd = _cell(v[j, 0], v[j, 1], v[j, 2], n_lon, n_lat, step)
-            g0 = x[j, 0] - _read(table, 3, a, b, c, d, wa, wb, wc, wd)
-            g1 = x[j, 1] - _read(table, 4, a, b, c, d, wa, wb, wc, wd)
-            g2 = x[j, 2] - _read(table, 5, a, b, c, d, wa, wb, wc, wd)
-            gn = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-            n0, n1, n2 = g0 / gn, g1 / gn, g2 / gn
-            moved = max(abs(n0 - v[j, 0]), abs(n1 - v[j, 1]), abs(n2 - v[j, 2]))
-            v[j, 0], v[j, 1], v[j, 2] = n0, n1, n2
-            if moved < tol:
-                moving[j] = False
-            else:
-                left += 1
-        if left == 0:
+        if bearings:
+            _bearings(S, m, table, n_lon)
+        else:
+            _origins(S, m, table, n_lon)
+        if _newton_step(S, m, n_lon, n_lat, step, tol) == 0:
             break
+
+
+@njit(cache=True, error_model="numpy")
+def _directions(p, lo, hi, R, T, S, table, n_lon, n_lat, step, tol, max_iterations):
+    """For the points p[lo:hi] (head frame x = R p + T, into S[X0:X2]): the direction v =
+    normalize(x - o(v)) to |v_new - v| < tol, as g = x - o(v) (S[G0:G2]: v = g / |g|) and the table
+    coordinates of v (S[FU], S[FV]) (_solve)."""
+    for j in range(hi - lo):
+        for k in range(3):
+            S[X0 + k, j] = R[k, 0] * p[lo + j, 0] + R[k, 1] * p[lo + j, 1] + R[k, 2] * p[lo + j, 2] + T[k]
+    _solve(S, hi - lo, False, table, n_lon, n_lat, step, tol, max_iterations)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _pixel(s0, s1, s2, W, H):
-    return (W * (math.atan2(s0, s2) / (2.0 * math.pi) + 0.5) - 0.5,
-            H * (math.atan2(s1, math.sqrt(s0 * s0 + s2 * s2)) / math.pi + 0.5) - 0.5)
+    return (W * (atan2(s0, s2) / (2.0 * math.pi) + 0.5) - 0.5,
+            H * (atan2(s1, math.sqrt(s0 * s0 + s2 * s2)) / math.pi + 0.5) - 0.5)
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
@@ -87,24 +168,19 @@ def project(p, R, T, table, n_lon, n_lat, step, W, H, tol, max_iterations):
     n_blocks = (n + BLOCK - 1) // BLOCK
     n_chunks = min(n_blocks, CHUNKS)
     for chunk in prange(n_chunks):
-        x, v = np.empty((BLOCK, 3)), np.empty((BLOCK, 3))
-        moving = np.empty(BLOCK, np.bool_)
+        S = np.empty((SCRATCH_ROWS, BLOCK))
         for block in range(chunk * n_blocks // n_chunks, (chunk + 1) * n_blocks // n_chunks):
             lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
-            _directions(p, lo, hi, R, T, x, v, moving, table, n_lon, n_lat, step, tol, max_iterations)
+            _directions(p, lo, hi, R, T, S, table, n_lon, n_lat, step, tol, max_iterations)
+            for j in range(hi - lo):   # s = v + t(v) (into S[X0:X2])
+                a, b, c, d, f, g = _corners(S[FU, j], S[FV, j], n_lon)
+                wa, wb, wc, wd = (1 - f) * (1 - g), f * (1 - g), (1 - f) * g, f * g
+                r = math.sqrt(S[G0, j] * S[G0, j] + S[G1, j] * S[G1, j] + S[G2, j] * S[G2, j])
+                for k in range(3):
+                    S[X0 + k, j] = S[G0 + k, j] / r + _read(table, k, a, b, c, d, wa, wb, wc, wd)
             for j in range(hi - lo):
-                a, b, c, d, wa, wb, wc, wd = _cell(v[j, 0], v[j, 1], v[j, 2], n_lon, n_lat, step)
-                q[lo + j, 0], q[lo + j, 1] = _pixel(v[j, 0] + _read(table, 0, a, b, c, d, wa, wb, wc, wd),
-                                                    v[j, 1] + _read(table, 1, a, b, c, d, wa, wb, wc, wd),
-                                                    v[j, 2] + _read(table, 2, a, b, c, d, wa, wb, wc, wd), W, H)
+                q[lo + j, 0], q[lo + j, 1] = _pixel(S[X0, j], S[X1, j], S[X2, j], W, H)
     return q
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _cell_slopes(table, m, a, b, c, d, f, g):
-    """d/dfu and d/dfv of column m's bilinear value in the cell (a, b, c, d) at (f, g)."""
-    return ((1 - g) * (table[b, m] - table[a, m]) + g * (table[d, m] - table[c, m]),
-            (1 - f) * (table[c, m] - table[a, m]) + f * (table[d, m] - table[b, m]))
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -124,27 +200,27 @@ def pose_jacobian(p, R, T, dR, table, n_lon, n_lat, step, W, H, tol, max_iterati
     n_blocks = (n + BLOCK - 1) // BLOCK
     n_chunks = min(n_blocks, CHUNKS)
     for chunk in prange(n_chunks):
-        x, v = np.empty((BLOCK, 3)), np.empty((BLOCK, 3))
-        moving = np.empty(BLOCK, np.bool_)
+        S = np.empty((SCRATCH_ROWS, BLOCK))
         tv, ov = np.empty((3, 3)), np.empty((3, 3))
         A, B = np.empty((3, 3)), np.empty((3, 3))
         for block in range(chunk * n_blocks // n_chunks, (chunk + 1) * n_blocks // n_chunks):
             lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
-            _directions(p, lo, hi, R, T, x, v, moving, table, n_lon, n_lat, step, tol, max_iterations)
+            _directions(p, lo, hi, R, T, S, table, n_lon, n_lat, step, tol, max_iterations)
             for j in range(hi - lo):
                 i = lo + j
-                v0, v1, v2 = v[j, 0], v[j, 1], v[j, 2]
-                a, b, c, d, wa, wb, wc, wd = _cell(v0, v1, v2, n_lon, n_lat, step)
+                r = math.sqrt(S[G0, j] * S[G0, j] + S[G1, j] * S[G1, j] + S[G2, j] * S[G2, j])
+                v0, v1, v2 = S[G0, j] / r, S[G1, j] / r, S[G2, j] / r
+                a, b, c, d, f, g = _corners(S[FU, j], S[FV, j], n_lon)
+                wa, wb, wc, wd = (1 - f) * (1 - g), f * (1 - g), (1 - f) * g, f * g
                 s0 = v0 + _read(table, 0, a, b, c, d, wa, wb, wc, wd)
                 s1 = v1 + _read(table, 1, a, b, c, d, wa, wb, wc, wd)
                 s2 = v2 + _read(table, 2, a, b, c, d, wa, wb, wc, wd)
-                g0 = x[j, 0] - _read(table, 3, a, b, c, d, wa, wb, wc, wd)
-                g1 = x[j, 1] - _read(table, 4, a, b, c, d, wa, wb, wc, wd)
-                g2 = x[j, 2] - _read(table, 5, a, b, c, d, wa, wb, wc, wd)
+                g0 = S[X0, j] - _read(table, 3, a, b, c, d, wa, wb, wc, wd)
+                g1 = S[X1, j] - _read(table, 4, a, b, c, d, wa, wb, wc, wd)
+                g2 = S[X2, j] - _read(table, 5, a, b, c, d, wa, wb, wc, wd)
                 gn = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
                 q[i, 0], q[i, 1] = _pixel(s0, s1, s2, W, H)
                 # the cell coordinates' gradients (|v| = 1) and the slopes of t and o along them
-                f, g = wb + wd, wc + wd
                 rho2 = v0 * v0 + v2 * v2
                 rho = math.sqrt(rho2)
                 du = (v2 / (step * rho2), 0.0, -v0 / (step * rho2))
@@ -194,27 +270,27 @@ def pose_jacobian(p, R, T, dR, table, n_lon, n_lat, step, W, H, tol, max_iterati
 @njit(cache=True, error_model="numpy", parallel=True)
 def unproject(q, table, n_lon, n_lat, step, W, H, tol, max_iterations):
     """(origins (N, 3), unit directions (N, 3)) of panorama pixels q (N, 2): the direction v with
-    v + t(v) parallel to the pixel's bearing d (fixed point v = lam d - t(v), |v| = 1), and o(v)."""
+    v + t(v) parallel to the pixel's bearing d (v = lam d - t(v), |v| = 1: _bearings, _solve), and o(v)."""
     n = q.shape[0]
     origins = np.empty((n, 3))
     dirs = np.empty((n, 3))
-    for block in prange((n + BLOCK - 1) // BLOCK):
-        val = np.empty(6)
-        for i in range(block * BLOCK, min(n, (block + 1) * BLOCK)):
-            lon = ((q[i, 0] + 0.5) / W - 0.5) * 2.0 * math.pi
-            lat = ((q[i, 1] + 0.5) / H - 0.5) * math.pi
-            d0, d1, d2 = math.cos(lat) * math.sin(lon), math.sin(lat), math.cos(lat) * math.cos(lon)
-            v0, v1, v2 = d0, d1, d2
-            for _ in range(max_iterations):
-                _lookup(v0, v1, v2, table, n_lon, n_lat, step, val)
-                dt = d0 * val[0] + d1 * val[1] + d2 * val[2]
-                lam = dt + math.sqrt(dt * dt - (val[0] * val[0] + val[1] * val[1] + val[2] * val[2]) + 1.0)
-                n0, n1, n2 = lam * d0 - val[0], lam * d1 - val[1], lam * d2 - val[2]
-                moved = max(abs(n0 - v0), abs(n1 - v1), abs(n2 - v2))
-                v0, v1, v2 = n0, n1, n2
-                if moved < tol:
-                    break
-            _lookup(v0, v1, v2, table, n_lon, n_lat, step, val)
-            dirs[i, 0], dirs[i, 1], dirs[i, 2] = v0, v1, v2
-            origins[i, 0], origins[i, 1], origins[i, 2] = val[3], val[4], val[5]
+    n_blocks = (n + BLOCK - 1) // BLOCK
+    n_chunks = min(n_blocks, CHUNKS)
+    for chunk in prange(n_chunks):
+        S = np.empty((SCRATCH_ROWS, BLOCK))
+        for block in range(chunk * n_blocks // n_chunks, (chunk + 1) * n_blocks // n_chunks):
+            lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
+            for j in range(hi - lo):
+                lon = ((q[lo + j, 0] + 0.5) / W - 0.5) * 2.0 * math.pi
+                lat = ((q[lo + j, 1] + 0.5) / H - 0.5) * math.pi
+                s_lon, c_lon = sincos(lon)
+                s_lat, c_lat = sincos(lat)
+                S[X0, j], S[X1, j], S[X2, j] = c_lat * s_lon, s_lat, c_lat * c_lon
+            _solve(S, hi - lo, True, table, n_lon, n_lat, step, tol, max_iterations)
+            for j in range(hi - lo):
+                a, b, c, d, f, g = _corners(S[FU, j], S[FV, j], n_lon)
+                wa, wb, wc, wd = (1 - f) * (1 - g), f * (1 - g), (1 - f) * g, f * g
+                for k in range(3):
+                    dirs[lo + j, k] = S[G0 + k, j]
+                    origins[lo + j, k] = _read(table, 3 + k, a, b, c, d, wa, wb, wc, wd)
     return origins, dirs

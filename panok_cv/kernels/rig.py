@@ -18,6 +18,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from .elementary import atan2, sincos
+
 NOT_SEEN = -3.0
 HALF_PI_LESS_ONE = 0.5 * math.pi - 1.0
 BLOCK = 256   # points per block: its steps run stage by stage over the block
@@ -44,8 +46,8 @@ def _bent(d0, d1, radial, theta, k0, k1):
         e0, e1 = d0 / radial, d1 / radial
     else:
         e0, e1 = 1.0, 0.0
-    s = math.sin(tp)
-    return s * e0, s * e1, math.cos(tp)
+    s, c = sincos(tp)
+    return s * e0, s * e1, c
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -64,12 +66,12 @@ def _stitched(l0, l1, l2, k, EA, B, rho):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _pixel_u(s0, s2, W):
-    return W * (math.atan2(s0, s2) / (2.0 * math.pi) + 0.5) - 0.5
+    return W * (atan2(s0, s2) / (2.0 * math.pi) + 0.5) - 0.5
 
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _pixel_v(s0, s1, s2, H):
-    return H * (math.atan2(s1, math.sqrt(s0 * s0 + s2 * s2)) / math.pi + 0.5) - 0.5
+    return H * (atan2(s1, math.sqrt(s0 * s0 + s2 * s2)) / math.pi + 0.5) - 0.5
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -77,7 +79,7 @@ def _camera_ray(x0, x1, x2, k, C, A, K0, K1):
     """The head-frame point x in camera k's nominal frame through its lens mismatch."""
     d0, d1, d2 = _to_camera(x0, x1, x2, k, C, A)
     radial = math.sqrt(d0 * d0 + d1 * d1)
-    return _bent(d0, d1, radial, math.atan2(radial, d2), K0[k], K1[k])
+    return _bent(d0, d1, radial, atan2(radial, d2), K0[k], K1[k])
 
 
 @njit(cache=True, error_model="numpy")
@@ -103,7 +105,7 @@ def _raw_pixel(x0, x1, x2, k, C, A, M, K0, K1, focal, lens_k1, principal):
     n1 = M[k, 1, 0] * l0 + M[k, 1, 1] * l1 + M[k, 1, 2] * l2
     n2 = M[k, 2, 0] * l0 + M[k, 2, 1] * l1 + M[k, 2, 2] * l2
     radial = math.sqrt(n0 * n0 + n1 * n1)
-    theta = math.atan2(radial, n2)
+    theta = atan2(radial, n2)
     r = focal[k] * (theta + lens_k1[k] * theta * theta * theta)
     e0, e1 = (n0 / radial, n1 / radial) if radial > 0.0 else (1.0, 0.0)
     return principal[k, 0] + r * e0, principal[k, 1] + r * e1
@@ -265,7 +267,7 @@ def _through_pairs(x, pair_point, pair_cam, n_pairs, d, C, A, EA, K0, K1, B, rho
         d[t, 0], d[t, 1], d[t, 2] = _to_camera(x[i, 0], x[i, 1], x[i, 2], k, C, A)
     for t in range(n_pairs):
         radial = math.sqrt(d[t, 0] * d[t, 0] + d[t, 1] * d[t, 1])
-        d[t, 3], d[t, 4] = radial, math.atan2(radial, d[t, 2])
+        d[t, 3], d[t, 4] = radial, atan2(radial, d[t, 2])
     for t in range(n_pairs):
         k = pair_cam[t]
         l0, l1, l2 = _bent(d[t, 0], d[t, 1], d[t, 3], d[t, 4], K0[k], K1[k])
@@ -456,11 +458,12 @@ def unproject(q, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_
             lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
             for j in range(hi - lo):                        # the pixel's unit direction S
                 lat = ((q[lo + j, 1] + 0.5) / H - 0.5) * math.pi
-                d[j, 0], d[j, 1] = math.cos(lat), math.sin(lat)
+                d[j, 1], d[j, 0] = sincos(lat)
             for j in range(hi - lo):
                 lon = ((q[lo + j, 0] + 0.5) / W - 0.5) * 2.0 * math.pi
-                d[j, 2] = d[j, 0] * math.cos(lon)
-                d[j, 0] *= math.sin(lon)
+                s_lon, c_lon = sincos(lon)
+                d[j, 2] = d[j, 0] * c_lon
+                d[j, 0] *= s_lon
             for j in range(hi - lo):                        # its owner; (E A)^T (S - rho B) in the camera frame
                 i = lo + j
                 s0, s1, s2 = d[j, 0], d[j, 1], d[j, 2]
@@ -475,7 +478,7 @@ def unproject(q, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_
                 d[j, 2] = EA[k, 0, 2] * w0 + EA[k, 1, 2] * w1 + EA[k, 2, 2] * w2
                 d[j, 3] = math.sqrt(d[j, 0] * d[j, 0] + d[j, 1] * d[j, 1])
             for j in range(hi - lo):
-                d[j, 4] = math.atan2(d[j, 3], d[j, 2])
+                d[j, 4] = atan2(d[j, 3], d[j, 2])
             for j in range(hi - lo):
                 k = owner[lo + j]
                 d[j, 4] = _unbent(d[j, 4], K0[k], K1[k])
@@ -483,7 +486,8 @@ def unproject(q, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_
                 i, k = lo + j, owner[lo + j]
                 th, radial = d[j, 4], d[j, 3]
                 e0, e1 = (d[j, 0] / radial, d[j, 1] / radial) if radial > 0.0 else (1.0, 0.0)
-                c0, c1, c2 = math.sin(th) * e0, math.sin(th) * e1, math.cos(th)
+                s_th, c2 = sincos(th)
+                c0, c1 = s_th * e0, s_th * e1
                 for a in range(3):
                     dirs[i, a] = A[k, a, 0] * c0 + A[k, a, 1] * c1 + A[k, a, 2] * c2
                     origins[i, a] = C[k, a]
@@ -551,13 +555,13 @@ def pose_jacobian(p, R, T, dR, cams, C, A, EA, K0, K1, B, rho, W, H):
             # the lens mismatch theta' = theta (1 + k0 + k1 theta^2) and its jacobian Jl = dd'/dd
             rho_d = math.sqrt(d[0] * d[0] + d[1] * d[1])
             r2 = rho_d * rho_d + d[2] * d[2]
-            theta = math.atan2(rho_d, d[2])
+            theta = atan2(rho_d, d[2])
             tp = theta * (1.0 + K0[k] + K1[k] * theta * theta)
             if rho_d > 0.0:
                 e0, e1, inv = d[0] / rho_d, d[1] / rho_d, 1.0 / rho_d
             else:
                 e0, e1, inv = 1.0, 0.0, 1.0
-            st, ct = math.sin(tp), math.cos(tp)
+            st, ct = sincos(tp)
             g = 1.0 + K0[k] + 3.0 * K1[k] * theta * theta
             dtp0, dtp1, dtp2 = g * d[2] / r2 * e0, g * d[2] / r2 * e1, -g * rho_d / r2
             dl0, dl1, dl2 = st * e0, st * e1, ct
@@ -650,7 +654,7 @@ def _face_direction(face, s, t):
 def _angle(a0, a1, a2, b0, b1, b2):
     """The angle between two directions (atan2 of cross and dot: accurate at every angle)."""
     c0, c1, c2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
-    return math.atan2(math.sqrt(c0 * c0 + c1 * c1 + c2 * c2), a0 * b0 + a1 * b1 + a2 * b2)
+    return atan2(math.sqrt(c0 * c0 + c1 * c1 + c2 * c2), a0 * b0 + a1 * b1 + a2 * b2)
 
 
 @njit(cache=True, error_model="numpy")
