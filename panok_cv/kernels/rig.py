@@ -261,21 +261,22 @@ def _project_general(x0, x1, x2, count_owners, cos, score, sc, reach, centre, th
 @njit(cache=True, error_model="numpy")
 def _through_pairs(x, pair_point, pair_cam, n_pairs, d, C, A, EA, K0, K1, B, rho, W, H):
     """_through for n_pairs (point, camera) pairs (head-frame points x[pair_point]), stage by stage:
-    d[:, 0:3] gets each pair's stitched direction S, d[:, 3:5] its pixel."""
+    d[0:3, t] gets pair t's stitched direction S, d[3:5, t] its pixel (rows: each stage's loop runs over
+    contiguous values)."""
     for t in range(n_pairs):
         i, k = pair_point[t], pair_cam[t]
-        d[t, 0], d[t, 1], d[t, 2] = _to_camera(x[i, 0], x[i, 1], x[i, 2], k, C, A)
+        d[0, t], d[1, t], d[2, t] = _to_camera(x[i, 0], x[i, 1], x[i, 2], k, C, A)
     for t in range(n_pairs):
-        radial = math.sqrt(d[t, 0] * d[t, 0] + d[t, 1] * d[t, 1])
-        d[t, 3], d[t, 4] = radial, atan2(radial, d[t, 2])
+        radial = math.sqrt(d[0, t] * d[0, t] + d[1, t] * d[1, t])
+        d[3, t], d[4, t] = radial, atan2(radial, d[2, t])
     for t in range(n_pairs):
         k = pair_cam[t]
-        l0, l1, l2 = _bent(d[t, 0], d[t, 1], d[t, 3], d[t, 4], K0[k], K1[k])
-        d[t, 0], d[t, 1], d[t, 2] = _stitched(l0, l1, l2, k, EA, B, rho)
+        l0, l1, l2 = _bent(d[0, t], d[1, t], d[3, t], d[4, t], K0[k], K1[k])
+        d[0, t], d[1, t], d[2, t] = _stitched(l0, l1, l2, k, EA, B, rho)
     for t in range(n_pairs):
-        d[t, 3] = _pixel_u(d[t, 0], d[t, 2], W)
+        d[3, t] = _pixel_u(d[0, t], d[2, t], W)
     for t in range(n_pairs):
-        d[t, 4] = _pixel_v(d[t, 0], d[t, 1], d[t, 2], H)
+        d[4, t] = _pixel_v(d[0, t], d[1, t], d[2, t], H)
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
@@ -316,7 +317,7 @@ def project_by_owner(p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen
         first = np.empty(BLOCK + 1, np.int64)    # point j's pairs: first[j] .. first[j + 1] - 1
         pair_point = np.empty(BLOCK * MAX_CANDIDATES, np.int64)
         pair_cam = np.empty(BLOCK * MAX_CANDIDATES, np.int64)
-        d = np.empty((BLOCK * MAX_CANDIDATES, 5))
+        d = np.empty((5, BLOCK * MAX_CANDIDATES))
         x = np.empty((BLOCK, 3))
         for block in range(chunk * n_blocks // n_chunks, (chunk + 1) * n_blocks // n_chunks):
             lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
@@ -361,7 +362,7 @@ def project_by_owner(p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen
                 x0, x1, x2 = x[j, 0], x[j, 1], x[j, 2]
                 if kind[j] == 1 or kind[j] == 3:
                     t = first[j]
-                    chosen[i], q[i, 0], q[i, 1], consistent[i] = pair_cam[t], d[t, 3], d[t, 4], kind[j] == 1
+                    chosen[i], q[i, 0], q[i, 1], consistent[i] = pair_cam[t], d[3, t], d[4, t], kind[j] == 1
                     continue
                 if kind[j] == 2:
                     owner_cam, owners = -1, 0
@@ -372,7 +373,7 @@ def project_by_owner(p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen
                         if not (seen[j] >> k) & 1 and not _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal,
                                                                 lens_k1, principal, sensor, surely_cos, view_cos):
                             continue
-                        s0, s1, s2 = d[t, 0], d[t, 1], d[t, 2]
+                        s0, s1, s2 = d[0, t], d[1, t], d[2, t]
                         o = dir_owner[_cube_cell(s0, s1, s2, FD)]
                         if o < 0:
                             o = _owner_of_direction(s0, s1, s2, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis,
@@ -381,7 +382,7 @@ def project_by_owner(p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen
                         if o == k:
                             owners += 1
                             if owner_cam < 0:
-                                owner_cam, q[i, 0], q[i, 1] = k, d[t, 3], d[t, 4]
+                                owner_cam, q[i, 0], q[i, 1] = k, d[3, t], d[4, t]
                     if owner_cam >= 0:
                         chosen[i], consistent[i] = owner_cam, owners == 1
                         continue
@@ -453,39 +454,39 @@ def unproject(q, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_
     n_chunks = min(n_blocks, CHUNKS)
     for chunk in prange(n_chunks):
         sc = np.empty(n_cam)
-        d = np.empty((BLOCK, 5))
+        d = np.empty((5, BLOCK))
         for block in range(chunk * n_blocks // n_chunks, (chunk + 1) * n_blocks // n_chunks):
             lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
             for j in range(hi - lo):                        # the pixel's unit direction S
                 lat = ((q[lo + j, 1] + 0.5) / H - 0.5) * math.pi
-                d[j, 1], d[j, 0] = sincos(lat)
+                d[1, j], d[0, j] = sincos(lat)
             for j in range(hi - lo):
                 lon = ((q[lo + j, 0] + 0.5) / W - 0.5) * 2.0 * math.pi
                 s_lon, c_lon = sincos(lon)
-                d[j, 2] = d[j, 0] * c_lon
-                d[j, 0] *= s_lon
+                d[2, j] = d[0, j] * c_lon
+                d[0, j] *= s_lon
             for j in range(hi - lo):                        # its owner; (E A)^T (S - rho B) in the camera frame
                 i = lo + j
-                s0, s1, s2 = d[j, 0], d[j, 1], d[j, 2]
+                s0, s1, s2 = d[0, j], d[1, j], d[2, j]
                 k = dir_owner[_cube_cell(s0, s1, s2, FD)] if FD > 0 else -1
                 if k < 0:
                     k = _owner_of_direction(s0, s1, s2, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB,
                                             focal, lens_k1, principal, sensor, surely_cos, view_cos, sc)
                 owner[i] = k
                 w0, w1, w2 = s0 - rho * B[k, 0], s1 - rho * B[k, 1], s2 - rho * B[k, 2]
-                d[j, 0] = EA[k, 0, 0] * w0 + EA[k, 1, 0] * w1 + EA[k, 2, 0] * w2
-                d[j, 1] = EA[k, 0, 1] * w0 + EA[k, 1, 1] * w1 + EA[k, 2, 1] * w2
-                d[j, 2] = EA[k, 0, 2] * w0 + EA[k, 1, 2] * w1 + EA[k, 2, 2] * w2
-                d[j, 3] = math.sqrt(d[j, 0] * d[j, 0] + d[j, 1] * d[j, 1])
+                d[0, j] = EA[k, 0, 0] * w0 + EA[k, 1, 0] * w1 + EA[k, 2, 0] * w2
+                d[1, j] = EA[k, 0, 1] * w0 + EA[k, 1, 1] * w1 + EA[k, 2, 1] * w2
+                d[2, j] = EA[k, 0, 2] * w0 + EA[k, 1, 2] * w1 + EA[k, 2, 2] * w2
+                d[3, j] = math.sqrt(d[0, j] * d[0, j] + d[1, j] * d[1, j])
             for j in range(hi - lo):
-                d[j, 4] = atan2(d[j, 3], d[j, 2])
+                d[4, j] = atan2(d[3, j], d[2, j])
             for j in range(hi - lo):
                 k = owner[lo + j]
-                d[j, 4] = _unbent(d[j, 4], K0[k], K1[k])
+                d[4, j] = _unbent(d[4, j], K0[k], K1[k])
             for j in range(hi - lo):
                 i, k = lo + j, owner[lo + j]
-                th, radial = d[j, 4], d[j, 3]
-                e0, e1 = (d[j, 0] / radial, d[j, 1] / radial) if radial > 0.0 else (1.0, 0.0)
+                th, radial = d[4, j], d[3, j]
+                e0, e1 = (d[0, j] / radial, d[1, j] / radial) if radial > 0.0 else (1.0, 0.0)
                 s_th, c2 = sincos(th)
                 c0, c1 = s_th * e0, s_th * e1
                 for a in range(3):
