@@ -90,17 +90,23 @@ def bench_projection(models, room, sizes, repeats, rng):
             "pycolmap OPENCV_FISHEYE img_from_cam": lambda: fish_cam.img_from_cam(front),
             "mrcal.project LONLAT": lambda: mrcal.project(p_cam, "LENSMODEL_LONLAT", lonlat),
         }
+        full = {"cv2.fisheye.projectPoints": cands["cv2.fisheye.projectPoints"]}
         for name, m in models.items():
             cands[f"panok {name}"] = (lambda m=m: m.projectPoints(p, jacobian=False))
             cands[f"panok {name} jacobian=pose"] = (lambda m=m: m.projectPoints(p, jacobian="pose"))
             if n <= (SLOW_JACOBIAN_MAX_N if name == "kmeans-grid" else FULL_JACOBIAN_MAX_N):
-                cands[f"panok {name} full jacobian"] = (lambda m=m: m.projectPoints(p, jacobian=True))
-        t = median_times(cands, repeats if n < 1e6 else 5 if n < 1e7 else 3, warmup=5 if n < 4096 else 1)
-        base, base_min = t["cv2.fisheye.projectPoints"], MINIMA["cv2.fisheye.projectPoints"]
-        for k, v in t.items():
-            per = v / (len(front) if "OPENCV_FISHEYE img" in k else n) * 1e9
-            rows.append({"what": "project", "n": n, "name": k, "ns_per_point": per, "ratio_to_cv2_fisheye": v / base,
-                         "ratio_of_fastest": MINIMA[k] / base_min})
+                full[f"panok {name} full jacobian"] = (lambda m=m: m.projectPoints(p, jacobian=True))
+        # two groups, each interleaved with its own cv2 reference: the full jacobians (numpy chains, 10-1000x
+        # longer, freeing megabytes a call) would otherwise leave whatever runs next in a cold machine
+        for group in (cands, full):
+            t = median_times(group, repeats if n < 1e6 else 5 if n < 1e7 else 3, warmup=5 if n < 4096 else 1)
+            base, base_min = t["cv2.fisheye.projectPoints"], MINIMA["cv2.fisheye.projectPoints"]
+            for k, v in t.items():
+                if group is full and k == "cv2.fisheye.projectPoints":
+                    continue
+                per = v / (len(front) if "OPENCV_FISHEYE img" in k else n) * 1e9
+                rows.append({"what": "project", "n": n, "name": k, "ns_per_point": per,
+                             "ratio_to_cv2_fisheye": v / base, "ratio_of_fastest": MINIMA[k] / base_min})
         del p, p_cam, front
     return rows
 

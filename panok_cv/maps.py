@@ -75,13 +75,13 @@ def interpolated_map(model, view, depth):
     samples = _samples(model, depth, map_kernel.view_directions(GX.ravel(), GY.ravel(), *args))
     samples = samples.reshape(len(ys), len(xs), 2)
     cell_ok = model.one_camera_cells(view, depth, X, Y) >= 0
-    mapx = np.full((h, w), np.nan, np.float32)
-    mapy = np.full((h, w), np.nan, np.float32)
-    map_kernel.fill(np.ascontiguousarray(samples), xs, ys, cell_ok, W, MAP_TOLERANCE_PX, mapx, mapy)
-    rest_y, rest_x = np.nonzero(np.isnan(mapx))
-    if len(rest_y):
+    mapx, mapy = np.empty((h, w), np.float32), np.empty((h, w), np.float32)
+    filled = np.empty(cell_ok.shape, np.int8)
+    map_kernel.fill(np.ascontiguousarray(samples), xs, ys, cell_ok, W, MAP_TOLERANCE_PX, mapx, mapy, filled)
+    rest_x, rest_y = map_kernel.unfilled_pixels(filled, xs, ys, w, h)
+    if len(rest_x):
         q = _samples(model, depth, map_kernel.view_directions(rest_x, rest_y, *args))
-        mapx[rest_y, rest_x], mapy[rest_y, rest_x] = q[:, 0], q[:, 1]
+        map_kernel.scatter(mapx, mapy, rest_x, rest_y, np.ascontiguousarray(q, dtype=np.float64))
     return mapx, mapy
 
 

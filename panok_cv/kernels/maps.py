@@ -90,8 +90,9 @@ def _fill_rect(mapx, mapy, x0, x1, x_end, y0, y1, y_end, u00, u10, u01, u11, v00
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def fill(samples, xs, ys, cell_ok, W, tolerance, mapx, mapy):
-    """Fill mapx, mapy (h, w) float32 in the cells that allow it; the other pixels are left NaN.
+def fill(samples, xs, ys, cell_ok, W, tolerance, mapx, mapy, filled):
+    """Fill mapx, mapy (h, w) float32 in the cells that allow it (filled[cy, cx] = 1, else 0 and the cell's
+    pixels untouched: ``unfilled_pixels``).
 
     samples (2 ncy + 1, 2 ncx + 1, 2): the exact map at the pixels xs (2 ncx + 1,) x ys (2 ncy + 1,): the
     cells' corners (even indices), edge midpoints and centres (odd); cell_ok (ncy, ncx): the cells that
@@ -107,6 +108,7 @@ def fill(samples, xs, ys, cell_ok, W, tolerance, mapx, mapy):
         u = np.empty((3, 3))
         v = np.empty((3, 3))
         for cx in range(ncx):
+            filled[cy, cx] = 0
             if not cell_ok[cy, cx]:
                 continue
             iy, ix = 2 * cy, 2 * cx
@@ -131,10 +133,12 @@ def fill(samples, xs, ys, cell_ok, W, tolerance, mapx, mapy):
             last_x, last_y = cx == ncx - 1, cy == ncy - 1
             if err <= 0.5 * tolerance:
                 whole[cy] += 1
+                filled[cy, cx] = 1
                 _fill_rect(mapx, mapy, x0, x1, x1 + 1 if last_x else x1, y0, y1, y1 + 1 if last_y else y1,
                            u[0, 0], u[0, 2], u[2, 0], u[2, 2], v[0, 0], v[0, 2], v[2, 0], v[2, 2], W)
             elif err <= 2.0 * tolerance:
                 halves[cy] += 1
+                filled[cy, cx] = 1
                 for a in range(2):
                     for b in range(2):
                         hx0, hx1, hy0, hy1 = xs[ix + b], xs[ix + b + 1], ys[iy + a], ys[iy + a + 1]
@@ -144,6 +148,45 @@ def fill(samples, xs, ys, cell_ok, W, tolerance, mapx, mapy):
                                    hy1 + 1 if last_y and a == 1 else hy1, u[a, b], u[a, b + 1], u[a + 1, b],
                                    u[a + 1, b + 1], v[a, b], v[a, b + 1], v[a + 1, b], v[a + 1, b + 1], W)
     return whole.sum(), halves.sum()
+
+
+@njit(cache=True, error_model="numpy")
+def _cell_span(c, corners, n):
+    """The pixels [lo, hi) of cell c along an axis of n pixels (the last cell holds the last pixel too)."""
+    lo, hi = corners[2 * c], corners[2 * c + 2]
+    return lo, (n if hi == n - 1 else hi)
+
+
+@njit(cache=True, error_model="numpy")
+def unfilled_pixels(filled, xs, ys, w, h):
+    """(x, y) (M,) int64: the pixels of the cells ``fill`` left (filled 0), row by row of cells."""
+    ncy, ncx = filled.shape
+    m = 0
+    for cy in range(ncy):
+        y0, y1 = _cell_span(cy, ys, h)
+        for cx in range(ncx):
+            if filled[cy, cx] == 0:
+                x0, x1 = _cell_span(cx, xs, w)
+                m += (x1 - x0) * (y1 - y0)
+    x, y = np.empty(m, np.int64), np.empty(m, np.int64)
+    k = 0
+    for cy in range(ncy):
+        y0, y1 = _cell_span(cy, ys, h)
+        for cx in range(ncx):
+            if filled[cy, cx] == 0:
+                x0, x1 = _cell_span(cx, xs, w)
+                for yy in range(y0, y1):
+                    for xx in range(x0, x1):
+                        x[k], y[k] = xx, yy
+                        k += 1
+    return x, y
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def scatter(mapx, mapy, x, y, q):
+    """mapx[y, x], mapy[y, x] = q (M, 2)."""
+    for i in prange(len(x)):
+        mapx[y[i], x[i]], mapy[y[i], x[i]] = q[i, 0], q[i, 1]
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
