@@ -28,19 +28,26 @@ class _Solution:
     status: int
 
 
-def levenberg_marquardt(fun, jac, x0, max_nfev=200, tol=1e-12):
+def levenberg_marquardt(fun, jac, x0, max_nfev=200, tol=1e-12, prior=None):
     """Unbounded least squares min |fun(x)|^2 / 2 by Levenberg-Marquardt on the normal equations
     (J^T J + lam diag(J^T J)) dx = -J^T r, a Cholesky a step: for many parameters this is what
     scipy's trf costs an SVD for. Stops when a step changes the cost or x by less than tol
-    (relative), or after max_nfev evaluations. status: 1 converged, 0 out of evaluations."""
+    (relative), or after max_nfev evaluations. status: 1 converged, 0 out of evaluations.
+    prior (columns, weights): fun's last len(columns) residuals are weights * x[columns] less their
+    means, and jac gives only the rows before them (their part of J^T J is diagonal: it is added as
+    such, not multiplied out)."""
     x = np.asarray(x0, dtype=np.float64).copy()
     r = fun(x)
     cost = 0.5 * float(r @ r)
     lam, nfev = 1e-3, 1
+    cols, weights = prior if prior is not None else (np.zeros(0, np.intp), np.zeros(0))
+    m = len(r) - len(cols)
     while nfev < max_nfev:
         J = jac(x)
         A = J.T @ J
-        g = J.T @ r
+        g = J.T @ r[:m]
+        A[cols, cols] += weights ** 2
+        g[cols] += weights * r[m:]
         d = np.maximum(np.diag(A), 1e-12 * max(1.0, float(np.max(np.diag(A)))))
         while nfev < max_nfev:
             try:
@@ -220,15 +227,20 @@ def _refine(model, p_world, q_obs, free=None, prior_sigma=None, prior_mean=None,
         prior = (intr[has_prior] - mean[has_prior]) / sig[has_prior]
         return np.concatenate([pixel_weight * d.ravel(), prior])
 
-    def jac(x):
+    cols = ([] if fix_pose else list(range(6))) + list(6 + idx_free)
+    prior_cols = npose + np.searchsorted(idx_free, np.flatnonzero(has_prior))   # the prior rows' columns
+    prior_weights = 1.0 / sig[has_prior]
+
+    def pixel_jac(x):
         r, t, intr = unpack(x)
         m = model.copy_with(r, t, intr)
         _, J = m.project_world(p_world, jacobian=True)
-        J = J.reshape(-1, 6 + n)
-        cols = ([] if fix_pose else list(range(6))) + list(6 + idx_free)
-        Jp = np.zeros((int(has_prior.sum()), len(cols)))
-        Jp[np.arange(Jp.shape[0]), npose + np.searchsorted(idx_free, np.flatnonzero(has_prior))] = 1.0 / sig[has_prior]
-        return np.vstack([pixel_weight * J[:, cols], Jp])
+        return pixel_weight * J.reshape(-1, 6 + n)[:, cols]
+
+    def jac(x):
+        Jp = np.zeros((len(prior_cols), len(cols)))
+        Jp[np.arange(len(prior_cols)), prior_cols] = prior_weights
+        return np.vstack([pixel_jac(x), Jp])
 
     x0 = np.concatenate([[] if fix_pose else np.concatenate([model.rvec, model.tvec]), model.intrinsics[idx_free]])
     if not np.all(np.isfinite(fun(x0))):
@@ -242,7 +254,7 @@ def _refine(model, p_world, q_obs, free=None, prior_sigma=None, prior_mean=None,
         kw["bounds"] = (lo, hi)
     try:
         if len(x0) > LM_ABOVE_PARAMS and not kw:   # many parameters, no bounds, no robust loss
-            sol = levenberg_marquardt(fun, jac, x0, max_nfev=max_nfev)
+            sol = levenberg_marquardt(fun, pixel_jac, x0, max_nfev=max_nfev, prior=(prior_cols, prior_weights))
         else:
             sol = scipy.optimize.least_squares(fun, x0, jac=jac, method="trf", x_scale="jac", max_nfev=max_nfev,
                                                xtol=1e-12, ftol=1e-12, gtol=1e-12, **kw)

@@ -224,3 +224,45 @@ def test_an_eight_camera_head_end_to_end(tmp_path):
     assert np.max(pano.wrapped_pixel_error(got[good], want[good], room.image_size[0])) <= MAP_TOLERANCE_PX
     _, views = build_views(model, "rig")                               # one virtual camera per camera
     assert [v.camera for v in views] == list(range(8))
+
+
+@pytest.mark.parametrize("head", ["ladybug2", "ladybug5p", "eight"])
+def test_compiled_full_jacobian_against_central_differences(head, tmp_path):
+    """kernels.rig.jacobians: every column (pose, each camera's rotation, centre and lens, the head scale,
+    the inverse radius) against central differences of the projection, on heads whose cameras are
+    turned, moved and bent well beyond a factory's (0.5 deg, 5 mm, 2 %), at 0.6 m to 40 m, sphere 4 m."""
+    from panok_cv.geometry import pano
+    from panok_cv.heads import load_head
+    layout = load_head(eight_camera_layout(tmp_path / "eight.json") if head == "eight" else head)
+    rng = np.random.default_rng(7)
+    m = LadybugRigModel((2048, 1024), rvec=rng.normal(0, 0.2, 3), tvec=rng.normal(0, 0.3, 3), layout=layout)
+    x = m.intrinsics.copy()
+    per = x[:8 * len(layout.cameras)].reshape(-1, 8)
+    per[:, 0:3] += rng.normal(0, np.deg2rad(0.5), per[:, 0:3].shape)
+    per[:, 3:6] += rng.normal(0, 0.005, per[:, 3:6].shape)
+    per[:, 6:8] += rng.normal(0, 0.02, per[:, 6:8].shape)
+    x[-1] = 1.0 / 4.0
+    m = m.copy_with(intrinsics=x)
+    d = rng.normal(size=(300, 3))
+    p_head = d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0.6, 40.0, (300, 1))
+    p = (p_head - m.tvec) @ cv2_rotation(m.rvec)                     # room points of those head points
+    own = m.camera_of_point(p_head)
+    m.fixed_owners = (p, own)                                          # differences through the same cameras
+    _, J = m.project_world(p, jacobian=True)
+    x0 = np.concatenate([m.rvec, m.tvec, m.intrinsics])
+    for k in range(len(x0)):
+        h = 1e-6 * max(1.0, abs(x0[k]))
+        xp, xm = x0.copy(), x0.copy()
+        xp[k] += h
+        xm[k] -= h
+        mp, mm = m.copy_with(xp[:3], xp[3:6], xp[6:]), m.copy_with(xm[:3], xm[3:6], xm[6:])
+        mp.fixed_owners = mm.fixed_owners = (p, own)
+        diff = mp.project_world(p) - mm.project_world(p)
+        diff[:, 0] = pano.wrap_du(diff[:, 0], 2048)
+        num = diff / (2 * h)
+        assert np.max(np.abs(J[:, :, k] - num) / np.maximum(1.0, np.abs(num))) < 1e-5, (head, k)
+
+
+def cv2_rotation(rvec):
+    import cv2
+    return cv2.Rodrigues(np.asarray(rvec, float).reshape(3, 1))[0]

@@ -9,7 +9,7 @@ the sphere point, the nearest axis from its stitch centre). The first owner in t
 returned; a point no camera owns takes the seeing camera whose image comes nearest its own region, and a
 point no camera sees the nearest axis. Any number of cameras. Constants come from
 ``LadybugRigModel._kernel_constants``; the entry points are ``project_by_owner`` (points and a pose),
-``pose_jacobian`` and ``project_through`` (points through given cameras), ``regions`` (panorama
+``jacobians`` and ``project_through`` (points through given cameras), ``regions`` (panorama
 directions: which camera owns each, and a camera's seam margin), ``unproject`` (panorama pixels: the
 owning camera's ray), and ``owner_cells`` / ``direction_cells`` (the cells' proofs, built once a model).
 """
@@ -533,14 +533,22 @@ def project_through(p, R, T, cams, C, A, EA, K0, K1, B, rho, W, H):
     return q
 
 
+# the columns of jacobians' camera part: d(u, v) / d(its rotation mismatch (3), its centre (3), its lens
+# mismatch k0, k1 (2), its stitch origin B (3), the inverse stitching radius rho (1))
+JAC_ROTATION, JAC_CENTRE, JAC_LENS, JAC_ORIGIN, JAC_RHO, JAC_CAMERA_COLUMNS = 0, 3, 6, 8, 11, 12
+
+
 @njit(cache=True, error_model="numpy", parallel=True)
-def pose_jacobian(p, R, T, dR, cams, C, A, EA, K0, K1, B, rho, W, H):
-    """d(u, v)/d(rvec, tvec) (N, 2, 6) of points p (N, 3) (head frame R p + T; dR (3, 3, 3), [i, j, k] =
-    dR_ij / dr_k) through their cameras cams (N,): the chain of the lens mismatch, the rotation mismatch,
-    the stitcher's sphere hit from its origin and the panorama's longitude and latitude
-    (LadybugRigModel._through_camera's analytic jacobian, per point), then the pose."""
+def jacobians(p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, W, H, intrinsics):
+    """(d(u, v)/d(rvec, tvec) (N, 2, 6), d(u, v)/d(camera) (N, 2, JAC_CAMERA_COLUMNS), or (0, 2, ...) when
+    not intrinsics) of points p (N, 3) (head frame R p + T; dR (3, 3, 3), [i, j, k] = dR_ij / dr_k)
+    through their cameras cams (N,): the chain of the lens mismatch, the rotation mismatch (dEA
+    (n_cam, 3, 3, 3), [k, i, j, m] = d(E_k A_k)_ij / dr_m), the stitcher's sphere hit from its origin and
+    the panorama's longitude and latitude, per point, then the pose. The camera columns are those of
+    the point's own camera (the model places them)."""
     n = p.shape[0]
     J = np.empty((n, 2, 6))
+    Jc = np.empty((n if intrinsics else 0, 2, JAC_CAMERA_COLUMNS))
     for block in prange((n + BLOCK - 1) // BLOCK):
         Jl = np.empty((3, 3))
         M1 = np.empty((3, 3))
@@ -600,6 +608,32 @@ def pose_jacobian(p, R, T, dR, cams, C, A, EA, K0, K1, B, rho, W, H):
             pw1 = P10 * w0 + P11 * w1 + P12 * w2
             Dw0 = (t * P00 + pw0 * dt_dbeta * b0, t * P01 + pw0 * dt_dbeta * b1, t * P02 + pw0 * dt_dbeta * b2)
             Dw1 = (t * P10 + pw1 * dt_dbeta * b0, t * P11 + pw1 * dt_dbeta * b1, t * P12 + pw1 * dt_dbeta * b2)
+            if intrinsics:
+                # lens: dw/dk_j = EA (ct e, -st) dtheta'/dk_j, dtheta'/dk = (theta, theta^3)
+                h0 = EA[k, 0, 0] * ct * e0 + EA[k, 0, 1] * ct * e1 - EA[k, 0, 2] * st
+                h1 = EA[k, 1, 0] * ct * e0 + EA[k, 1, 1] * ct * e1 - EA[k, 1, 2] * st
+                h2 = EA[k, 2, 0] * ct * e0 + EA[k, 2, 1] * ct * e1 - EA[k, 2, 2] * st
+                dh0 = Dw0[0] * h0 + Dw0[1] * h1 + Dw0[2] * h2
+                dh1 = Dw1[0] * h0 + Dw1[1] * h1 + Dw1[2] * h2
+                Jc[i, 0, JAC_LENS], Jc[i, 1, JAC_LENS] = dh0 * theta, dh1 * theta
+                Jc[i, 0, JAC_LENS + 1], Jc[i, 1, JAC_LENS + 1] = dh0 * theta ** 3, dh1 * theta ** 3
+                for m in range(3):    # rotation mismatch: dw/dr_m = dEA_m dl
+                    x0 = dEA[k, 0, 0, m] * dl0 + dEA[k, 0, 1, m] * dl1 + dEA[k, 0, 2, m] * dl2
+                    x1 = dEA[k, 1, 0, m] * dl0 + dEA[k, 1, 1, m] * dl1 + dEA[k, 1, 2, m] * dl2
+                    x2 = dEA[k, 2, 0, m] * dl0 + dEA[k, 2, 1, m] * dl1 + dEA[k, 2, 2, m] * dl2
+                    Jc[i, 0, JAC_ROTATION + m] = Dw0[0] * x0 + Dw0[1] * x1 + Dw0[2] * x2
+                    Jc[i, 1, JAC_ROTATION + m] = Dw1[0] * x0 + Dw1[1] * x1 + Dw1[2] * x2
+                # stitch origin: dS/dB = rho I + w dt/dB^T, dt/dB = -rho w + rho^2 / Q (beta w - B)
+                db0 = -rho * w0 + rho * rho / Q * (beta * w0 - b0)
+                db1 = -rho * w1 + rho * rho / Q * (beta * w1 - b1)
+                db2 = -rho * w2 + rho * rho / Q * (beta * w2 - b2)
+                Jc[i, 0, JAC_ORIGIN], Jc[i, 1, JAC_ORIGIN] = rho * P00 + pw0 * db0, rho * P10 + pw1 * db0
+                Jc[i, 0, JAC_ORIGIN + 1], Jc[i, 1, JAC_ORIGIN + 1] = rho * P01 + pw0 * db1, rho * P11 + pw1 * db1
+                Jc[i, 0, JAC_ORIGIN + 2], Jc[i, 1, JAC_ORIGIN + 2] = rho * P02 + pw0 * db2, rho * P12 + pw1 * db2
+                # inverse radius: dS/drho = B + w dt/drho, dt/drho = -beta - rho (|B|^2 - beta^2) / Q
+                dt_drho = -beta - rho * (bb - beta * beta) / Q
+                Jc[i, 0, JAC_RHO] = P00 * b0 + P01 * b1 + P02 * b2 + pw0 * dt_drho
+                Jc[i, 1, JAC_RHO] = P10 * b0 + P11 * b1 + P12 * b2 + pw1 * dt_drho
             for c in range(3):
                 m0 = Dw0[0] * M1[0, c] + Dw0[1] * M1[1, c] + Dw0[2] * M1[2, c]    # d/d d
                 m1 = Dw1[0] * M1[0, c] + Dw1[1] * M1[1, c] + Dw1[2] * M1[2, c]
@@ -613,7 +647,10 @@ def pose_jacobian(p, R, T, dR, cams, C, A, EA, K0, K1, B, rho, W, H):
                 v2 = dR[2, 0, c] * P0 + dR[2, 1, c] * P1 + dR[2, 2, c] * P2
                 J[i, 0, c] = J[i, 0, 3] * v0 + J[i, 0, 4] * v1 + J[i, 0, 5] * v2
                 J[i, 1, c] = J[i, 1, 3] * v0 + J[i, 1, 4] * v1 + J[i, 1, 5] * v2
-    return J
+            if intrinsics:            # the camera's centre moves the ray's start: -dq/dp_head
+                for c in range(3):
+                    Jc[i, 0, JAC_CENTRE + c], Jc[i, 1, JAC_CENTRE + c] = -J[i, 0, 3 + c], -J[i, 1, 3 + c]
+    return J, Jc
 
 
 # ---- owner cells: which cameras can own the points of a cube-map cell of directions, proven per cell ----

@@ -207,7 +207,7 @@ class KMeansGridModel(CameraModel):
         W = None
         table = self._cache["table"] if self._table_built() else None
         if table is None or node_weights:
-            corner_w = self.node_weights(table_directions()[idx.ravel()]).reshape(len(v), 4, -1)   # (N, 4, k)
+            corner_w = self._corner_weights(idx)                                # (N, 4, k)
             W = np.einsum("nc,nck->nk", w, corner_w)
             corners = np.concatenate([corner_w @ A, corner_w @ O], axis=2)     # (N, 4, 6)
         else:
@@ -218,6 +218,16 @@ class KMeansGridModel(CameraModel):
         a_v = np.einsum("ncd,nce->nde", corners[:, :, :3], cells[2])
         o_v = np.einsum("ncd,nce->nde", corners[:, :, 3:], cells[2])
         return W, a, o, a_v, o_v
+
+    def _corner_weights(self, idx):
+        """node_weights at the table nodes idx (N, 4) -> (N, 4, k). The last answer is kept: a fixed
+        point's iterations, and a fit's jacobian after them, stay in the same cells."""
+        last = self._cache.get("corner_weights")
+        if last is not None and last[0].shape == idx.shape and np.array_equal(last[0], idx):
+            return last[1]
+        w = self.node_weights(table_directions()[idx.ravel()]).reshape(idx.shape + (-1,))
+        self._cache["corner_weights"] = (idx, w)
+        return w
 
     def correction(self, v):
         """Direction correction t(v) (N, 3) and ray origin o(v) (N, 3) at head directions v."""

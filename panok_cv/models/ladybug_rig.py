@@ -23,6 +23,7 @@ Derivatives are analytic (chain of the steps above). The projection, its pose ja
 unprojection are compiled kernels (kernels/rig.py), exact for any number of cameras.
 """
 import collections
+import functools
 import warnings
 
 import cv2
@@ -68,65 +69,29 @@ CELL_DEPTHS = np.array([0.125, 0.1875, 0.25, 0.375, 0.5, 0.75, 1.0, 1.5, 2.0, 3.
 NO_CELLS = (0, np.empty(0, np.int8), np.empty(0, np.float32), np.empty((0, rig_kernel.MAX_CANDIDATES), np.int64),
             np.empty((0, rig_kernel.MAX_CANDIDATES), np.int64), np.empty((0, rig_kernel.MAX_CANDIDATES), np.float32),
             np.empty(0, np.float32), 0, np.empty(0, np.int8))   # the kernels without cells
+NO_ROTATION_DERIVATIVES = np.empty((0, 3, 3, 3))   # kernels.rig.jacobians without the camera columns
 
 
-def _unit_sphere_hit(b, w, rho, jacobian=True):
-    """Direction U (unit) of the point where the ray b + s w (unit w) meets the sphere of radius 1/rho.
-
+def _unit_sphere_hit(b, w, rho):
+    """Direction U (unit) of the point where the ray b + s w (unit w) meets the sphere of radius 1/rho:
     U = rho b + t w with t = -rho (b.w) + sqrt(1 - rho^2 (|b|^2 - (b.w)^2)); exact at rho = 0 (U = w).
-    b: (N, 3), or (3,) for one origin. Returns U and, with jacobian, dU/dw (N,3,3), dU/db (N,3,3),
-    dU/drho (N,3).
-    """
-    if not jacobian:
-        b = np.asarray(b, dtype=np.float64)
-        beta = w @ b if b.ndim == 1 else np.einsum("ij,ij->i", b, w)
-        bb = b @ b if b.ndim == 1 else np.einsum("ij,ij->i", b, b)
-        t = np.sqrt(1.0 - rho * rho * (bb - beta * beta)) - rho * beta
-        return rho * b + t[:, None] * w
-    beta = np.einsum("ij,ij->i", b, w)
-    bb = np.einsum("ij,ij->i", b, b)
-    Q = np.sqrt(1.0 - rho * rho * (bb - beta * beta))
-    t = -rho * beta + Q
-    U = rho * b + t[:, None] * w
-    dt_dbeta = -rho + rho * rho * beta / Q
-    dt_db = -rho * w + (rho * rho / Q)[:, None] * (beta[:, None] * w - b)
-    dt_drho = -beta + (-rho * bb + rho * beta * beta) / Q
-    eye = np.eye(3)
-    dU_dw = t[:, None, None] * eye + w[:, :, None] * (dt_dbeta[:, None] * b)[:, None, :]
-    dU_db = rho * eye + w[:, :, None] * dt_db[:, None, :]
-    dU_drho = b + w * dt_drho[:, None]
-    return U, dU_dw, dU_db, dU_drho
+    b: (N, 3), or (3,) for one origin (the kernels' _stitched, per point)."""
+    b = np.asarray(b, dtype=np.float64)
+    beta = w @ b if b.ndim == 1 else np.einsum("ij,ij->i", b, w)
+    bb = b @ b if b.ndim == 1 else np.einsum("ij,ij->i", b, b)
+    t = np.sqrt(1.0 - rho * rho * (bb - beta * beta)) - rho * beta
+    return rho * b + t[:, None] * w
 
 
-def lens_mismatch(d, k0, k1, jacobian=False):
+def lens_mismatch(d, k0, k1):
     """Remap the angle from the camera axis: theta' = theta (1 + k0 + k1 theta^2), azimuth kept.
-
-    d (N,3) any length -> d' (N,3) unit; with jacobian dd'/dd (N,3,3) and dd'/d[k0,k1] (N,3,2).
-    """
+    d (N,3) any length -> d' (N,3) unit (the kernels' _bent, per point)."""
     rho = np.hypot(d[:, 0], d[:, 1])
-    r2 = rho * rho + d[:, 2] ** 2
     theta = np.arctan2(rho, d[:, 2])
     tp = theta * (1.0 + k0 + k1 * theta * theta)
     safe = np.where(rho > 0, rho, 1.0)
     e = np.where(rho[:, None] > 0, d[:, :2] / safe[:, None], np.array([1.0, 0.0]))
-    st, ct = np.sin(tp), np.cos(tp)
-    dp = np.column_stack([st[:, None] * e, ct])
-    if not jacobian:
-        return dp
-    dtp_dt = 1.0 + k0 + 3.0 * k1 * theta * theta
-    # d theta / d d: (z/r^2) e on x,y and -rho/r^2 on z
-    dth = np.column_stack([(d[:, 2] / r2)[:, None] * e, -rho / r2])
-    dtp = dtp_dt[:, None] * dth                                   # (N,3)
-    J = np.zeros((len(d), 3, 3))
-    J[:, :2, :] = (ct[:, None, None] * e[:, :, None]) * dtp[:, None, :]
-    de = (np.eye(2) - e[:, :, None] * e[:, None, :]) / safe[:, None, None]   # (N,2,2)
-    J[:, :2, :2] += st[:, None, None] * de
-    J[:, 2, :] = -st[:, None] * dtp
-    dk = np.zeros((len(d), 3, 2))
-    for j, dtp_dk in enumerate((theta, theta ** 3)):
-        dk[:, :2, j] = (ct * dtp_dk)[:, None] * e
-        dk[:, 2, j] = -st * dtp_dk
-    return dp, J, dk
+    return np.column_stack([np.sin(tp)[:, None] * e, np.cos(tp)])
 
 
 def _rownorm(x):
@@ -260,32 +225,15 @@ class LadybugRigModel(CameraModel):
         return self._through_camera(np.asarray(p_head, dtype=np.float64).reshape(-1, 3), i)[0]
 
     # ---- core ---------------------------------------------------------------------------------------
-    def _through_camera(self, p, i, jacobian=False):
+    def _through_camera(self, p, i):
+        """(pixels (N, 2), stitched directions S (N, 3)) of head-frame points through camera i (numpy; the
+        kernels' _through per point)."""
         rot, C, K0, K1, _ = self._unpack()
-        rho = self.inv_stitch_radius
         A = self.frames[i]
-        E, dE = rotation.rotation_and_jacobian(rot[i])
-        d = (p - C[i]) @ A
-        B = self.stitch_origins()[i]
-        if not jacobian:
-            w = lens_mismatch(d, K0[i], K1[i]) @ (E @ A).T
-            S = _unit_sphere_hit(B, w, rho, jacobian=False)
-            return pano.pano_from_head(S, self.image_size), S
-        dp, Jl, Jk = lens_mismatch(d, K0[i], K1[i], jacobian=True)
-        EA = E @ A
-        w = dp @ EA.T
-        S, dS_dw, dS_db, dS_drho = _unit_sphere_hit(np.broadcast_to(B, p.shape).copy(), w, rho)
-        q, JP = pano.pano_from_head(S, self.image_size, jacobian=True)
-        JPw = JP @ dS_dw                                     # dq/dw (N,2,3)
-        dw_dd = EA @ Jl @ A.T                                 # dw/dp (N,3,3)  (dd/dp = A^T)
-        J_p = JPw @ dw_dd
-        J_c = -J_p                                            # dq/d(ray centre)
-        J_b = JP @ dS_db                                      # dq/d(stitch origin)
-        dw_dr = np.stack([dp @ (dE[:, :, k] @ A).T for k in range(3)], axis=2)   # dw/dr (N,3,3)
-        J_r = JPw @ dw_dr
-        J_k = JPw @ (EA @ Jk)
-        J_R = np.einsum("nij,nj->ni", JP, dS_drho)            # d/d(1/R)
-        return q, S, J_p, J_r, J_c, J_b, J_k, J_R
+        E = rotation.rotation_and_jacobian(rot[i])[0]
+        w = lens_mismatch((p - C[i]) @ A, K0[i], K1[i]) @ (E @ A).T
+        S = _unit_sphere_hit(self.stitch_origins()[i], w, self.inv_stitch_radius)
+        return pano.pano_from_head(S, self.image_size), S
 
     def _owners_for(self, p, with_consistency=False):
         """The camera each head-frame point goes through (see _project_by_owner); with_consistency: also
@@ -403,24 +351,41 @@ class LadybugRigModel(CameraModel):
         raw += k["principal"][cams]
         return raw
 
+    @functools.cached_property
+    def _layout_constants(self):
+        """The layout's per-camera constants, which no intrinsic changes (computed once; a model's copies
+        share them): A (its frame), its axis, the nominal lens and sensor, and the angle off the axis of
+        the nominal lens' circle inscribed in the sensor."""
+        cams = self.layout.cameras
+        A = np.asarray(self.frames, dtype=np.float64)
+        inscribed = []
+        for cam in cams:
+            (w, h), (cx, cy) = cam.sensor_size, cam.principal_point
+            r_in = min(cx + 0.5, w - 0.5 - cx, cy + 0.5, h - 0.5 - cy) / cam.focal_px
+            theta = r_in
+            for _ in range(20):   # Newton on theta + k1 theta^3 = r_in
+                theta -= (theta + cam.k1 * theta ** 3 - r_in) / (1.0 + 3.0 * cam.k1 * theta ** 2)
+            inscribed.append(theta)
+        return {"A": A, "axis": np.ascontiguousarray(A[:, :, 2]),
+                "focal": np.array([c.focal_px for c in cams], float), "k1": np.array([c.k1 for c in cams], float),
+                "principal": np.array([c.principal_point for c in cams], float),
+                "sensor": np.array([c.sensor_size for c in cams], float), "inscribed": np.array(inscribed)}
+
     def _camera_constants(self):
-        """Per camera (arrays over cameras): A (its frame), M = A^T E A (its fitted rotation in that
-        frame), C, the lens mismatch K0, K1, the layout's nominal lens and sensor, and the seam scores'
-        constants (stitch origins B, axes); cached for the current intrinsics (small calls are many)."""
+        """Per camera (arrays over cameras): the layout's (_layout_constants), M = A^T E A (its fitted
+        rotation in its frame), C, the lens mismatch K0, K1, and the seam scores' constants (stitch origins
+        B); cached for the current intrinsics (small calls are many)."""
         key = self.intrinsics.tobytes()
         if self._cache.get("camera_constants_key") != key:
             rot, C, K0, K1, _ = self._unpack()
-            A = np.asarray(self.frames, dtype=np.float64)
-            B, axis, rho = self.stitch_origins(), np.ascontiguousarray(A[:, :, 2]), self.inv_stitch_radius
+            lay = self._layout_constants
+            A, axis = lay["A"], lay["axis"]
+            B, rho = self.stitch_origins(), self.inv_stitch_radius
             E = np.array([cv2.Rodrigues(r.reshape(3, 1))[0] for r in rot])
-            cams = self.layout.cameras
             self._cache["camera_constants"] = {
-                "A": A, "M": np.einsum("kji,kjl,klm->kim", A, E, A), "EA": E @ A, "C": C, "K0": K0, "K1": K1,
-                "B": B, "axis": axis, "rho_B": rho * B, "rho_B_axis": rho * np.einsum("ij,ij->i", B, axis),
-                "rho2_BB": rho * rho * np.einsum("ij,ij->i", B, B),
-                "focal": np.array([c.focal_px for c in cams], float), "k1": np.array([c.k1 for c in cams], float),
-                "principal": np.array([c.principal_point for c in cams], float),
-                "sensor": np.array([c.sensor_size for c in cams], float)}
+                **lay, "M": np.einsum("kji,kjl,klm->kim", A, E, A), "EA": E @ A, "C": C, "K0": K0, "K1": K1,
+                "B": B, "rho_B": rho * B, "rho_B_axis": rho * np.einsum("ij,ij->i", B, axis),
+                "rho2_BB": rho * rho * np.einsum("ij,ij->i", B, B)}
             self._cache["camera_constants_key"] = key
         return self._cache["camera_constants"]
 
@@ -428,20 +393,10 @@ class LadybugRigModel(CameraModel):
         """(n_cam,): cos of the angle off each camera's axis (seen from its centre) within which every
         point lands on its sensor: the nominal lens' inscribed circle, less the rotation and lens
         mismatch there."""
-        key = self.intrinsics.tobytes()
-        if self._cache.get("surely_seen_key") != key:
-            rot, _, K0, K1, _ = self._unpack()
-            out = []
-            for i, cam in enumerate(self.layout.cameras):
-                (w, h), (cx, cy) = cam.sensor_size, cam.principal_point
-                r_in = min(cx + 0.5, w - 0.5 - cx, cy + 0.5, h - 0.5 - cy) / cam.focal_px
-                theta = r_in
-                for _ in range(20):   # Newton on theta + k1 theta^3 = r_in
-                    theta -= (theta + cam.k1 * theta ** 3 - r_in) / (1.0 + 3.0 * cam.k1 * theta ** 2)
-                slack = np.linalg.norm(rot[i]) + theta * (abs(K0[i]) + abs(K1[i]) * theta ** 2) + 1e-6
-                out.append(np.cos(np.clip(theta - slack, 0.0, np.pi)))
-            self._cache["surely_seen"], self._cache["surely_seen_key"] = np.array(out), key
-        return self._cache["surely_seen"]
+        rot, _, K0, K1, _ = self._unpack()
+        theta = self._layout_constants["inscribed"]
+        slack = np.linalg.norm(rot, axis=1) + theta * (np.abs(K0) + np.abs(K1) * theta ** 2) + 1e-6
+        return np.cos(np.clip(theta - slack, 0.0, np.pi))
 
     def sees(self, p_head, i, cos_axis=None):
         """bool (N,): camera i (an index, or one per point) sees the head-frame points: within VIEW_LIMIT
@@ -494,35 +449,35 @@ class LadybugRigModel(CameraModel):
     def project_head(self, p_head, jacobian=False):
         if not jacobian:
             return self._project_by_owner(p_head)[1]
-        p = np.asarray(p_head, dtype=np.float64)
-        return self._project_through_owners(p, self._owners_for(p))
+        q, J = self.project_world(p_head, ZERO, ZERO, jacobian=True)   # the head pose: d/dt = d/dp_head
+        return q, J[:, :, 3:6], J[:, :, 6:]
 
-    def _project_through_owners(self, p, own):
-        """(q, dq/dp_head, dq/d intrinsics) of head-frame points p through the cameras own (N,): the
-        analytic chain (_through_camera) per camera."""
-        n = len(p)
-        q = np.full((n, 2), np.nan)
-        J_p = np.full((n, 2, 3), np.nan)
-        J_i = np.zeros((n, 2, self.n_intrinsics))
-        for i in range(len(self.frames)):
-            m = own == i
-            if not m.any():
-                continue
-            qi, _, jp, jr, jc, jb, jk, jR = self._through_camera(p[m], i, jacobian=True)
-            q[m], J_p[m] = qi, jp
-            base = len(PER_CAMERA) * i
-            J_i[m, :, base:base + 3] = jr
-            J_i[m, :, base + 3:base + 6] = jc
-            J_i[m, :, base + 6:base + 8] = jk
-            J_i[m, :, SCALE] = (jc + jb) @ self.nominal_centres[i]
-            J_i[m, :, INV_RADIUS] = jR
-        return q, J_p, J_i
+    def _intrinsics_jacobian(self, Jc, own):
+        """d(u, v)/d intrinsics (N, 2, n) from the kernel's camera columns (kernels.rig.jacobians) of each
+        point's own camera: its rotation, centre and lens parameters, the head scale (it scales every
+        camera's nominal centre, and so its ray's start and its stitch origin) and the inverse radius."""
+        n = len(own)
+        J = np.zeros((n, 2, self.n_intrinsics))
+        rows, base = np.arange(n), len(PER_CAMERA) * own
+        for c in range(len(PER_CAMERA)):   # rx ry rz, x y z, k0 k1: the kernel's first columns, in that order
+            J[rows, :, base + c] = Jc[:, :, c]
+        moves = Jc[:, :, rig_kernel.JAC_CENTRE:rig_kernel.JAC_CENTRE + 3] + \
+            Jc[:, :, rig_kernel.JAC_ORIGIN:rig_kernel.JAC_ORIGIN + 3]
+        J[:, :, SCALE] = np.einsum("nrc,nc->nr", moves, self.nominal_centres[own])
+        J[:, :, INV_RADIUS] = Jc[:, :, rig_kernel.JAC_RHO]
+        return J
+
+    def _rotation_derivatives(self):
+        """dEA (n_cam, 3, 3, 3): d(E_k A_k)_ij / d(rotation mismatch_k)_m, for kernels.rig.jacobians."""
+        rot = self._unpack()[0]
+        return np.ascontiguousarray(np.stack([np.einsum("acm,cb->abm", rotation.rotation_and_jacobian(r)[1], A)
+                                              for r, A in zip(rot, self.frames)]))
 
     def project_world(self, p_world, rvec=None, tvec=None, jacobian=False):
-        """As the base class, the pose applied in the compiled kernels (kernels.rig.project_by_owner,
-        pose_jacobian); the intrinsics' jacobian (fits) from the numpy chain. Each point goes through its
-        owner by the seam rule, or, for the very array a fit fixed them for (``fixed_owners``: (p_world,
-        owners)), through those."""
+        """As the base class, in the compiled kernels (kernels.rig.project_by_owner, project_through,
+        jacobians: the pose applied there, the pose's and the intrinsics' jacobians chained per point). Each
+        point goes through its owner by the seam rule, or, for the very array a fit fixed them for
+        (``fixed_owners``: (p_world, owners)), through those."""
         r = self.rvec if rvec is None else as_vector(rvec, 3, "rvec")
         t = self.tvec if tvec is None else as_vector(tvec, 3, "tvec")
         R, dR = rotation.rotation_and_jacobian(r)
@@ -530,19 +485,18 @@ class LadybugRigModel(CameraModel):
         own = fixed[1] if fixed is not None and fixed[0] is p_world else None
         p = np.ascontiguousarray(p_world, dtype=np.float64).reshape(-1, 3)
         k = self._kernel_constants()
-        if jacobian is True:
-            p_head = p @ R.T + t
-            q, J_p, J_i = self._project_through_owners(p_head, self._owners_for(p_head) if own is None else own)
-            return q, np.concatenate([rotation.chain_pose(J_p, dR, p), J_i], axis=2)
         if own is None:
             own, q, _ = self._project_by_owner(p, R=R, t=t)
         else:
-            q = rig_kernel.project_through(p, R, t, np.ascontiguousarray(own, dtype=np.int64), k.C, k.A, k.EA, k.K0,
-                                           k.K1, k.B, k.rho, k.W, k.H)
+            own = np.ascontiguousarray(own, dtype=np.int64)
+            q = rig_kernel.project_through(p, R, t, own, k.C, k.A, k.EA, k.K0, k.K1, k.B, k.rho, k.W, k.H)
         if not jacobian:
             return q
-        return q, rig_kernel.pose_jacobian(p, R, t, np.ascontiguousarray(dR), own, k.C, k.A, k.EA, k.K0, k.K1, k.B,
-                                           k.rho, k.W, k.H)
+        full = jacobian is True
+        J, Jc = rig_kernel.jacobians(p, R, t, np.ascontiguousarray(dR), own, k.C, k.A, k.EA,
+                                     self._rotation_derivatives() if full else NO_ROTATION_DERIVATIVES, k.K0, k.K1,
+                                     k.B, k.rho, k.W, k.H, full)
+        return (q, np.concatenate([J, self._intrinsics_jacobian(Jc, own)], axis=2)) if full else (q, J)
 
     def unproject_head(self, q):
         """Rays (origins, unit directions; head frame) of panorama pixels q (N, 2): the owning camera's
