@@ -46,6 +46,15 @@ def _cell_slopes(table, m, a, b, c, d, f, g):
             (1 - f) * (table[c, m] - table[a, m]) + f * (table[d, m] - table[b, m]))
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _value_and_slopes(table, m, a, b, c, d, f, g):
+    """Column m's bilinear value in the cell (a, b, c, d) at (f, g) and its d/dfu, d/dfv, each corner
+    read once (the stages' stores to their scratch would otherwise make the compiler read them again)."""
+    ta, tb, tc, td = table[a, m], table[b, m], table[c, m], table[d, m]
+    return ((1 - f) * (1 - g) * ta + f * (1 - g) * tb + (1 - f) * g * tc + f * g * td,
+            (1 - g) * (tb - ta) + g * (td - tc), (1 - f) * (tc - ta) + f * (td - tb))
+
+
 # Rows of a block's scratch (SCRATCH_ROWS x BLOCK, one column a point: the stages' loops run over
 # contiguous rows, which the compiler vectorises). Both fixed points solve F(z) = z for the table
 # coordinates z of a direction, F(z) = the coordinates of a vector g(z) read through the table at z: X the
@@ -59,11 +68,12 @@ def _origins(S, m, table, n_lon):
     """Projection's g: g(z) = x - o(z) (o bilinear in the table cell at z) and its slopes, for m points."""
     for j in range(m):
         a, b, c, d, f, g = _corners(S[ZU, j], S[ZV, j], n_lon)
-        wa, wb, wc, wd = (1 - f) * (1 - g), f * (1 - g), (1 - f) * g, f * g
-        for k in range(3):
-            S[G0 + k, j] = S[X0 + k, j] - _read(table, 3 + k, a, b, c, d, wa, wb, wc, wd)
-            ou, ov = _cell_slopes(table, 3 + k, a, b, c, d, f, g)
-            S[GU0 + k, j], S[GV0 + k, j] = -ou, -ov
+        o0, ou0, ov0 = _value_and_slopes(table, 3, a, b, c, d, f, g)
+        o1, ou1, ov1 = _value_and_slopes(table, 4, a, b, c, d, f, g)
+        o2, ou2, ov2 = _value_and_slopes(table, 5, a, b, c, d, f, g)
+        S[G0, j], S[G1, j], S[G2, j] = S[X0, j] - o0, S[X1, j] - o1, S[X2, j] - o2
+        S[GU0, j], S[GU1, j], S[GU2, j] = -ou0, -ou1, -ou2
+        S[GV0, j], S[GV1, j], S[GV2, j] = -ov0, -ov1, -ov2
 
 
 @njit(cache=True, error_model="numpy")
@@ -72,19 +82,17 @@ def _bearings(S, m, table, n_lon):
     (lam = d.t + sqrt((d.t)^2 - |t|^2 + 1)), and its slopes, for m pixels."""
     for j in range(m):
         a, b, c, d, f, g = _corners(S[ZU, j], S[ZV, j], n_lon)
-        wa, wb, wc, wd = (1 - f) * (1 - g), f * (1 - g), (1 - f) * g, f * g
-        t0, t1, t2 = (_read(table, 0, a, b, c, d, wa, wb, wc, wd), _read(table, 1, a, b, c, d, wa, wb, wc, wd),
-                      _read(table, 2, a, b, c, d, wa, wb, wc, wd))
+        t0, tu0, tv0 = _value_and_slopes(table, 0, a, b, c, d, f, g)
+        t1, tu1, tv1 = _value_and_slopes(table, 1, a, b, c, d, f, g)
+        t2, tu2, tv2 = _value_and_slopes(table, 2, a, b, c, d, f, g)
         d0, d1, d2 = S[X0, j], S[X1, j], S[X2, j]
         dt = d0 * t0 + d1 * t1 + d2 * t2
         root = math.sqrt(dt * dt - (t0 * t0 + t1 * t1 + t2 * t2) + 1.0)
         lam = dt + root
         S[G0, j], S[G1, j], S[G2, j] = lam * d0 - t0, lam * d1 - t1, lam * d2 - t2
         # dlam/dt = d + (dt d - t) / root; dg/dz = d (dlam/dt . dt/dz) - dt/dz
-        l0, l1, l2 = d0 + (dt * d0 - t0) / root, d1 + (dt * d1 - t1) / root, d2 + (dt * d2 - t2) / root
-        tu0, tv0 = _cell_slopes(table, 0, a, b, c, d, f, g)
-        tu1, tv1 = _cell_slopes(table, 1, a, b, c, d, f, g)
-        tu2, tv2 = _cell_slopes(table, 2, a, b, c, d, f, g)
+        inv = 1.0 / root
+        l0, l1, l2 = d0 + (dt * d0 - t0) * inv, d1 + (dt * d1 - t1) * inv, d2 + (dt * d2 - t2) * inv
         lu, lv = l0 * tu0 + l1 * tu1 + l2 * tu2, l0 * tv0 + l1 * tv1 + l2 * tv2
         S[GU0, j], S[GU1, j], S[GU2, j] = lu * d0 - tu0, lu * d1 - tu1, lu * d2 - tu2
         S[GV0, j], S[GV1, j], S[GV2, j] = lv * d0 - tv0, lv * d1 - tv1, lv * d2 - tv2
