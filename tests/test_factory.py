@@ -1,6 +1,7 @@
 """The open reader of Ladybug factory calibration files, checked against the file's own 3-D lookup, and
 the rig model on rooms simulated from the REAL Ladybug5+ factory file (drifted)."""
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -146,3 +147,76 @@ def test_a_fit_in_a_wrong_basin_warns():
     q[10, 0] += 25.0
     with pytest.warns(pk.PanokWarning, match=r"control point\(s\) are more than .* px off .* wrong basin"):
         LadybugRigModel.fit(room.control.p_world, q, room.image_size)
+
+
+REAL_RAW = Path(__file__).parent / "data" / "libbeam-ladybug5p" / "ladybug_camera_3_image2.png"
+
+
+def test_portrait_pixels_and_the_files_frame_round_trip(cal):
+    cam = cal.cameras[3]
+    assert cam.reduction((2048, 2464)) == 1 and cam.reduction((1024, 1232)) == 2 and cam.reduction((512, 616)) == 4
+    for bad in ((2464, 2048), (1000, 1232), (1024, 1231), (0, 0)):
+        with pytest.raises(pk.InputError, match="portrait"):
+            cam.reduction(bad)
+    uv = _raw_samples(cam)
+    for k in (1, 2, 4):
+        np.testing.assert_allclose(cam.raw_from_portrait(cam.portrait_from_raw(uv, k), k), uv, atol=1e-9)
+    # full resolution: the portrait's top-left pixel is the file's last row, first column; a reduced
+    # pixel's centre is the centre of the k x k full pixels it covers
+    np.testing.assert_allclose(cam.raw_from_portrait([[0, 0], [2047, 2463]]), [[0, 2047], [2463, 0]])
+    np.testing.assert_allclose(cam.raw_from_portrait([[0, 0]], 2), [[0.5, 2046.5]])
+
+
+def _upright_view(cam, img, K, size, reading=None):
+    import cv2
+    from panok_cv.factory.calibration import FactoryCamera
+    if reading is None:
+        mx, my = cam.upright_view_map(K, size, (img.shape[1], img.shape[0]))
+    else:   # another reading of the file's frame in the portrait image (to show it fails)
+        original = FactoryCamera.portrait_from_raw
+        FactoryCamera.portrait_from_raw = lambda self, uv, k=1: (reading(np.asarray(uv, float).reshape(-1, 2)) - 0.5 * (k - 1)) / k
+        try:
+            mx, my = cam.upright_view_map(K, size, (img.shape[1], img.shape[0]))
+        finally:
+            FactoryCamera.portrait_from_raw = original
+    return cv2.remap(img, mx, my, cv2.INTER_LINEAR)
+
+
+def _long_segments(view):
+    """(M, 4) line segments of at least 150 px (Canny, probabilistic Hough)."""
+    import cv2
+    lines = cv2.HoughLinesP(cv2.Canny(view, 60, 150), 1, np.pi / 720, 60, minLineLength=150, maxLineGap=4)
+    return np.zeros((0, 4)) if lines is None else lines.reshape(-1, 4).astype(float)
+
+
+def test_the_real_camera_3_image_rectifies_straight_and_upright(cal):
+    """The real raw image of this head's camera 3 (half resolution, upright portrait) through the file:
+    a 97 deg pinhole view shows its long edges (railings, ceiling, floor lines) straight, and near the
+    principal point the same picture as the raw image (upright as it, at its scale).
+    The other readings of the file's frame in the portrait (transposed, turned, mirrored) fail."""
+    import cv2
+    cam = cal.cameras[3]
+    img = cv2.imread(str(REAL_RAW), cv2.IMREAD_GRAYSCALE)
+    assert img.shape == (1232, 1024)
+    K = np.array([[350.0, 0, 399.5], [0, 350.0, 399.5], [0, 0, 1]])
+    others = {"transposed": lambda uv: np.column_stack([uv[:, 1], uv[:, 0]]),
+              "turned": lambda uv: np.column_stack([2047 - uv[:, 1], 2463 - uv[:, 0]]),
+              "mirrored": lambda uv: np.column_stack([uv[:, 1], 2463 - uv[:, 0]])}
+    length = lambda s: float(np.sum(np.hypot(s[:, 2] - s[:, 0], s[:, 3] - s[:, 1])))
+    right = _long_segments(_upright_view(cam, img, K, (800, 800)))
+    for name, reading in others.items():
+        assert length(right) > 1.1 * length(_long_segments(_upright_view(cam, img, K, (800, 800), reading))), name
+    # near the principal point a pinhole view at the lens' own focal length is the raw image itself
+    k = cam.reduction((img.shape[1], img.shape[0]))
+    f = cam.equidistant_lens()[0] / k
+    cx, cy = np.round(cam.portrait_from_raw(cam.project_raw(cam.centre + cam.axis), k)[0]).astype(int)
+    half = 160
+    Kc = np.array([[f, 0, half - 0.5], [0, f, half - 0.5], [0, 0, 1]])
+    crop = img[cy - half:cy + half, cx - half:cx + half].astype(float)
+
+    def correlation(view):
+        a, b = crop - crop.mean(), view.astype(float) - view.mean()
+        return float((a * b).sum() / np.sqrt((a * a).sum() * (b * b).sum()))
+    assert correlation(_upright_view(cam, img, Kc, (2 * half, 2 * half))) > 0.9
+    for name, reading in others.items():
+        assert correlation(_upright_view(cam, img, Kc, (2 * half, 2 * half), reading)) < 0.6, name

@@ -11,6 +11,10 @@ Conventions (checked numerically on the real Ladybug5+ file; docs/formats.md):
   opposite; the file's own ``3DSurfaceSpline``, raw -> a point on the stitching sphere, settles it).
 - Raw pixels in the FILE's frame: column = u * 2464 - 0.5, row = v * 2048 - 0.5 (pixel centres at
   integers). The splines are defined on [0, 1]^2: outside either domain a camera sees nothing (NaN).
+- The camera delivers its images upright, in portrait (2048 x 2464, or reduced by an integer k): the
+  file's frame is the sensor's sideways read-out, x_portrait = 2047 - row, y_portrait = column at full
+  resolution (a reduced pixel x covers full pixels k x ... k x + k - 1). Established on the real camera-3
+  image (tests/test_factory.py: of the frame's readings, only this one rectifies its long edges straight).
 """
 from dataclasses import dataclass
 from functools import cached_property
@@ -18,10 +22,13 @@ from functools import cached_property
 import numpy as np
 from scipy.interpolate import NdBSpline
 
-from ..errors import FileFormatError
+from ..errors import FileFormatError, InputError
 from .reader import parse_calibration_text, SPLINE_DEGREE
 
 PANOK_FROM_LADYBUG = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+# the upright view's axes (x right, y down, z the optical axis) in the camera frame (x along the file's
+# columns: down the portrait image; y along its rows: to the portrait's left)
+UPRIGHT_FROM_CAMERA = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
 
 def euler_zyx(rx, ry, rz):
@@ -110,6 +117,41 @@ class FactoryCamera:
         r = np.column_stack([self.to_rectified[0](n), self.to_rectified[1](n)])
         d = self.camera_from_rectified(r) @ self.head_from_camera.T
         return np.broadcast_to(self.centre, d.shape).copy(), d
+
+    # ---- the upright portrait images the camera delivers ---------------------------------------------
+    def reduction(self, image_size):
+        """The integer k of an upright portrait image of (width, height) = (rows, columns of the file's
+        frame) / k; InputError for any other size."""
+        w, h = (int(v) for v in image_size)
+        cols, rows = self.raw_size
+        k = rows // w if w > 0 else 0
+        if k < 1 or w * k != rows or h * k != cols:
+            raise InputError(f"camera {self.index}: a raw image of {w}x{h} is not this camera's upright "
+                             f"portrait ({rows}x{cols}, or that divided by an integer)")
+        return k
+
+    def raw_from_portrait(self, xy, k=1):
+        """Pixels (N, 2) of an upright portrait image reduced by k -> raw pixels (N, 2) in the file's frame."""
+        full = np.asarray(xy, dtype=np.float64).reshape(-1, 2) * k + 0.5 * (k - 1)
+        return np.column_stack([full[:, 1], self.raw_size[1] - 1 - full[:, 0]])
+
+    def portrait_from_raw(self, uv, k=1):
+        """Raw pixels (N, 2), file frame -> pixels of the upright portrait image reduced by k."""
+        uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+        full = np.column_stack([self.raw_size[1] - 1 - uv[:, 1], uv[:, 0]])
+        return (full - 0.5 * (k - 1)) / k
+
+    def upright_view_map(self, K, size, image_size):
+        """(mapx, mapy) float32 for cv2.remap: the ideal pinhole view K (3 x 3) of ``size`` (w, h), upright
+        (x right, y down, along the optical axis), sampled from this camera's upright portrait image of
+        image_size. NaN (remap's border) where the camera sees nothing."""
+        k = self.reduction(image_size)
+        w, h = size
+        x, y = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+        rays = np.column_stack([x.ravel(), y.ravel(), np.ones(x.size)]) @ np.linalg.inv(np.asarray(K, float)).T
+        head = rays @ UPRIGHT_FROM_CAMERA @ self.head_from_camera.T      # upright -> camera -> head
+        q = self.portrait_from_raw(self.project_raw(self.centre + head), k)
+        return q[:, 0].reshape(h, w).astype(np.float32), q[:, 1].reshape(h, w).astype(np.float32)
 
     def in_raw_image(self, uv):
         """(N,) bool: raw pixels on the sensor (pixel centres from 0 to size - 1, edges half a pixel out)."""
