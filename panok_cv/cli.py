@@ -282,6 +282,46 @@ def cmd_remap(a):
     return 0 if not failed else EXIT_BAD_INPUT
 
 
+def cmd_stitch(a):
+    import cv2
+    from .factory import read_ladybug_calibration
+    from .io import atomic_write_bytes, check_output_file
+    from .remap import read_image
+    from .stitch import stitch
+    cal = read_ladybug_calibration(a.file)
+    if len(a.raws) != len(cal.cameras):
+        raise InputError(f"stitch: {len(a.raws)} raw image(s) given; {a.file} has {len(cal.cameras)} cameras "
+                         "(one raw image each, in the file's order)")
+    for path in [a.output] + ([a.seams] if a.seams else []):
+        if not str(path).lower().endswith(".png"):
+            raise InputError(f"{path}: the panorama and the seams are written as PNG (name it .png)")
+        check_output_file(path)
+    raws = []
+    for path in a.raws:
+        img, why = read_image(path)
+        if img is None:
+            raise InputError(f"{path}: {why}")
+        raws.append(img)
+    size = parse_size(a.size, "--size")
+    if a.sphere_radius is not None and not (np.isfinite(a.sphere_radius) and a.sphere_radius > 0):
+        raise InputError(f"--sphere-radius: expected a positive radius in metres, got {a.sphere_radius}")
+    if a.blend is not None and not (np.isfinite(a.blend) and a.blend >= 0):
+        raise InputError(f"--blend: expected a width >= 0 in panorama pixels, got {a.blend}")
+    try:
+        result = stitch(cal, raws, size, a.sphere_radius, a.blend, falloff=not a.no_falloff)
+    except InputError as e:
+        raise InputError(f"{e} ({', '.join(a.raws)})") from None
+    encoded = [(a.output, cv2.imencode(".png", result.image)[1].tobytes())]
+    if a.seams:
+        encoded.append((a.seams, cv2.imencode(".png", np.where(result.owner >= 0, result.owner, 255).astype(np.uint8))[1].tobytes()))
+    for path, data in encoded:
+        atomic_write_bytes(path, data)
+    seen = float(np.mean(result.owner >= 0))
+    print(f"wrote {a.output} ({size[0]}x{size[1]}, {100 * seen:.1f} % seen by a camera)" +
+          (f" and {a.seams}" if a.seams else ""))
+    return 0
+
+
 def cmd_compare(a):
     from .calibration import check_image_size, check_pixels
     from .io import read_points_csv
@@ -407,6 +447,24 @@ def build_parser():
     rm.add_argument("--depth", type=float, default=None, help="non-central models: depth (m) the correction is "
                     "made for (default: the model's, e.g. its stitching sphere)")
     rm.set_defaults(func=cmd_remap)
+
+    st = sub.add_parser("stitch", help="stitch one shot's raw images into a panorama through a factory calibration",
+                        description="The raw images of one shot (upright portrait as the camera delivers them, full "
+                        "or integer-reduced resolution, in the file's camera order) -> an equirectangular panorama "
+                        "(docs/conventions.md) with an alpha channel (0 where no camera sees): seams by the "
+                        "nearest axis from the head origin among the cameras that see the sphere point, feathered, "
+                        "the file's falloff correction applied.")
+    st.add_argument("file", help="the factory calibration (ladybug.conf / *.cal)")
+    st.add_argument("raws", nargs="+", help="the raw images, camera 0 first")
+    st.add_argument("-o", "--output", required=True, help="the panorama (PNG, BGRA)")
+    st.add_argument("--size", default="2048x1024", help="panorama WIDTHxHEIGHT (default 2048x1024)")
+    st.add_argument("--sphere-radius", type=float, default=None, help="stitching sphere radius, m (default: the "
+                    "file's SurfaceParameter)")
+    st.add_argument("--blend", type=float, default=None, help="feathering width across seams, panorama px "
+                    "(default: the file's MaxBlendingWidth at 2048 px wide, scaled; 0: hard seams)")
+    st.add_argument("--no-falloff", action="store_true", help="do not apply the file's falloff correction")
+    st.add_argument("--seams", default=None, help="also write this PNG: each pixel's camera index (255: none)")
+    st.set_defaults(func=cmd_stitch)
 
     ex = sub.add_parser("export", help="export a calibration to COLMAP or mrcal",
                         description="colmap: a COLMAP reconstruction (pycolmap; binary, or text with --text) with "
