@@ -15,7 +15,7 @@ _NAMES = {  # public name -> the submodule that defines it
     "load_model": "model_io", "save_model": "model_io", "FORMAT_VERSION": "model_io",
     "calibrate": "calibration", "projectPoints": "api", "undistortPoints": "api",
     "initUndistortRectifyMap": "api", "projection_uncertainty": "uncertainty",
-    "read_ladybug_calibration": "factory", "stitch": "stitch",
+    "read_ladybug_calibration": "factory", "import_head": "factory", "stitch": "stitch",
 }
 _SUBMODULES = ("datasets", "geometry", "photogrammetry", "heads", "io", "remap", "models", "factory", "views",
                "poses", "kernels")

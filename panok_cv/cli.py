@@ -282,6 +282,22 @@ def cmd_remap(a):
     return 0 if not failed else EXIT_BAD_INPUT
 
 
+def cmd_head_import(a):
+    from .factory import import_head
+    from .model_io import save_model
+    from .io import check_output_file
+    check_output_file(a.output)
+    size = parse_size(a.image_size, "--image-size")
+    if a.sphere_radius is not None and not (a.sphere_radius > 0):
+        raise InputError(f"--sphere-radius: expected a positive radius in metres (inf: at infinity), got {a.sphere_radius}")
+    m = import_head(a.file, size, a.sphere_radius)
+    save_model(m, a.output)
+    r = m.stitch_radius
+    print(f"wrote {a.output}: ladybug-rig of {len(m.layout.cameras)} cameras from {a.file}, {size[0]}x{size[1]} "
+          f"panoramas, stitching sphere {r:g} m")
+    return 0
+
+
 def cmd_stitch(a):
     import cv2
     from .factory import read_ladybug_calibration
@@ -447,6 +463,22 @@ def build_parser():
     rm.add_argument("--depth", type=float, default=None, help="non-central models: depth (m) the correction is "
                     "made for (default: the model's, e.g. its stitching sphere)")
     rm.set_defaults(func=cmd_remap)
+
+    hd = sub.add_parser("head", help="heads from factory calibration files",
+                        description="panok head import FILE -o MODEL.json: the calibrated model of the head's "
+                        "stitched panoramas from its factory calibration alone (no control points).")
+    hsub = hd.add_subparsers(dest="head_command", metavar="COMMAND")
+    hi = hsub.add_parser("import", help="a factory calibration (ladybug.conf / *.cal) -> a ladybug-rig model",
+                         description="The non-central model of the head's stitched panoramas from its factory file "
+                         "alone: the cameras' real poses, their lenses' extent, the file's stitching sphere; pose "
+                         "identity (room frame = head frame). docs/formats.md, 'A model from the file'.")
+    hi.add_argument("file", help="the factory calibration (ladybug.conf / *.cal)")
+    hi.add_argument("-o", "--output", required=True, help="the model (JSON)")
+    hi.add_argument("--image-size", default="2048x1024", help="the panoramas' WIDTHxHEIGHT (default 2048x1024)")
+    hi.add_argument("--sphere-radius", type=float, default=None, help="stitching sphere radius, m, as the "
+                    "stitcher used (default: the file's SurfaceParameter; inf: at infinity)")
+    hi.set_defaults(func=cmd_head_import)
+    hd.set_defaults(func=lambda a: (hd.print_help(), EXIT_BAD_INPUT)[1])
 
     st = sub.add_parser("stitch", help="stitch one shot's raw images into a panorama through a factory calibration",
                         description="The raw images of one shot (upright portrait as the camera delivers them, full "

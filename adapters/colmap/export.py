@@ -43,8 +43,9 @@ def _sensor(camera_id):
 
 
 def _control(model):
+    """The model's control points, or none (a model from a factory file): its export has no 3-D points."""
     if model.control is None:
-        raise InputError(f"{model.name} model: it carries no control points (fit it with panok calibrate)")
+        return {"ids": [], "p_world": np.zeros((0, 3)), "q": np.zeros((0, 2))}
     return model.control
 
 
@@ -90,12 +91,18 @@ def central_approximation_note(model):
     else its RMS from the control points against the model's own, and where the exact export is."""
     if model.name == "equirect":
         return None
-    ctrl = _control(model)
     w = model.image_size[0]
     central = EquirectModel(model.image_size, model.rvec, model.tvec)
-    rms = lambda m: float(np.sqrt(np.nanmean(wrapped_pixel_error(m.project_world(ctrl["p_world"]), ctrl["q"], w) ** 2)))
     where = ("DIR/rig/ holds the six real cameras as a COLMAP rig (rig_config.json)" if model.name == "ladybug-rig"
              else "no COLMAP camera model holds it exactly")
+    if model.control is None:   # from a factory file: against the model's own projections all round
+        p = model.reference_points()
+        q = model.project_world(p)
+        rms = float(np.sqrt(np.nanmean(wrapped_pixel_error(central.project_world(p), q, w) ** 2)))
+        return (f"the panorama's EQUIRECTANGULAR camera is a central approximation of the {model.name} model: "
+                f"{rms:.2f} px RMS from the model's own projections of points at 1-30 m all round; {where}")
+    ctrl = model.control
+    rms = lambda m: float(np.sqrt(np.nanmean(wrapped_pixel_error(m.project_world(ctrl["p_world"]), ctrl["q"], w) ** 2)))
     return (f"the panorama's EQUIRECTANGULAR camera is a central approximation of the {model.name} model: "
             f"{rms(central):.2f} px RMS from the control points (the model itself: {rms(model):.2f} px); {where}")
 

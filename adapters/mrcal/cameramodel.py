@@ -30,13 +30,13 @@ def lonlat_intrinsics(image_size):
 
 
 def _central_approximation(model):
-    """(rvec, tvec, RMS px): the equirect pose that best reproduces a non-central model's projections."""
-    ctrl = model.control
-    if ctrl is None:
-        raise InputError(f"{model.name}: no control points to fit a central approximation on")
-    q_model = model.project_world(ctrl["p_world"])
-    fit = EquirectModel.fit(ctrl["p_world"], q_model, model.image_size)
-    err = wrapped_pixel_error(fit.model.project_world(ctrl["p_world"]), q_model, model.image_size[0])
+    """(rvec, tvec, RMS px): the equirect pose that best reproduces a non-central model's projections of
+    its reference points (its control points; a model from a factory file: points at 1-30 m all round)."""
+    p = model.reference_points()
+    q_model = model.project_world(p)
+    ok = np.all(np.isfinite(q_model), axis=1)
+    fit = EquirectModel.fit(p[ok], q_model[ok], model.image_size, covariance=False)
+    err = wrapped_pixel_error(fit.model.project_world(p[ok]), q_model[ok], model.image_size[0])
     return fit.model.rvec, fit.model.tvec, float(np.sqrt(np.mean(err ** 2)))
 
 
@@ -48,8 +48,9 @@ def to_cameramodel(model):
     else:
         rvec, tvec, rms = _central_approximation(model)
         note = (f"panok_cv {model.name} model is {'non-central' if not model.central else 'not equirectangular'}: "
-                f"this is its best central approximation (LONLAT pose fitted to the model's projections of its "
-                f"control points), {rms:.3f} px RMS from the model there")
+                f"this is its best central approximation (LONLAT pose fitted to the model's projections of "
+                f"{'its control points' if model.control is not None else 'points at 1-30 m all round'}), "
+                f"{rms:.3f} px RMS from the model there")
     cm = mrcal.cameramodel(intrinsics=("LENSMODEL_LONLAT", lonlat_intrinsics(model.image_size)),
                            imagersize=np.array(model.image_size, dtype=np.int32),
                            rt_cam_ref=np.concatenate([rvec, tvec]).astype(float))

@@ -134,6 +134,20 @@ class CameraModel:
         m._cache = {}
         return m
 
+    def reference_points(self, n=1500, depths=(1.0, 3.0, 10.0, 30.0)):
+        """Room points (M, 3) that show what the model does: its control points, or, for a model without
+        (one made from a factory file), n directions spread evenly over the sphere at each depth (m) from
+        the head, in the room frame (exports fit their approximations on these)."""
+        if self.control is not None:
+            return np.asarray(self.control["p_world"], dtype=np.float64)
+        k = np.arange(n) + 0.5
+        z = 1.0 - 2.0 * k / n
+        phi = np.pi * (3.0 - np.sqrt(5.0)) * k                 # a Fibonacci sphere
+        d = np.column_stack([np.sqrt(1.0 - z * z) * np.cos(phi), np.sqrt(1.0 - z * z) * np.sin(phi), z])
+        p_head = np.concatenate([r * d for r in depths])
+        R = rotation.rotation_and_jacobian(self.rvec)[0]
+        return (p_head - self.tvec) @ R                          # p_world = R^T (p_head - t)
+
     def head_from_world(self, p_world, rvec=None, tvec=None):
         R = cv2.Rodrigues(np.asarray(self.rvec if rvec is None else rvec, dtype=np.float64).reshape(3, 1))[0]
         t = np.asarray(self.tvec if tvec is None else tvec, dtype=np.float64)
