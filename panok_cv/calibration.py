@@ -271,6 +271,8 @@ def calibrate(object_points, image_points, image_size=(2048, 1024), model="auto"
               "worst_points": worst, "warnings": warn + list(m.info.get("warnings", [])),
               "outliers": [ids[i] for i in np.flatnonzero(fit.outliers)], "seed": seed, "robust": bool(robust),
               "noise_px": noise_px}
+    if getattr(getattr(m, "layout", None), "measured", False):   # a factory file's head: how far it moved
+        report["camera_drift"] = m.drift_from_layout(fit.covariance)
     m.info = {**m.info, **{k: v for k, v in report.items()}}
     if fit.covariance is not None:
         m.info["covariance"] = fit.covariance

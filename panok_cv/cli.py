@@ -96,6 +96,14 @@ def format_calibration_summary(report):
             lines.append(f"kmeans-grid vs equirect (cross-validated): {k:.3f} vs {e:.3f} px ({100 * (1 - k / e):+.1f} %)")
     if report.get("outliers"):
         lines.append("robust fit down-weighted: " + ", ".join(report["outliers"]))
+    if report.get("camera_drift"):
+        pm = lambda v, sd, f: f"{v:{f}}" + (f" +- {sd:{f}}" if sd is not None else "")
+        lines.append("moved from the factory file (1 sigma; what all cameras share is the head's pose):")
+        lines.append(f"{'camera':<8} {'rotation deg':>18} {'centre mm':>16} {'lens at edge px':>18}")
+        for r in report["camera_drift"]:
+            lines.append(f"{r['camera']:<8} {pm(r['rotation_deg'], r['rotation_sigma_deg'], '.3f'):>18} "
+                         f"{pm(r['centre_mm'], r['centre_sigma_mm'], '.2f'):>16} "
+                         f"{pm(r['lens_edge_px'], r['lens_edge_sigma_px'], '.2f'):>18}")
     return "\n".join(lines)
 
 

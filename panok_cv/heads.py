@@ -53,9 +53,11 @@ class HeadLayout:
     cameras: tuple
     stitch_radius_m: float = 20.0
     source: str = ""
+    measured: bool = False   # a calibration of this very head (a factory file), not a nominal design
 
     def to_dict(self):
         return {"name": self.name, "stitch_radius_m": self.stitch_radius_m, "source": self.source,
+                "measured": self.measured,
                 "cameras": [{"name": c.name, "head_from_camera": np.asarray(c.head_from_camera).tolist(),
                              "centre": np.asarray(c.centre).tolist(), "focal_px": c.focal_px,
                              "principal_point": list(c.principal_point), "sensor_size": list(c.sensor_size),
@@ -68,7 +70,7 @@ class HeadLayout:
                                 principal_point=tuple(c["principal_point"]), sensor_size=tuple(c["sensor_size"]),
                                 k1=float(c.get("k1", 0.0))) for c in d["cameras"])
         return cls(name=d["name"], cameras=cams, stitch_radius_m=float(d.get("stitch_radius_m", 20.0)),
-                   source=d.get("source", ""))
+                   source=d.get("source", ""), measured=bool(d.get("measured", False)))
 
 
 def _side_camera_frame(azimuth):
@@ -104,7 +106,8 @@ def from_ladybug_conf(path):
         f, k1, pp = c.equidistant_lens()
         cams.append(CameraSpec(f"cam{c.index}", c.head_from_camera, c.centre, f, pp, c.raw_size, k1))
     stem = Path(path).stem
-    return HeadLayout(stem if stem != "ladybug" else "ladybug-conf", tuple(cams), cal.stitch_radius_m, str(path))
+    return HeadLayout(stem if stem != "ladybug" else "ladybug-conf", tuple(cams), cal.stitch_radius_m, str(path),
+                      measured=True)
 
 
 FACTORY_FILES = {"ladybug5p": "ladybug5p-18408834.conf"}

@@ -220,3 +220,42 @@ def test_the_real_camera_3_image_rectifies_straight_and_upright(cal):
     assert correlation(_upright_view(cam, img, Kc, (2 * half, 2 * half))) > 0.9
     for name, reading in others.items():
         assert correlation(_upright_view(cam, img, Kc, (2 * half, 2 * half), reading)) < 0.6, name
+
+
+def _rotation_angle_deg(R):
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+
+
+@pytest.mark.parametrize("seed, radius, origin", [(800, None, "head"), (801, 5.0, "camera"), (806, 8.0, "head")])
+def test_head_file_fit_holds_the_drifted_head_and_reports_its_drift(seed, radius, origin):
+    """--head FILE: the fit starts from the file's real geometry and is held toward it by the drift a head
+    takes in years (0.2 deg, 2 mm, 0.5 px at the lens' edge a camera): on rooms from the real file so
+    drifted, held-out within 0.35 px, and how far each camera moved (with its sigma) close to the truth."""
+    from panok_cv.cli import format_calibration_summary
+    room = simulate_room(seed, head="ladybug5p-factory", drift=Drift(), n_check=300, stitch_radius_m=radius,
+                         seam_origin=origin)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", pk.PanokWarning)
+        m, rep = pk.calibrate(room.control.p_world, room.control.q, room.image_size, model="ladybug-rig", head=str(CONF))
+    e = heldout_errors(room, m)
+    e = e[np.isfinite(e)]
+    assert len(e) > 250 and np.sqrt(np.mean(e ** 2)) <= 0.35
+    drift = rep["camera_drift"]
+    assert [r["camera"] for r in drift] == [f"cam{k}" for k in range(6)]
+    import cv2
+    pairs = list(zip(room.head.true_cameras, room.head.calibration.cameras))
+    # the truth's drift less what all its cameras share (the head's pose: no panorama tells it apart, and
+    # the fit's priors, zero-mean per camera, give it to the pose)
+    rotvec = np.array([cv2.Rodrigues(t.head_from_camera @ f.head_from_camera.T)[0].ravel() for t, f in pairs])
+    move = np.array([t.centre - f.centre for t, f in pairs])
+    true_rot = np.degrees(np.linalg.norm(rotvec - rotvec.mean(axis=0), axis=1))
+    true_move = 1000 * np.linalg.norm(move - move.mean(axis=0), axis=1)
+    rot_err = np.abs(np.array([r["rotation_deg"] for r in drift]) - true_rot)
+    move_err = np.abs(np.array([r["centre_mm"] for r in drift]) - true_move)
+    sig_rot = np.array([r["rotation_sigma_deg"] for r in drift])
+    sig_move = np.array([r["centre_sigma_mm"] for r in drift])
+    assert np.all(rot_err < 4 * sig_rot + 0.03) and np.all(move_err < 4 * sig_move + 0.3), (rot_err, move_err)
+    for r in drift:
+        assert all(0 < r[k] < 1.0 for k in ("rotation_sigma_deg", "centre_sigma_mm", "lens_edge_sigma_px"))
+    text = format_calibration_summary(rep)
+    assert "moved from the factory file" in text and text.count("cam") >= 6

@@ -48,6 +48,10 @@ PER_CAMERA = ("rx", "ry", "rz", "x", "y", "z", "k0", "k1")
 # rooms (benchmarks/rig_accuracy.py) among 5-25 mm, 0.25-0.7 deg, k0 0.005-0.01, k1 0.01-0.03.
 PRIOR_SIGMA = {"rx": np.deg2rad(0.5), "ry": np.deg2rad(0.5), "rz": np.deg2rad(0.5),
                "x": 0.005, "y": 0.005, "z": 0.005, "k0": 0.01, "k1": 0.03}
+# a factory file's head years on: how far its cameras drift (1 sigma of the fit's priors about the file;
+# issue #19's stress grid draws drifts up to these), and its scale, which the file knows
+FACTORY_DRIFT = {"rotation_deg": 0.2, "centre_m": 0.002, "lens_edge_px": 0.5}
+FACTORY_SCALE_SIGMA = 1e-4
 GLOBAL = ("centre_scale", "inv_stitch_radius")
 SCALE, INV_RADIUS = (GLOBAL.index(g) - len(GLOBAL) for g in GLOBAL)   # their places at the vector's end
 MIN_POINTS_PER_CAMERA = 4
@@ -125,7 +129,18 @@ class LadybugRigModel(CameraModel):
         return np.array([0.0] * (8 * len(self.layout.cameras)) + [1.0, 1.0 / self.layout.stitch_radius_m])
 
     def prior_sigma(self):
-        return np.array([PRIOR_SIGMA[p] for _ in self.layout.cameras for p in PER_CAMERA] + [np.inf, INV_RADIUS_SIGMA])
+        """The fit's Gaussian priors about the layout. A nominal layout (a design): PRIOR_SIGMA per camera,
+        the head's scale free. A measured one (a factory file: this very head): the drift years of use
+        bring (FACTORY_DRIFT: per axis rotation and centre, the lens' radial change at the edge of the
+        sensor's inscribed circle), the scale held (the file knows the head's size)."""
+        if not self.layout.measured:
+            return np.array([PRIOR_SIGMA[p] for _ in self.layout.cameras for p in PER_CAMERA] + [np.inf, INV_RADIUS_SIGMA])
+        rot, centre, lens_px = np.deg2rad(FACTORY_DRIFT["rotation_deg"]), FACTORY_DRIFT["centre_m"], FACTORY_DRIFT["lens_edge_px"]
+        lay = self._layout_constants
+        per = []
+        for theta, f in zip(lay["inscribed"], lay["focal"]):   # k0: lens_px at the edge; k1 the same alone
+            per += [rot] * 3 + [centre] * 3 + [lens_px / (f * theta), lens_px / (f * theta ** 3)]
+        return np.array(per + [FACTORY_SCALE_SIGMA, INV_RADIUS_SIGMA])
 
     def parameter_bounds(self):
         """(lower, upper) of each intrinsic: 0 <= 1/R <= 1/(2 m) (0: a sphere at infinity), 0.2 <= s <= 5."""
@@ -431,6 +446,53 @@ class LadybugRigModel(CameraModel):
         view = k["focal"][cams] * (VIEW_LIMIT - np.arccos(np.clip(cos_axis, -1.0, 1.0)))
         return np.minimum(edge, view)
 
+    def drift_from_layout(self, covariance=None):
+        """How far each camera has moved from its layout (for a layout read from a factory file: from the
+        factory state): per camera its rotation (deg), the move of its centre (mm; its own offset and the
+        head scale's share), and the radial change of its lens at the sensor's inscribed circle (px), each
+        with its 1-sigma from ``covariance`` (the fit's, docs/uncertainty) where given. A rotation or move
+        common to every camera is the head's pose, not drift: the layout's frame is held by the priors."""
+        names = self.intrinsic_names()
+        index = {n: i for i, n in enumerate(names)}
+        lay = self._layout_constants
+        x = self.intrinsics
+        cov, where = None, {}
+        if covariance is not None:
+            where = {n: i for i, n in enumerate(covariance["names"])}
+            cov = np.asarray(covariance["matrix"], dtype=np.float64)
+
+        def sigma(gradient):   # gradient: {parameter name: d value / d parameter}
+            if cov is None or not all(n in where for n in gradient):
+                return None
+            g = np.zeros(len(where))
+            for n, v in gradient.items():
+                g[where[n]] = v
+            return float(np.sqrt(max(g @ cov @ g, 0.0)))
+
+        s = x[SCALE]
+        rows = []
+        for k, cam in enumerate(self.layout.cameras):
+            p = {q: f"{cam.name}.{q}" for q in PER_CAMERA}
+            r = np.array([x[index[p[q]]] for q in ("rx", "ry", "rz")])
+            angle = float(np.linalg.norm(r))
+            move = (s - 1.0) * self.nominal_centres[k] + np.array([x[index[p[q]]] for q in ("x", "y", "z")])
+            dist = float(np.linalg.norm(move))
+            theta, f = lay["inscribed"][k], lay["focal"][k]
+            k0, k1 = x[index[p["k0"]]], x[index[p["k1"]]]
+            u_r = r / angle if angle > 0 else np.zeros(3)
+            u_m = move / dist if dist > 0 else np.zeros(3)
+            rot_grad = {p[q]: u_r[i] for i, q in enumerate(("rx", "ry", "rz"))}
+            move_grad = {**{p[q]: u_m[i] for i, q in enumerate(("x", "y", "z"))},
+                         "centre_scale": float(u_m @ self.nominal_centres[k])}
+            rows.append({"camera": cam.name,
+                         "rotation_deg": float(np.degrees(angle)),
+                         "rotation_sigma_deg": None if (v := sigma(rot_grad)) is None else float(np.degrees(v)),
+                         "centre_mm": 1000.0 * dist,
+                         "centre_sigma_mm": None if (v := sigma(move_grad)) is None else 1000.0 * v,
+                         "lens_edge_px": float(f * theta * (k0 + k1 * theta * theta)),
+                         "lens_edge_sigma_px": sigma({p["k0"]: f * theta, p["k1"]: f * theta ** 3})})
+        return rows
+
     def best_owners(self, p_head, q_obs, candidates=2):
         """For fitting: each control point's camera among the ``candidates`` whose axes are nearest its
         observed direction, the one that predicts its observed pixel best. Near a seam the owner from
@@ -573,7 +635,7 @@ class LadybugRigModel(CameraModel):
         # scales with only the pose, s and 1/R free (robust: gross errors must not pick it), start from the best
         coarse = np.array([n in GLOBAL for n in names]) & free
         best = None
-        for s0 in HEAD_SCALE_STARTS:
+        for s0 in (1.0,) if layout.measured else HEAD_SCALE_STARTS:
             start = model.copy_with(intrinsics=np.where(np.array(names) == "centre_scale", s0, model.intrinsics))
             try:
                 trial = refine(start, p_world, q, free=coarse, prior_sigma=sigma, prior_mean=mean, robust=True,
