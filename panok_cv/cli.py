@@ -168,7 +168,7 @@ def cmd_evaluate(a):
     return 0
 
 
-DATASETS = ("ladybug2-room", "ladybug2-sequence")
+DATASETS = ("ladybug2-room", "ladybug2-sequence", "ladybug5p-shots")
 
 
 def cmd_dataset(a):
@@ -177,12 +177,32 @@ def cmd_dataset(a):
         raise InputError(f"dataset: expected one of {', '.join(DATASETS)}, got {a.name!r}")
     if a.name == "ladybug2-sequence":
         return dataset_sequence(a)
+    if a.name == "ladybug5p-shots":
+        return dataset_shots(a)
     if a.panoramas is not None:
-        raise InputError("dataset: --panoramas is for ladybug2-sequence")
+        raise InputError("dataset: --panoramas is for ladybug2-sequence and ladybug5p-shots")
     room = ladybug2_room(seed=a.seed, noise_px=a.noise) if (a.seed is not None or a.noise != 0.3) else ladybug2_room()
     folder = write_room(room, _out_folder(a.output))
     print(f"wrote {folder}/control.csv ({len(room.control.ids)} control points), check.csv "
           f"({len(room.check.ids)} check points), room.json")
+    return 0
+
+
+def dataset_shots(a):
+    from .datasets.raw_shots import render_raw_shots, write_raw_shots
+    n = 4 if a.panoramas is None else a.panoramas
+    if n < 1:
+        raise InputError(f"dataset: --panoramas must be at least 1, got {n}")
+    if a.noise != 0.3:
+        raise InputError("dataset: --noise is for ladybug2-room")
+    if a.reduction < 1:
+        raise InputError(f"dataset: --reduction must be a positive integer, got {a.reduction}")
+    size = parse_size(a.size, "--size")
+    folder = _out_folder(a.output)
+    shots = render_raw_shots(seed=7 if a.seed is None else a.seed, n_shots=n, reduction=a.reduction, image_size=size)
+    write_raw_shots(shots, folder)
+    print(f"wrote {folder}: {n} shot(s) of {len(shots.raws[0])} raw images (shot_00/cam0.png ...), the renderer's "
+          "stitched panoramas (pano_00.png ...), poses.csv, ladybug.conf, truth.json")
     return 0
 
 
@@ -416,13 +436,21 @@ def build_parser():
                        description="ladybug2-room: the bundled simulated Ladybug2 room (control.csv, check.csv, "
                        "room.json). ladybug2-sequence: stitched panoramas of a textured room along a 1.2 m loop, "
                        "rendered through a simulated head (pano_00.png ...), the same head's calibration room "
-                       "(control.csv, check.csv, room.json) and the true head poses (poses.csv).")
-    d.add_argument("name", help="ladybug2-room or ladybug2-sequence")
+                       "(control.csv, check.csv, room.json) and the true head poses (poses.csv). ladybug5p-shots: "
+                       "the six raw images of each shot (shot_00/cam0.png ...) of a drifted Ladybug5+ from its real "
+                       "factory file, along the same loop, with the renderer's own stitched panoramas (pano_00.png "
+                       "...), poses.csv, ladybug.conf and truth.json.")
+    d.add_argument("name", help="ladybug2-room, ladybug2-sequence or ladybug5p-shots")
     d.add_argument("-o", "--output", required=True, help="folder to write")
     d.add_argument("--seed", type=int, default=None, help="simulate with this seed (room default: the bundled one; "
                    "sequence default 7)")
     d.add_argument("--noise", type=float, default=0.3, help="ladybug2-room: measurement noise px per axis for a new room")
-    d.add_argument("--panoramas", type=int, default=None, help="ladybug2-sequence: number of panoramas (default 8)")
+    d.add_argument("--panoramas", type=int, default=None, help="ladybug2-sequence: number of panoramas (default 8); "
+                   "ladybug5p-shots: number of shots (default 4)")
+    d.add_argument("--reduction", type=int, default=4, help="ladybug5p-shots: the raw images' resolution divided by "
+                   "this (default 4: 512x616)")
+    d.add_argument("--size", default="1024x512", help="ladybug5p-shots: the rendered panoramas' WIDTHxHEIGHT "
+                   "(default 1024x512)")
     d.set_defaults(func=cmd_dataset)
 
     sf = sub.add_parser("sfm", help="a sequence of panoramas from the calibrated head -> a COLMAP reconstruction",

@@ -89,6 +89,32 @@ class FactoryHead:
             q[idx, i] = _pixel(S[mine], self.image_size)
         return q
 
+    def true_rays(self, i, uv):
+        """(origins, unit directions) (N, 3), head frame, of camera i's raw pixels uv (N, 2, the file's
+        frame) as the drifted truth sees them: the file's lens gives a pixel its angle off the file
+        camera's axis and its azimuth; the drift rescales the angle and turns and moves the camera
+        (the inverse of images_from_head's way)."""
+        c, t = self.calibration.cameras[i], self.true_cameras[i]
+        _, d_head = c.unproject_raw(uv)
+        e = d_head @ c.head_from_camera
+        theta = np.arccos(np.clip(e[:, 2], -1.0, 1.0)) / (1.0 + t.lens_scale)
+        psi = np.arctan2(e[:, 1], e[:, 0])
+        d_cam = np.column_stack([np.sin(theta) * np.cos(psi), np.sin(theta) * np.sin(psi), np.cos(theta)])
+        return np.broadcast_to(t.centre, d_cam.shape).copy(), d_cam @ t.head_from_camera.T
+
+    def rays_from_pano(self, v):
+        """(origins, unit directions) (N, 3) of what the stitched panorama shows in directions v (N, 3,
+        unit): the stitcher's sphere point, the camera that owns it, that camera's raw pixel there (the
+        file's lens), that pixel's true ray. NaN where no camera's raw image holds the point."""
+        S = self.stitch_radius_m * np.asarray(v, dtype=np.float64)
+        own = self.owner(S)
+        o, d = np.full(S.shape, np.nan), np.full(S.shape, np.nan)
+        for i, c in enumerate(self.calibration.cameras):
+            m = own == i
+            if m.any():
+                o[m], d[m] = self.true_rays(i, c.project_raw(S[m]))
+        return o, d
+
     def pano_from_head(self, p_head):
         """(N, 2): the image of the first camera (file order) that shows each point; NaN in a gap."""
         q = self.images_from_head(p_head)
