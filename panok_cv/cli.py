@@ -226,11 +226,22 @@ def dataset_sequence(a):
 
 def cmd_sfm(a):
     from .model_io import load_model
-    from panok_adapters.colmap.sfm import reconstruct, ReconstructionError
-    model = load_model(a.model)
+    from panok_adapters.colmap.sfm import reconstruct, reconstruct_raw, ReconstructionError
     try:
-        result = reconstruct(model, a.panoramas, a.output, views=a.views, matcher=a.matcher,
-                             max_features=a.max_features, mask=a.mask, refine_rig=a.refine_rig, seed=a.seed)
+        if a.raw:
+            from .factory import read_ladybug_calibration
+            for flag, given in (("--views", a.views != "auto"), ("--mask", a.mask is not None),
+                                ("--refine-rig", a.refine_rig)):
+                if given:
+                    raise InputError(f"sfm --raw: {flag} is for panoramas (the raw route's views are the real cameras, "
+                                     "their rig the file's)")
+            result = reconstruct_raw(read_ladybug_calibration(a.raw), a.inputs, a.output, matcher=a.matcher,
+                                     max_features=a.max_features, seed=a.seed)
+        else:
+            if len(a.inputs) < 2:
+                raise InputError("sfm: expected MODEL.json PANORAMA... (or --raw FILE FRAME_DIR...)")
+            result = reconstruct(load_model(a.inputs[0]), a.inputs[1:], a.output, views=a.views, matcher=a.matcher,
+                                 max_features=a.max_features, mask=a.mask, refine_rig=a.refine_rig, seed=a.seed)
     except ReconstructionError as e:
         print(f"panok: sfm failed: {e}", file=sys.stderr)
         return EXIT_NOT_CONVERGED
@@ -461,8 +472,12 @@ def build_parser():
                         "Writes DIR/sparse (COLMAP binary), DIR/panoramas.csv, DIR/report.md, DIR/model-refined.json "
                         "(refined rig), DIR/images, DIR/masks, DIR/database.db; DIR is replaced as a whole when done. "
                         "Exit 2 on bad input (nothing written), 3 when no reconstruction comes out.")
-    sf.add_argument("model", help="model file (JSON) from panok calibrate")
-    sf.add_argument("panoramas", nargs="+", help="stitched panoramas of the model's image size, in sequence order")
+    sf.add_argument("inputs", nargs="+", metavar="MODEL.json PANORAMA... | FRAME_DIR...",
+                    help="the model file (JSON, from panok calibrate or panok head import) and the stitched panoramas "
+                    "of its image size, in sequence order; with --raw, one folder per shot holding its raw images "
+                    "cam0.* ... (the file's camera order), in sequence order")
+    sf.add_argument("--raw", default=None, metavar="FILE", help="a factory calibration: reconstruct from the raw "
+                    "images, the head's real cameras as the rig (their own centres, rotations and lenses)")
     sf.add_argument("-o", "--output", required=True, help="output folder")
     sf.add_argument("--views", default="auto", choices=["auto", "rig", "perspective", "colmap", "spherical"],
                     help="auto (default): rig for a model with physical cameras (one virtual camera per camera at its "

@@ -15,6 +15,7 @@ Modes (docs/sfm.md):
 - ``colmap``: COLMAP's own recipe (python/examples/panorama_sfm.py, perspective_overlapping): the same 12
   views through the IDEAL equirectangular mapping, W/4 x H/2 px, SIMPLE_PINHOLE.
 - ``spherical``: the panorama itself as COLMAP's EQUIRECTANGULAR camera (its frame is the panorama's).
+- ``raw`` (``raw_views``): no panorama: one view per real camera of a factory file, from its raw images.
 """
 from dataclasses import dataclass
 
@@ -44,7 +45,7 @@ class View:
     centre: np.ndarray
     panorama_map: object
     mask: np.ndarray
-    camera: int = -1     # the physical camera of a rig view
+    camera: int = -1     # the physical camera of a rig view (of a raw view: whose raw image it samples)
 
     def colmap_params(self):
         """COLMAP's params list for this view's camera (pixel centres at +0.5)."""
@@ -217,6 +218,33 @@ def sample_camera(model, view, rays_head, origin):
     view.panorama_map = np.nan_to_num(q, nan=-1.0).astype(np.float32).reshape(h, w, 2)
     view.mask = (255 * keep).astype(np.uint8).reshape(h, w)
     return view
+
+
+def raw_views(calibration, raw_sizes):
+    """One view per real camera of a factory calibration, for its raw images (upright portrait, of
+    raw_sizes[k]): an ideal equidistant fisheye (COLMAP OPENCV_FISHEYE, no distortion) at the camera's
+    centre along its axis, upright, at the raw image's own scale (the file's lens' equidistant focal
+    length / the reduction), its pixels mapped through the file's splines into the raw image (so the view
+    is exactly central: the real lens' distortion is in the map, not in COLMAP's camera), kept where the
+    raw image holds them and within MAX_FISHEYE_THETA of the axis. ``panorama_map`` samples the raw image."""
+    from .factory.calibration import UPRIGHT_FROM_CAMERA
+    views = []
+    for i, (cam, raw_size) in enumerate(zip(calibration.cameras, raw_sizes)):
+        k = cam.reduction(raw_size)
+        f = cam.equidistant_lens()[0] / k
+        w, h = raw_size
+        R = cam.head_from_camera @ UPRIGHT_FROM_CAMERA.T          # head_from_view, the view upright
+        view = View(f"cam{i}", "OPENCV_FISHEYE", (f, f), ((w - 1) / 2.0, (h - 1) / 2.0), (w, h), R,
+                    np.asarray(cam.centre, float), None, None, camera=i)
+        rays = view.rays()
+        uv = cam.project_raw(cam.centre + rays @ R.T)
+        xy = cam.portrait_from_raw(uv, k)
+        keep = (np.arccos(np.clip(rays[:, 2], -1.0, 1.0)) < MAX_FISHEYE_THETA) & np.all(np.isfinite(uv), axis=1) & \
+            cam.in_raw_image(uv)
+        view.panorama_map = np.nan_to_num(xy, nan=-1.0).astype(np.float32).reshape(h, w, 2)
+        view.mask = (255 * keep).astype(np.uint8).reshape(h, w)
+        views.append(view)
+    return views
 
 
 def has_cameras(model):

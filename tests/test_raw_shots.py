@@ -64,3 +64,32 @@ def test_panok_dataset_ladybug5p_shots_writes_what_panok_stitch_reads(tmp_path):
     assert r.returncode == 0, r.stderr
     r = run("dataset", "ladybug5p-shots", "-o", str(tmp_path / "bad"), "--reduction", "0")
     assert r.returncode == 2 and not (tmp_path / "bad").exists()
+
+
+def test_panok_sfm_raw_reconstructs_rendered_raw_shots_metrically(tmp_path):
+    """panok sfm --raw: four rendered raw shots of a drifted Ladybug5+ (raw images at 1/4 of the sensor)
+    into a COLMAP reconstruction with the file's six real cameras as the rig: every shot registered, the
+    head's trajectory metric (scale within 3 %) and within 2 mm and 0.15 deg of the truth (the rig is the
+    file's, the truth drifted from it by up to 0.2 deg and 2 mm a camera); bad input refused."""
+    from panok_cv.poses import read_poses_csv, trajectory_errors
+    data = tmp_path / "shots"
+    run = lambda *a: subprocess.run([sys.executable, "-m", "panok_cv.cli", *a], capture_output=True, text=True)
+    r = run("dataset", "ladybug5p-shots", "-o", str(data), "--panoramas", "4", "--size", "256x128")
+    assert r.returncode == 0, r.stderr
+    shots = [str(data / f"shot_{k:02d}") for k in range(4)]
+    r = run("sfm", "--raw", str(data / "ladybug.conf"), *shots, "-o", str(tmp_path / "sfm"))
+    assert r.returncode == 0, r.stderr
+    _, truth = read_poses_csv(data / "poses.csv")
+    names, est = read_poses_csv(tmp_path / "sfm" / "panoramas.csv")
+    assert names == [f"shot_{k:02d}.png" for k in range(4)]
+    e = trajectory_errors(est, truth)
+    assert e["registered"] == 4 and abs(e["scale"] - 1) < 0.03
+    assert e["centre_rms_m"] < 0.002 and e["rotation_rms_deg"] < 0.15, e
+    import pycolmap
+    rec = pycolmap.Reconstruction(str(tmp_path / "sfm" / "sparse"))
+    assert len(rec.cameras) == 6 and rec.num_reg_images() == 24
+    for bad, why in (([shots[0]], "at least 2"), ([shots[0], str(tmp_path / "none")], "not a folder")):
+        r = run("sfm", "--raw", str(data / "ladybug.conf"), *bad, "-o", str(tmp_path / "bad"))
+        assert r.returncode == 2 and why in r.stderr and not (tmp_path / "bad").exists()
+    r = run("sfm", "--raw", str(data / "ladybug.conf"), *shots, "-o", str(tmp_path / "bad"), "--views", "rig")
+    assert r.returncode == 2 and "--views" in r.stderr

@@ -15,6 +15,7 @@ import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 from pathlib import Path
 
 import cv2
@@ -82,6 +83,77 @@ def check_panoramas(paths, image_size):
     return names, paths
 
 
+def check_shots(folders, calibration):
+    """(names, shots) of raw shots, all checked before anything is written: each folder holds one image
+    per camera of the factory file, cam0.* ... camN.* (the file's order), readable, each camera's the same
+    upright portrait size in every shot (its sensor's, or that divided by an integer); unique folder
+    names; at least two shots. shots: per shot the tuple of its raw images' paths."""
+    folders = [Path(f) for f in folders]
+    if len(folders) < 2:
+        raise InputError(f"sfm --raw: {len(folders)} shot given, at least 2 needed")
+    names = [f"{f.name}.png" for f in folders]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise InputError(f"sfm --raw: shot folder names must be unique: {', '.join(n[:-4] for n in dup)} repeats")
+    shots, sizes = [], None
+    for f in folders:
+        if not f.is_dir():
+            raise InputError(f"{f}: not a folder of one shot's raw images (cam0.png ...)")
+        paths = []
+        for k in range(len(calibration.cameras)):
+            found = sorted(f.glob(f"cam{k}.*"))
+            if len(found) != 1:
+                raise InputError(f"{f}: expected one image cam{k}.* (camera {k} of {len(calibration.cameras)}), "
+                                 f"found {len(found)}")
+            paths.append(found[0])
+        shape = []
+        for k, p in enumerate(paths):
+            img = _read_panorama(p)
+            if img is None:
+                raise InputError(f"{p}: cannot be read as an image")
+            calibration.cameras[k].reduction((img.shape[1], img.shape[0]))     # refuses a wrong size, naming it
+            shape.append((img.shape[1], img.shape[0]))
+        if sizes is not None and shape != sizes:
+            raise InputError(f"{f}: its raw images' sizes {shape} differ from the first shot's {sizes}")
+        sizes = shape
+        shots.append(tuple(paths))
+    return names, shots, sizes
+
+
+def reconstruct_raw(calibration, shots, output, matcher="sequential", max_features=DEFAULT_MAX_FEATURES, seed=0,
+                    progress=True):
+    """Reconstruct a sequence of raw shots (folders of one shot's raw images each, cam0.* ...) of the head
+    whose factory calibration is ``calibration`` into ``output``, as :func:`reconstruct` does for
+    panoramas: the views are the real cameras (views.raw_views: ideal equidistant fisheyes at their own
+    centres and rotations, the real lenses mapped through the file's splines), a rig with the file's
+    poses, held in mapping (not refined: the file's rig stands). Metric. panoramas.csv holds the head
+    poses, one row per shot."""
+    from panok_cv.views import raw_views
+    if matcher not in MATCHERS:
+        raise InputError(f"sfm: --matcher must be one of {', '.join(MATCHERS)}, got {matcher!r}")
+    if int(max_features) < 100:
+        raise InputError(f"sfm: --max-features must be at least 100, got {max_features}")
+    output = check_output_folder(output)
+    names, inputs, sizes = check_shots(shots, calibration)
+    vs = raw_views(calibration, sizes)
+    stages = _Stages(progress)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix=f".{output.name}.", dir=output.parent))
+    log_level = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = COLMAP_LOG_LEVEL
+    source = SimpleNamespace(name=f"the factory file {calibration.path} (serial {calibration.serial}), raw images",
+                             image_size=sizes[0])
+    try:
+        result = _reconstruct_in(work, source, names, inputs, "raw", vs, matcher, int(max_features), False, seed, stages)
+        _replace_folder(work, output)
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
+    finally:
+        pycolmap.logging.minloglevel = log_level
+    return result
+
+
 def read_mask(path, image_size):
     img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     if img is None:
@@ -97,14 +169,18 @@ def _write_png(path, image):
         raise OSError(f"cannot write {path}")
 
 
-def _write_views(image_dir, mask_dir, names, paths, views, bar=None):
-    """images/VIEW/NAME and masks/VIEW/NAME.png (COLMAP's mask naming) of every panorama in every view."""
-    for name, path in zip(names, paths):
-        img = _read_panorama(path)
-        if img is None:
-            raise InputError(f"{path}: can no longer be read as an image")
+def _write_views(image_dir, mask_dir, names, inputs, views, bar=None):
+    """images/VIEW/NAME and masks/VIEW/NAME.png (COLMAP's mask naming) of every input in every view; an
+    input is a panorama's path, or a shot's raw images' paths (a tuple: view v samples the raw image of
+    its camera v.camera)."""
+    for name, source in zip(names, inputs):
+        shot = isinstance(source, tuple)
+        images = [_read_panorama(p) for p in (source if shot else (source,))]
+        for p, img in zip(source if shot else (source,), images):
+            if img is None:
+                raise InputError(f"{p}: can no longer be read as an image")
         for v in views:
-            _write_png(image_dir / v.name / name, v.render(img))
+            _write_png(image_dir / v.name / name, v.render(images[v.camera] if shot else images[0]))
             _write_png(mask_dir / v.name / f"{name}.png", v.mask)
         if bar is not None:
             bar.update(1)
@@ -272,7 +348,7 @@ def _reconstruct_in(work, model, names, paths, mode, vs, matcher, max_features, 
     shutil.rmtree(work / "mapping")
     (work / "sparse").mkdir()
     rec.write(str(work / "sparse"))
-    result = SfmResult(rec, names, poses, mode, metric=(mode == "rig"), refined_model=refined,
+    result = SfmResult(rec, names, poses, mode, metric=mode in ("rig", "raw"), refined_model=refined,
                        seconds=stages.seconds)
     result.stats = reconstruction_stats(rec, names, poses, vs)
     if changes is not None:
