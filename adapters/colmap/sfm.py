@@ -136,15 +136,22 @@ def reconstruct_raw(calibration, shots, output, matcher="sequential", max_featur
     output = check_output_folder(output)
     names, inputs, sizes = check_shots(shots, calibration)
     vs = raw_views(calibration, sizes)
+    source = SimpleNamespace(name=f"the factory file {calibration.path} (serial {calibration.serial}), raw images",
+                             image_size=sizes[0])
     stages = _Stages(progress)
+    return _built_into(output, lambda work: _reconstruct_in(work, source, names, inputs, "raw", vs, matcher,
+                                                            int(max_features), False, seed, stages))
+
+
+def _built_into(output, build):
+    """build(work) in a new folder beside ``output`` (COLMAP's log quiet meanwhile), then that folder
+    renamed over ``output``; on any failure it is removed and ``output`` left as it was."""
     output.parent.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=f".{output.name}.", dir=output.parent))
     log_level = pycolmap.logging.minloglevel
     pycolmap.logging.minloglevel = COLMAP_LOG_LEVEL
-    source = SimpleNamespace(name=f"the factory file {calibration.path} (serial {calibration.serial}), raw images",
-                             image_size=sizes[0])
     try:
-        result = _reconstruct_in(work, source, names, inputs, "raw", vs, matcher, int(max_features), False, seed, stages)
+        result = build(work)
         _replace_folder(work, output)
     except BaseException:
         shutil.rmtree(work, ignore_errors=True)
@@ -263,19 +270,8 @@ def reconstruct(model, panoramas, output, views="auto", matcher="sequential", ma
     if refine and mode != "rig":
         raise InputError(f"sfm: --refine-rig needs rig views, not {mode}")
     stages = _Stages(progress)
-    output.parent.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(prefix=f".{output.name}.", dir=output.parent))
-    log_level = pycolmap.logging.minloglevel
-    pycolmap.logging.minloglevel = COLMAP_LOG_LEVEL
-    try:
-        result = _reconstruct_in(work, model, names, paths, mode, vs, matcher, int(max_features), refine, seed, stages)
-        _replace_folder(work, output)
-    except BaseException:
-        shutil.rmtree(work, ignore_errors=True)
-        raise
-    finally:
-        pycolmap.logging.minloglevel = log_level
-    return result
+    return _built_into(output, lambda work: _reconstruct_in(work, model, names, paths, mode, vs, matcher,
+                                                            int(max_features), refine, seed, stages))
 
 
 def _reconstruct_in(work, model, names, paths, mode, vs, matcher, max_features, refine, seed, stages):

@@ -19,8 +19,11 @@ far sphere); the pose.
 The nominal layout (``--head``) gives A_i and the prior means; Gaussian priors are weak (0.5 deg, 5 mm
 about the scaled layout, 1 %, 0.03; s free, 1/R within 0.1/m) so that one panorama's 92 points suffice
 and a Ladybug5+ room converges from the Ladybug2 prior. The model does not need the lenses' focal lengths: only the mismatch is fitted.
-Derivatives are analytic (chain of the steps above). The projection, its pose jacobian and the
-unprojection are compiled kernels (kernels/rig.py), exact for any number of cameras.
+A layout read from a factory file is this very head ("measured"): the priors are then the drift years
+of use bring (FACTORY_DRIFT) and the scale is held (docs/formats.md, "The file as the fit's prior").
+Derivatives are analytic (chain of the steps above). The projection, its jacobians (the pose's and
+every intrinsic's) and the unprojection are compiled kernels (kernels/rig.py), exact for any number of
+cameras.
 """
 import collections
 import functools
