@@ -199,10 +199,10 @@ import sys, time, numpy as np, warnings
 import panok_cv as pk
 warnings.simplefilter('ignore')
 room = pk.datasets.ladybug2_room()
+t0 = time.perf_counter()
 models = {n: pk.calibrate(room.control.p_world, room.control.q, room.image_size, model=n)[0] for n in ('equirect', 'kmeans-grid')}
 rig = pk.calibrate(room.control.p_world, room.control.q, room.image_size, model='ladybug-rig')[0]
 p = room.check.p_world[:5000]
-t0 = time.perf_counter()
 rig.projectPoints(p, jacobian=False); rig.projectPoints(p, jacobian='pose'); rig.unprojectPoints(room.check.q[:10])
 for m in models.values():
     m.projectPoints(p, jacobian=False); m.unprojectPoints(room.check.q[:10])
@@ -211,8 +211,8 @@ print(time.perf_counter() - t0)
 
 
 def bench_compile():
-    """Seconds of the first projections and unprojections of every compiled model in a new process (its fits
-    before, not counted), with an empty kernel cache (NUMBA_CACHE_DIR: they compile) and with the cache."""
+    """Seconds of the first fits, projections and unprojections of every compiled model in a new process,
+    with an empty kernel cache (NUMBA_CACHE_DIR: they compile) and with the cache."""
     import tempfile
     rows = []
     with tempfile.TemporaryDirectory() as empty:
