@@ -471,8 +471,9 @@ def build_parser():
                         "on the sequence, each camera held to its calibration by a prior (the scale stays metric). "
                         "Writes DIR/sparse (COLMAP binary), DIR/panoramas.csv, DIR/report.md, DIR/model-refined.json "
                         "(refined rig), DIR/images, DIR/masks, DIR/database.db; DIR is replaced as a whole when done. "
-                        "Exit 2 on bad input (nothing written), 3 when no reconstruction comes out.")
-    sf.add_argument("inputs", nargs="+", metavar="MODEL.json PANORAMA... | FRAME_DIR...",
+                        "Exit 2 on bad input (nothing written), 3 when no reconstruction comes out. INPUT: "
+                        "MODEL.json PANORAMA... ; with --raw FILE: FRAME_DIR... (the raw images of each shot).")
+    sf.add_argument("inputs", nargs="+", metavar="INPUT",
                     help="the model file (JSON, from panok calibrate or panok head import) and the stitched panoramas "
                     "of its image size, in sequence order; with --raw, one folder per shot holding its raw images "
                     "cam0.* ... (the file's camera order), in sequence order")
