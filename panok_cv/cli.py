@@ -188,13 +188,19 @@ def cmd_dataset(a):
     return 0
 
 
+def _rendered_count(a, default, least):
+    """--panoramas of a rendered dataset (default, at least ``least``); --noise is the bundled room's."""
+    n = default if a.panoramas is None else a.panoramas
+    if n < least:
+        raise InputError(f"dataset: --panoramas must be at least {least}, got {n}")
+    if a.noise != 0.3:
+        raise InputError("dataset: --noise is for ladybug2-room (the rendered datasets' rooms have the default noise)")
+    return n
+
+
 def dataset_shots(a):
     from .datasets.raw_shots import render_raw_shots, write_raw_shots
-    n = 4 if a.panoramas is None else a.panoramas
-    if n < 1:
-        raise InputError(f"dataset: --panoramas must be at least 1, got {n}")
-    if a.noise != 0.3:
-        raise InputError("dataset: --noise is for ladybug2-room")
+    n = _rendered_count(a, default=4, least=1)
     if a.reduction < 1:
         raise InputError(f"dataset: --reduction must be a positive integer, got {a.reduction}")
     size = parse_size(a.size, "--size")
@@ -209,11 +215,7 @@ def dataset_shots(a):
 def dataset_sequence(a):
     from .datasets.sequence import render_sequence, write_sequence
     from tqdm import tqdm
-    n = 8 if a.panoramas is None else a.panoramas
-    if n < 2:
-        raise InputError(f"dataset: --panoramas must be at least 2, got {n}")
-    if a.noise != 0.3:
-        raise InputError("dataset: --noise is for ladybug2-room (the sequence's room has the default noise)")
+    n = _rendered_count(a, default=8, least=2)
     folder = _out_folder(a.output)
     with tqdm(total=n, desc="panok dataset: rendering", unit="pano", file=sys.stderr) as bar:
         seq = render_sequence(seed=7 if a.seed is None else a.seed, n_panoramas=n,

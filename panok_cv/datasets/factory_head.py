@@ -8,13 +8,14 @@ TRUE cameras have drifted: small rotations, centre shifts and a radial lens chan
 does not know. The real lenses (the file's B-spline warps) and the real domains (a camera sees nothing
 outside its splines, about 70 deg off axis) come with the file. Shares no code with the models.
 """
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..factory import read_ladybug_calibration
-from ..heads import HeadLayout, CameraSpec, factory_file
+from ..heads import factory_file, from_ladybug_conf
 from .simulator import _sphere_hit, _pixel_from_direction as _pixel
 
 
@@ -45,13 +46,10 @@ class FactoryHead:
 
     @property
     def nominal(self):
-        """The file's head as a layout (the name the room simulator records)."""
-        cams = []
-        for c in self.calibration.cameras:
-            f, k1, pp = c.equidistant_lens()
-            cams.append(CameraSpec(f"cam{c.index}", c.head_from_camera, c.centre, f, pp, c.raw_size, k1))
-        return HeadLayout(f"factory-{self.calibration.serial}", tuple(cams), self.stitch_radius_m,
-                          self.calibration.path)
+        """The file's head as a layout (heads.from_ladybug_conf), named as the room simulator records it,
+        with this stitcher's sphere."""
+        layout = from_ladybug_conf(self.calibration.path)
+        return dataclasses.replace(layout, name=f"factory-{self.calibration.serial}", stitch_radius_m=self.stitch_radius_m)
 
     def owner(self, S):
         """(N,) camera each stitching-sphere point S (N, 3) shows, -1 where no camera's raw image holds it."""

@@ -40,16 +40,9 @@ def _read(table, m, a, b, c, d, wa, wb, wc, wd):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _cell_slopes(table, m, a, b, c, d, f, g):
-    """d/dfu and d/dfv of column m's bilinear value in the cell (a, b, c, d) at (f, g)."""
-    return ((1 - g) * (table[b, m] - table[a, m]) + g * (table[d, m] - table[c, m]),
-            (1 - f) * (table[c, m] - table[a, m]) + f * (table[d, m] - table[b, m]))
-
-
-@njit(cache=True, error_model="numpy", inline="always")
 def _value_and_slopes(table, m, a, b, c, d, f, g):
     """Column m's bilinear value in the cell (a, b, c, d) at (f, g) and its d/dfu, d/dfv, each corner
-    read once (the stages' stores to their scratch would otherwise make the compiler read them again)."""
+    read once."""
     ta, tb, tc, td = table[a, m], table[b, m], table[c, m], table[d, m]
     return ((1 - f) * (1 - g) * ta + f * (1 - g) * tb + (1 - f) * g * tc + f * g * td,
             (1 - g) * (tb - ta) + g * (td - tc), (1 - f) * (tc - ta) + f * (td - tb))
@@ -210,6 +203,7 @@ def pose_jacobian(p, R, T, dR, table, n_lon, n_lat, step, W, H, tol, max_iterati
     for chunk in prange(n_chunks):
         S = np.empty((SCRATCH_ROWS, BLOCK))
         tv, ov = np.empty((3, 3)), np.empty((3, 3))
+        t_at, o_at = np.empty(3), np.empty(3)
         A, B = np.empty((3, 3)), np.empty((3, 3))
         for block in range(chunk * n_blocks // n_chunks, (chunk + 1) * n_blocks // n_chunks):
             lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
@@ -219,26 +213,21 @@ def pose_jacobian(p, R, T, dR, table, n_lon, n_lat, step, W, H, tol, max_iterati
                 r = math.sqrt(S[G0, j] * S[G0, j] + S[G1, j] * S[G1, j] + S[G2, j] * S[G2, j])
                 v0, v1, v2 = S[G0, j] / r, S[G1, j] / r, S[G2, j] / r
                 a, b, c, d, f, g = _corners(S[FU, j], S[FV, j], n_lon)
-                wa, wb, wc, wd = (1 - f) * (1 - g), f * (1 - g), (1 - f) * g, f * g
-                s0 = v0 + _read(table, 0, a, b, c, d, wa, wb, wc, wd)
-                s1 = v1 + _read(table, 1, a, b, c, d, wa, wb, wc, wd)
-                s2 = v2 + _read(table, 2, a, b, c, d, wa, wb, wc, wd)
-                g0 = S[X0, j] - _read(table, 3, a, b, c, d, wa, wb, wc, wd)
-                g1 = S[X1, j] - _read(table, 4, a, b, c, d, wa, wb, wc, wd)
-                g2 = S[X2, j] - _read(table, 5, a, b, c, d, wa, wb, wc, wd)
-                gn = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-                q[i, 0], q[i, 1] = _pixel(s0, s1, s2, W, H)
-                # the cell coordinates' gradients (|v| = 1) and the slopes of t and o along them
+                # the cell coordinates' gradients (|v| = 1); t, o and their slopes along them in the cell
                 rho2 = v0 * v0 + v2 * v2
                 rho = math.sqrt(rho2)
                 du = (v2 / (step * rho2), 0.0, -v0 / (step * rho2))
                 dv = (-v0 * v1 / (rho * step), rho / step, -v2 * v1 / (rho * step))
                 for m in range(3):
-                    tu, tvv = _cell_slopes(table, m, a, b, c, d, f, g)
-                    ou, ovv = _cell_slopes(table, 3 + m, a, b, c, d, f, g)
+                    t_at[m], tu, tvv = _value_and_slopes(table, m, a, b, c, d, f, g)
+                    o_at[m], ou, ovv = _value_and_slopes(table, 3 + m, a, b, c, d, f, g)
                     for k in range(3):
                         tv[m, k] = tu * du[k] + tvv * dv[k]
                         ov[m, k] = ou * du[k] + ovv * dv[k]
+                s0, s1, s2 = v0 + t_at[0], v1 + t_at[1], v2 + t_at[2]
+                g0, g1, g2 = S[X0, j] - o_at[0], S[X1, j] - o_at[1], S[X2, j] - o_at[2]
+                gn = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+                q[i, 0], q[i, 1] = _pixel(s0, s1, s2, W, H)
                 # A = I + N do/dv, B = N; dv/dp = A^-1 B (Cramer, column by column)
                 vv = (v0, v1, v2)
                 for r in range(3):
