@@ -232,13 +232,11 @@ def cmd_sfm(a):
     try:
         if a.raw:
             from .factory import read_ladybug_calibration
-            for flag, given in (("--views", a.views != "auto"), ("--mask", a.mask is not None),
-                                ("--refine-rig", a.refine_rig)):
+            for flag, given in (("--views", a.views != "auto"), ("--mask", a.mask is not None)):
                 if given:
-                    raise InputError(f"sfm --raw: {flag} is for panoramas (the raw route's views are the real cameras, "
-                                     "their rig the file's)")
+                    raise InputError(f"sfm --raw: {flag} is for panoramas (the raw route's views are the real cameras)")
             result = reconstruct_raw(read_ladybug_calibration(a.raw), a.inputs, a.output, matcher=a.matcher,
-                                     max_features=a.max_features, seed=a.seed)
+                                     max_features=a.max_features, refine_rig=a.refine_rig is not False, seed=a.seed)
         else:
             if len(a.inputs) < 2:
                 raise InputError("sfm: expected MODEL.json PANORAMA... (or --raw FILE FRAME_DIR...)")
@@ -492,8 +490,9 @@ def build_parser():
                     "views by the area each keeps (default 8192)")
     sf.add_argument("--mask", default=None, help="panorama-sized image, white = use: hides the vehicle or tripod")
     sf.add_argument("--refine-rig", dest="refine_rig", action="store_true", default=None,
-                    help="refine the rig on the sequence (default for rig views)")
-    sf.add_argument("--no-refine-rig", dest="refine_rig", action="store_false", help="keep the calibrated rig")
+                    help="refine the rig on the sequence (default for rig views and --raw)")
+    sf.add_argument("--no-refine-rig", dest="refine_rig", action="store_false",
+                    help="keep the calibrated rig (with --raw: the factory file's)")
     sf.add_argument("--seed", type=int, default=0, help="seed of COLMAP's random choices (default 0)")
     sf.set_defaults(func=cmd_sfm)
     rm = sub.add_parser("remap", help="apply a calibration to panorama images",

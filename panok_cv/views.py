@@ -18,6 +18,7 @@ Modes (docs/sfm.md):
 - ``raw`` (``raw_views``): no panorama: one view per real camera of a factory file, from its raw images.
 """
 from dataclasses import dataclass
+from functools import partial
 
 import cv2
 import numpy as np
@@ -35,7 +36,10 @@ class View:
     """name: the image folder (``cam0``, ``view03``, ``pano``); colmap_model: COLMAP's camera model name;
     focal (fx, fy), principal (cx, cy) OpenCV convention; size (w, h); head_from_view (3, 3) and centre
     (3,) head frame; panorama_map (h, w, 2) float32 panorama pixels (None: the view is the panorama);
-    mask (h, w) uint8, 255 where the view keeps a pixel."""
+    mask (h, w) uint8, 255 where the view keeps a pixel. A view of a physical camera (rig, raw) also has
+    ``camera`` (its index), ``lens_frame`` (3, 3: the camera's frame in the head, z its lens' axis) and
+    ``sample(view, rays_head, origin)``, which fills a view's panorama_map and mask from its pixels'
+    head-frame rays (h*w, 3) from ``origin`` through that camera (the rig refinement re-samples with it)."""
     name: str
     colmap_model: str
     focal: tuple
@@ -45,7 +49,9 @@ class View:
     centre: np.ndarray
     panorama_map: object
     mask: np.ndarray
-    camera: int = -1     # the physical camera of a rig view (of a raw view: whose raw image it samples)
+    camera: int = -1
+    lens_frame: np.ndarray = None
+    sample: object = None
 
     def colmap_params(self):
         """COLMAP's params list for this view's camera (pixel centres at +0.5)."""
@@ -200,8 +206,9 @@ def rig_views(model):
         lo, hi = xy.min(axis=0) - margin, xy.max(axis=0) + margin
         size = tuple(int(np.ceil(x)) for x in hi - lo)
         view = View(f"cam{i}", "OPENCV_FISHEYE", (f, f), (float(-lo[0]), float(-lo[1])), size, R,
-                    np.asarray(centre, float), None, None, camera=i)
-        sample_camera(model, view, view.rays() @ R.T, centre)
+                    np.asarray(centre, float), None, None, camera=i, lens_frame=R_cam,
+                    sample=partial(sample_camera, model))
+        view.sample(view, view.rays() @ R.T, centre)
         views.append(view)
     return views
 
@@ -235,16 +242,24 @@ def raw_views(calibration, raw_sizes):
         w, h = raw_size
         R = cam.head_from_camera @ UPRIGHT_FROM_CAMERA.T          # head_from_view, the view upright
         view = View(f"cam{i}", "OPENCV_FISHEYE", (f, f), ((w - 1) / 2.0, (h - 1) / 2.0), (w, h), R,
-                    np.asarray(cam.centre, float), None, None, camera=i)
-        rays = view.rays()
-        uv = cam.project_raw(cam.centre + rays @ R.T)
-        xy = cam.portrait_from_raw(uv, k)
-        keep = (np.arccos(np.clip(rays[:, 2], -1.0, 1.0)) < MAX_FISHEYE_THETA) & np.all(np.isfinite(uv), axis=1) & \
-            cam.in_raw_image(uv)
-        view.panorama_map = np.nan_to_num(xy, nan=-1.0).astype(np.float32).reshape(h, w, 2)
-        view.mask = (255 * keep).astype(np.uint8).reshape(h, w)
+                    np.asarray(cam.centre, float), None, None, camera=i, lens_frame=cam.head_from_camera,
+                    sample=partial(sample_raw, cam, k))
+        view.sample(view, view.rays() @ R.T, cam.centre)
         views.append(view)
     return views
+
+
+def sample_raw(cam, k, view, rays_head, origin):
+    """Fill a raw view's panorama_map (here: raw-image pixels, upright portrait reduced by ``k``) and mask
+    from its pixels' head-frame rays (h*w, 3) from ``origin`` through the factory camera ``cam``'s
+    splines, kept where the raw image holds them and within MAX_FISHEYE_THETA of the view's axis."""
+    w, h = view.size
+    theta = np.arccos(np.clip(rays_head @ view.head_from_view[:, 2], -1.0, 1.0))
+    uv = cam.project_raw(np.asarray(origin, float) + rays_head)
+    keep = (theta < MAX_FISHEYE_THETA) & np.all(np.isfinite(uv), axis=1) & cam.in_raw_image(uv)
+    view.panorama_map = np.nan_to_num(cam.portrait_from_raw(uv, k), nan=-1.0).astype(np.float32).reshape(h, w, 2)
+    view.mask = (255 * keep).astype(np.uint8).reshape(h, w)
+    return view
 
 
 def has_cameras(model):

@@ -66,11 +66,23 @@ def test_panok_dataset_ladybug5p_shots_writes_what_panok_stitch_reads(tmp_path):
     assert r.returncode == 2 and not (tmp_path / "bad").exists()
 
 
-def test_panok_sfm_raw_reconstructs_rendered_raw_shots_metrically(tmp_path):
+def _rig_rotation_errors_deg(rig_from_camera, truth):
+    """Per camera k > 0, the angle (deg) between its rotation relative to camera 0 in ``rig_from_camera``
+    (head_from_camera matrices) and in the truth's."""
+    rel = lambda R: [R[k].T @ R[0] for k in range(1, len(R))]
+    return np.array([np.rad2deg(np.linalg.norm(cv2.Rodrigues(a @ b.T)[0]))
+                     for a, b in zip(rel(rig_from_camera), rel(truth))])
+
+
+def test_panok_sfm_raw_reconstructs_rendered_raw_shots_metrically_and_finds_the_heads_drift(tmp_path):
     """panok sfm --raw: four rendered raw shots of a drifted Ladybug5+ (raw images at 1/4 of the sensor)
-    into a COLMAP reconstruction with the file's six real cameras as the rig: every shot registered, the
-    head's trajectory metric (scale within 3 %) and within 2 mm and 0.15 deg of the truth (the rig is the
-    file's, the truth drifted from it by up to 0.2 deg and 2 mm a camera); bad input refused."""
+    into a COLMAP reconstruction with the file's six real cameras as the rig, refined on the sequence:
+    every shot registered, the head's trajectory metric (scale within 3 %) and within 1 mm and 0.01 deg of
+    the truth (the truth drifted from the file by up to 0.2 deg and 2 mm a camera: the file's rig alone
+    leaves 0.05 deg); the refined rig's cameras (relative to camera 0) within 0.03 deg of the truth's, which
+    is 0.1-0.45 deg from the file's; bad input refused."""
+    import json
+    from panok_cv.factory.calibration import UPRIGHT_FROM_CAMERA
     from panok_cv.poses import read_poses_csv, trajectory_errors
     data = tmp_path / "shots"
     run = lambda *a: subprocess.run([sys.executable, "-m", "panok_cv.cli", *a], capture_output=True, text=True)
@@ -84,10 +96,22 @@ def test_panok_sfm_raw_reconstructs_rendered_raw_shots_metrically(tmp_path):
     assert names == [f"shot_{k:02d}.png" for k in range(4)]
     e = trajectory_errors(est, truth)
     assert e["registered"] == 4 and abs(e["scale"] - 1) < 0.03
-    assert e["centre_rms_m"] < 0.002 and e["rotation_rms_deg"] < 0.15, e
+    assert e["centre_rms_m"] < 0.001 and e["rotation_rms_deg"] < 0.01, e
     import pycolmap
     rec = pycolmap.Reconstruction(str(tmp_path / "sfm" / "sparse"))
     assert len(rec.cameras) == 6 and rec.num_reg_images() == 24
+    (rig,) = rec.rigs.values()
+    view_from_rig = {rig.ref_sensor_id.id: np.eye(3)}
+    view_from_rig.update({s.id: t.rotation.matrix() for s, t in rig.non_ref_sensors.items()})
+    camera_of = {im.camera_id: int(im.name.split("/")[0][3:]) for im in rec.images.values()}
+    refined = np.empty((6, 3, 3))
+    for cid, R in view_from_rig.items():      # a view is its camera turned upright: camera = view U
+        refined[camera_of[cid]] = R.T @ UPRIGHT_FROM_CAMERA
+    truth_rig = np.array([c["head_from_camera"] for c in json.loads((data / "truth.json").read_text())["cameras"]])
+    factory = np.array([c.head_from_camera for c in pk.read_ladybug_calibration(data / "ladybug.conf").cameras])
+    drift, left = _rig_rotation_errors_deg(factory, truth_rig), _rig_rotation_errors_deg(refined, truth_rig)
+    assert drift.min() > 0.1 and left.max() < 0.03, (drift, left)     # 0.12-0.44 deg -> under 0.01 here
+    assert "## Rig refinement" in (tmp_path / "sfm" / "report.md").read_text()
     for bad, why in (([shots[0]], "at least 2"), ([shots[0], str(tmp_path / "none")], "not a folder")):
         r = run("sfm", "--raw", str(data / "ladybug.conf"), *bad, "-o", str(tmp_path / "bad"))
         assert r.returncode == 2 and why in r.stderr and not (tmp_path / "bad").exists()

@@ -188,31 +188,59 @@ def test_sim3_and_trajectory_errors_against_a_known_transform(rng):
 
 
 # ---- rig refinement geometry ---------------------------------------------------------------------
+def _moved_keypoints_read(view, g, step):
+    """Keypoints of ``view`` (every ``step``-th kept pixel), where the refinement g moves them, the source
+    pixels the view maps them to before, and those the refined view maps the moved ones to (an exact
+    bilinear read of its map: cv2.remap rounds to 1/32 px)."""
+    new = refined_view(view, g, view.lens_frame)
+    ij = np.argwhere(view.mask > 0)[::step]
+    xy = ij[:, ::-1].astype(float)
+    moved = refined_pixels(view, xy, g, view.lens_frame)
+    before = view.panorama_map[ij[:, 0], ij[:, 1]]
+    i0 = np.clip(np.floor(moved).astype(int), 0, np.array(view.size) - 2)
+    f = moved - i0
+    m = new.panorama_map.astype(np.float64)
+    after = ((1 - f[:, :1]) * (1 - f[:, 1:]) * m[i0[:, 1], i0[:, 0]] + f[:, :1] * (1 - f[:, 1:]) * m[i0[:, 1], i0[:, 0] + 1] +
+             (1 - f[:, :1]) * f[:, 1:] * m[i0[:, 1] + 1, i0[:, 0]] + f[:, :1] * f[:, 1:] * m[i0[:, 1] + 1, i0[:, 0] + 1])
+    inside = np.all((moved > 1) & (moved < np.array(view.size) - 2), axis=1)
+    return new, inside, before, after
+
+
+G = np.array([1e-3, -5e-4, 2e-4, 0.001, 0.0, -0.002, 0.004, -0.01])
+
+
 def test_lens_correction_inverts_and_moved_keypoints_sample_the_same_panorama_pixel(rig_model, rng):
     d = rng.normal(size=(500, 3))
     d[:, 2] = np.abs(d[:, 2]) + 0.2
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     assert np.max(np.abs(_inverse_lens(lens_mismatch(d, 0.004, -0.01), 0.004, -0.01) - d)) < 1e-12
     _, views = build_views(rig_model, "rig")
-    v = views[1]
-    A = rig_model.head_from_sensor(v.camera)[0]
-    g = np.array([1e-3, -5e-4, 2e-4, 0.001, 0.0, -0.002, 0.004, -0.01])
-    new = refined_view(rig_model, v, g, A)
-    ij = np.argwhere(v.mask > 0)[::211]
-    xy = ij[:, ::-1].astype(float)
-    moved = refined_pixels(v, xy, g, A)
-    before = v.panorama_map[ij[:, 0], ij[:, 1]]
-    i0, f = np.floor(moved).astype(int), moved - np.floor(moved)      # exact bilinear (cv2.remap rounds to 1/32 px)
-    m = new.panorama_map.astype(np.float64)
-    after = ((1 - f[:, :1]) * (1 - f[:, 1:]) * m[i0[:, 1], i0[:, 0]] + f[:, :1] * (1 - f[:, 1:]) * m[i0[:, 1], i0[:, 0] + 1] +
-             (1 - f[:, :1]) * f[:, 1:] * m[i0[:, 1] + 1, i0[:, 0]] + f[:, :1] * f[:, 1:] * m[i0[:, 1] + 1, i0[:, 0] + 1])
-    inside = np.all((moved > 1) & (moved < np.array(v.size) - 2), axis=1)
+    v, g = views[1], G
+    assert np.array_equal(v.lens_frame, rig_model.head_from_sensor(v.camera)[0])
+    new, inside, before, after = _moved_keypoints_read(v, g, 211)
     assert inside.mean() > 0.95
     # reading the map bilinearly is exact to ~0.01 px away from the poles (there u turns fast)
     off_pole = inside & (np.abs(before[:, 1] - SMALL[1] / 2) < 0.35 * SMALL[1])
     assert off_pole.sum() > 100
     assert np.max(pano.wrapped_pixel_error(before[off_pole], after[off_pole], SMALL[0])) < 0.01
     assert np.allclose(new.centre, v.centre + g[3:6])
+
+
+def test_a_refined_raw_view_samples_the_raw_image_where_its_moved_keypoints_came_from():
+    """The raw route's refinement re-samples the raw images through the file's splines (the view's own
+    ``sample``): a keypoint moved into the refined view reads the raw pixel it was found at."""
+    from panok_cv.factory import read_ladybug_calibration
+    from panok_cv.heads import factory_file
+    from panok_cv.views import raw_views
+    cal = read_ladybug_calibration(factory_file("ladybug5p"))
+    views = raw_views(cal, [(256, 308)] * len(cal.cameras))
+    for v in views[::3]:
+        assert np.array_equal(v.lens_frame, cal.cameras[v.camera].head_from_camera)
+        new, inside, before, after = _moved_keypoints_read(v, G, 37)
+        ok = inside & np.all(before >= 0, axis=1) & np.all(after >= 0, axis=1)
+        assert ok.sum() > 300 and ok.mean() > 0.9
+        assert np.max(np.linalg.norm(before[ok] - after[ok], axis=1)) < 0.01
+        assert np.allclose(new.centre, v.centre + G[3:6]) and not np.allclose(new.head_from_view, v.head_from_view)
 
 
 # ---- end to end -------------------------------------------------------------------------------------

@@ -11,7 +11,8 @@ directions the data cannot see stay where the calibration put them: the overall 
 are metric), the head frame's origin and its orientation. The refined views go back into the
 reconstruction (frames, rig, points) and into the model (model-refined.json).
 
-Views here are the rig views of panok_cv.views (equidistant fisheye, one per physical camera).
+Views here are the rig views of panok_cv.views (equidistant fisheye, one per physical camera) or the raw
+route's raw views (one per real camera of a factory file); each re-samples its source by its own `sample`.
 """
 from copy import copy
 
@@ -21,7 +22,7 @@ import scipy.sparse
 from scipy.spatial.transform import Rotation
 
 from panok_cv.models.ladybug_rig import lens_mismatch
-from panok_cv.views import view_pixels, view_rays, sample_camera, MAX_FISHEYE_THETA
+from panok_cv.views import view_pixels, view_rays, MAX_FISHEYE_THETA
 
 from .export import rigid_from_pose
 
@@ -70,7 +71,7 @@ def refine_rig(rec, views, model):
     X0 = np.array([rec.points3D[p].xyz for p in point_ids])
     V0 = np.array([v.head_from_view for v in views])
     C0 = np.array([v.centre for v in views])
-    A = np.array([model.head_from_sensor(v.camera)[0] for v in views])   # each camera's own frame (its axis)
+    A = np.array([v.lens_frame for v in views])                            # each camera's own frame (its axis)
     focal, principal = np.array([v.focal for v in views]), np.array([v.principal for v in views])
 
     def unpack(x):
@@ -125,7 +126,7 @@ def refine_rig(rec, views, model):
                                        max_nfev=MAX_EVALUATIONS, ftol=1e-8)
     x[free] = sol.x
     R, t, g, X = unpack(x)
-    new_views = [refined_view(model, v, g[k], A[k]) for k, v in enumerate(views)]
+    new_views = [refined_view(v, g[k], A[k]) for k, v in enumerate(views)]
     _write_back(rec, views, new_views, view_of_camera, frame_ids, point_ids, R, t, g, X, A)
     changes = [{"view": v.name, "rotation_deg": float(np.rad2deg(np.linalg.norm(g[k, :3]))),
                 "centre_shift_mm": float(1000.0 * np.linalg.norm(g[k, 3:6])), "k0": float(g[k, 6]), "k1": float(g[k, 7])}
@@ -144,16 +145,16 @@ def _inverse_lens(d_cam, k0, k1, iterations=8):
     return np.column_stack([np.sin(th)[:, None] * e, np.cos(th)])
 
 
-def refined_view(model, view, g, A):
+def refined_view(view, g, A):
     """The view a refinement g (rotation, centre shift, k0, k1 of camera frame A) makes of ``view``: turned
     by the refined rotation, at the refined centre, an ideal camera of the refined rays. Its pixel x' shows
-    the panorama pixel whose (calibrated) ray is A L(A^T R_old d(x')) (the rotation turns ray and view
-    alike), sampled through the model exactly as the first views were."""
+    the source pixel (panorama or raw image) whose calibrated ray is A L(A^T R_old d(x')) (the rotation
+    turns ray and view alike), sampled by the view's own ``sample`` exactly as the first views were."""
     new = copy(view)
     new.head_from_view = Rotation.from_rotvec(g[:3]).as_matrix() @ view.head_from_view
     new.centre = view.centre + g[3:6]
     own = view.rays()                                                       # the pixels' rays, view frame
-    sample_camera(model, new, lens_mismatch(own @ view.head_from_view.T @ A, g[6], g[7]) @ A.T, view.centre)
+    new.sample(new, lens_mismatch(own @ view.head_from_view.T @ A, g[6], g[7]) @ A.T, view.centre)
     theta = np.arccos(np.clip(own[:, 2], -1.0, 1.0)).reshape(new.mask.shape)
     new.mask[theta >= MAX_FISHEYE_THETA] = 0                                # the refined view's own axis
     return new
@@ -192,10 +193,12 @@ def refined_model(model, views, g):
     """``model`` with each view's refinement g (rotation, centre shift, k0, k1) in its camera's parameters:
     rays turned by exp(g_rot) make the rotation mismatch E_i E_i exp(-g_rot) (rays d = A L^-1(A^T E^T w)),
     the centre deviation moves by the shift, the lens mismatch adds (k0, k1) (first order; the parts left
-    out are of order |g| k, below 1e-5 rad). A model without these parameters (e.g. a simulator's true head)
-    gives None."""
+    out are of order |g| k, below 1e-5 rad). A model without these parameters (a simulator's true head, the
+    raw route's factory file) gives None."""
     names = model.intrinsic_names() if hasattr(model, "intrinsic_names") else []
-    params = np.array(model.intrinsics, float) if names else None
+    if not names:
+        return None
+    params = np.array(model.intrinsics, float)
     for k, v in enumerate(views):
         cam = model.layout.cameras[v.camera].name
         keys = [f"{cam}.{a}" for a in ("rx", "ry", "rz", "x", "y", "z", "k0", "k1")]

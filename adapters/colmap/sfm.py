@@ -120,13 +120,16 @@ def check_shots(folders, calibration):
     return names, shots, sizes
 
 
-def reconstruct_raw(calibration, shots, output, matcher="sequential", max_features=DEFAULT_MAX_FEATURES, seed=0,
-                    progress=True):
+def reconstruct_raw(calibration, shots, output, matcher="sequential", max_features=DEFAULT_MAX_FEATURES,
+                    refine_rig=True, seed=0, progress=True):
     """Reconstruct a sequence of raw shots (folders of one shot's raw images each, cam0.* ...) of the head
     whose factory calibration is ``calibration`` into ``output``, as :func:`reconstruct` does for
     panoramas: the views are the real cameras (views.raw_views: ideal equidistant fisheyes at their own
     centres and rotations, the real lenses mapped through the file's splines), a rig with the file's
-    poses, held in mapping (not refined: the file's rig stands). Metric. panoramas.csv holds the head
+    poses, held in mapping and then refined on the sequence (``refine_rig``, as for panoramas: per camera
+    a rotation, a centre shift and a radial lens term, held to the file by the priors, so what the head
+    drifted since its factory calibration comes out of the sequence; the raw images are re-sampled
+    through the refined views; the file itself is not rewritten). Metric. panoramas.csv holds the head
     poses, one row per shot."""
     from panok_cv.views import raw_views
     if matcher not in MATCHERS:
@@ -140,7 +143,7 @@ def reconstruct_raw(calibration, shots, output, matcher="sequential", max_featur
                              image_size=sizes[0])
     stages = _Stages(progress)
     return _built_into(output, lambda work: _reconstruct_in(work, source, names, inputs, "raw", vs, matcher,
-                                                            int(max_features), False, seed, stages))
+                                                            int(max_features), bool(refine_rig), seed, stages))
 
 
 def _built_into(output, build):
@@ -364,6 +367,12 @@ def reconstruction_stats(rec, names, poses, views):
             "mean_track_length": float(rec.compute_mean_track_length()) if rec.num_points3D() else 0.0}
 
 
+def _refined_where(result):
+    if result.refined_model is not None:
+        return "yes, model-refined.json"
+    return "yes, in sparse/ (the rig of the reconstruction)" if "refinement" in result.stats else "no"
+
+
 def report_text(result, model):
     s = result.stats
     scale = ("metric: the rig's baselines are the calibrated camera centres (metres)" if result.metric else
@@ -377,7 +386,7 @@ def report_text(result, model):
              f"- mean reprojection error: {s['mean_reprojection_px']:.3f} px",
              f"- mean track length: {s['mean_track_length']:.2f}",
              f"- scale: {scale}",
-             f"- rig refined: {'yes, model-refined.json' if result.refined_model is not None else 'no'}",
+             f"- rig refined: {_refined_where(result)}",
              ""]
     if "refinement" in s:
         r = s["refinement"]
