@@ -1,21 +1,20 @@
 """The ``equirect`` projection, per point, compiled (numba): room point -> head frame (the pose) ->
 longitude, latitude -> pixel (docs/conventions.md, "The equirectangular panorama"). NaN for a point at
-the head centre, as geometry.pano.pano_from_sphere. Below PARALLEL_FROM points one thread does it all
-(starting the thread pool costs about 50 us, as much as 1000 points take)."""
+the head centre, as geometry.pano.pano_from_sphere."""
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from .elementary import atan2
+from .threads import run_blocks
 
 BLOCK = 1024
-PARALLEL_FROM = 2048
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _project_range(p, R, t, W, H, q, start, stop):
-    for i in range(start, stop):
+@njit(cache=True, error_model="numpy", nogil=True)
+def _project_blocks(b0, b1, p, R, t, W, H, q):
+    for i in range(b0 * BLOCK, min(p.shape[0], b1 * BLOCK)):
         x0, x1, x2 = p[i, 0], p[i, 1], p[i, 2]
         x = R[0, 0] * x0 + R[0, 1] * x1 + R[0, 2] * x2 + t[0]
         y = R[1, 0] * x0 + R[1, 1] * x1 + R[1, 2] * x2 + t[1]
@@ -28,22 +27,8 @@ def _project_range(p, R, t, W, H, q, start, stop):
         q[i, 1] = H * (atan2(y, math.hypot(x, z)) / math.pi + 0.5) - 0.5
 
 
-@njit(cache=True, error_model="numpy")
-def _serial(p, R, t, W, H):
-    q = np.empty((p.shape[0], 2))
-    _project_range(p, R, t, W, H, q, 0, p.shape[0])
-    return q
-
-
-@njit(cache=True, error_model="numpy", parallel=True)
-def _parallel(p, R, t, W, H):
-    n = p.shape[0]
-    q = np.empty((n, 2))
-    for block in prange((n + BLOCK - 1) // BLOCK):
-        _project_range(p, R, t, W, H, q, block * BLOCK, min(n, (block + 1) * BLOCK))
-    return q
-
-
 def project_world(p, R, t, W, H):
     """(N, 2) pixels of room points p (N, 3, float64, C order) for the pose p_head = R p + t, panorama W x H."""
-    return (_parallel if len(p) >= PARALLEL_FROM else _serial)(p, R, t, W, H)
+    q = np.empty((p.shape[0], 2))
+    run_blocks(_project_blocks, p.shape[0], BLOCK, p, R, t, float(W), float(H), q)
+    return q

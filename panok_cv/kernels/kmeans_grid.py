@@ -7,12 +7,12 @@ Newton's step in the table's coordinates (``_solve``), stage by stage over block
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from .elementary import atan2, sincos
+from .threads import run_blocks
 
 BLOCK = 256   # points per block: each stage of the fixed point runs over the block's points
-CHUNKS = 64   # parallel tasks of a call (each a run of blocks, its scratch allocated once)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -161,26 +161,29 @@ def _pixel(s0, s1, s2, W, H):
             H * (atan2(s1, math.sqrt(s0 * s0 + s2 * s2)) / math.pi + 0.5) - 0.5)
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
+@njit(cache=True, error_model="numpy", nogil=True)
+def _project_blocks(b0, b1, p, R, T, table, n_lon, n_lat, step, W, H, tol, max_iterations, q):
+    """project's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
+    n = p.shape[0]
+    S = np.empty((SCRATCH_ROWS, BLOCK))
+    for block in range(b0, b1):
+        lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
+        _directions(p, lo, hi, R, T, S, table, n_lon, n_lat, step, tol, max_iterations)
+        for j in range(hi - lo):   # s = v + t(v) (into S[X0:X2])
+            a, b, c, d, f, g = _corners(S[FU, j], S[FV, j], n_lon)
+            wa, wb, wc, wd = (1 - f) * (1 - g), f * (1 - g), (1 - f) * g, f * g
+            r = math.sqrt(S[G0, j] * S[G0, j] + S[G1, j] * S[G1, j] + S[G2, j] * S[G2, j])
+            for k in range(3):
+                S[X0 + k, j] = S[G0 + k, j] / r + _read(table, k, a, b, c, d, wa, wb, wc, wd)
+        for j in range(hi - lo):
+            q[lo + j, 0], q[lo + j, 1] = _pixel(S[X0, j], S[X1, j], S[X2, j], W, H)
+
+
 def project(p, R, T, table, n_lon, n_lat, step, W, H, tol, max_iterations):
     """(N, 2) pixels of points p (N, 3) whose head-frame points are R p + T, per block of BLOCK points."""
     n = p.shape[0]
     q = np.empty((n, 2))
-    n_blocks = (n + BLOCK - 1) // BLOCK
-    n_chunks = min(n_blocks, CHUNKS)
-    for chunk in prange(n_chunks):
-        S = np.empty((SCRATCH_ROWS, BLOCK))
-        for block in range(chunk * n_blocks // n_chunks, (chunk + 1) * n_blocks // n_chunks):
-            lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
-            _directions(p, lo, hi, R, T, S, table, n_lon, n_lat, step, tol, max_iterations)
-            for j in range(hi - lo):   # s = v + t(v) (into S[X0:X2])
-                a, b, c, d, f, g = _corners(S[FU, j], S[FV, j], n_lon)
-                wa, wb, wc, wd = (1 - f) * (1 - g), f * (1 - g), (1 - f) * g, f * g
-                r = math.sqrt(S[G0, j] * S[G0, j] + S[G1, j] * S[G1, j] + S[G2, j] * S[G2, j])
-                for k in range(3):
-                    S[X0 + k, j] = S[G0 + k, j] / r + _read(table, k, a, b, c, d, wa, wb, wc, wd)
-            for j in range(hi - lo):
-                q[lo + j, 0], q[lo + j, 1] = _pixel(S[X0, j], S[X1, j], S[X2, j], W, H)
+    run_blocks(_project_blocks, n, BLOCK, p, R, T, table, n_lon, n_lat, step, W, H, tol, max_iterations, q)
     return q
 
 
@@ -189,7 +192,72 @@ def _det3(a00, a01, a02, a10, a11, a12, a20, a21, a22):
     return a00 * (a11 * a22 - a12 * a21) - a01 * (a10 * a22 - a12 * a20) + a02 * (a10 * a21 - a11 * a20)
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
+@njit(cache=True, error_model="numpy", nogil=True)
+def _pose_jacobian_blocks(b0, b1, p, R, T, dR, table, n_lon, n_lat, step, W, H, tol, max_iterations, q, J):
+    """pose_jacobian's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
+    n = p.shape[0]
+    S = np.empty((SCRATCH_ROWS, BLOCK))
+    tv, ov = np.empty((3, 3)), np.empty((3, 3))
+    t_at, o_at = np.empty(3), np.empty(3)
+    A, B = np.empty((3, 3)), np.empty((3, 3))
+    for block in range(b0, b1):
+        lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
+        _directions(p, lo, hi, R, T, S, table, n_lon, n_lat, step, tol, max_iterations)
+        for j in range(hi - lo):
+            i = lo + j
+            r = math.sqrt(S[G0, j] * S[G0, j] + S[G1, j] * S[G1, j] + S[G2, j] * S[G2, j])
+            v0, v1, v2 = S[G0, j] / r, S[G1, j] / r, S[G2, j] / r
+            a, b, c, d, f, g = _corners(S[FU, j], S[FV, j], n_lon)
+            # the cell coordinates' gradients (|v| = 1); t, o and their slopes along them in the cell
+            rho2 = v0 * v0 + v2 * v2
+            rho = math.sqrt(rho2)
+            du = (v2 / (step * rho2), 0.0, -v0 / (step * rho2))
+            dv = (-v0 * v1 / (rho * step), rho / step, -v2 * v1 / (rho * step))
+            for m in range(3):
+                t_at[m], tu, tvv = _value_and_slopes(table, m, a, b, c, d, f, g)
+                o_at[m], ou, ovv = _value_and_slopes(table, 3 + m, a, b, c, d, f, g)
+                for k in range(3):
+                    tv[m, k] = tu * du[k] + tvv * dv[k]
+                    ov[m, k] = ou * du[k] + ovv * dv[k]
+            s0, s1, s2 = v0 + t_at[0], v1 + t_at[1], v2 + t_at[2]
+            g0, g1, g2 = S[X0, j] - o_at[0], S[X1, j] - o_at[1], S[X2, j] - o_at[2]
+            gn = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+            q[i, 0], q[i, 1] = _pixel(s0, s1, s2, W, H)
+            # A = I + N do/dv, B = N; dv/dp = A^-1 B (Cramer, column by column)
+            vv = (v0, v1, v2)
+            for r in range(3):
+                for k in range(3):
+                    B[r, k] = ((1.0 if r == k else 0.0) - vv[r] * vv[k]) / gn
+            for r in range(3):
+                for k in range(3):
+                    A[r, k] = (1.0 if r == k else 0.0) + B[r, 0] * ov[0, k] + B[r, 1] * ov[1, k] + \
+                        B[r, 2] * ov[2, k]
+            det = _det3(A[0, 0], A[0, 1], A[0, 2], A[1, 0], A[1, 1], A[1, 2], A[2, 0], A[2, 1], A[2, 2])
+            # the panorama pixel's jacobian at s (not unit)
+            hxz2 = s0 * s0 + s2 * s2
+            hxz = math.sqrt(hxz2)
+            rr = hxz2 + s1 * s1
+            fu, fv = W / (2.0 * math.pi), H / math.pi
+            P = ((fu * s2 / hxz2, 0.0, -fu * s0 / hxz2),
+                 (-fv * s0 * s1 / (hxz * rr), fv * hxz / rr, -fv * s2 * s1 / (hxz * rr)))
+            for row in range(2):
+                # Jv = P (I + dt/dv)
+                jv0 = P[row][0] * (1.0 + tv[0, 0]) + P[row][1] * tv[1, 0] + P[row][2] * tv[2, 0]
+                jv1 = P[row][0] * tv[0, 1] + P[row][1] * (1.0 + tv[1, 1]) + P[row][2] * tv[2, 1]
+                jv2 = P[row][0] * tv[0, 2] + P[row][1] * tv[1, 2] + P[row][2] * (1.0 + tv[2, 2])
+                # y^T = jv^T A^-1 (solve A^T y = jv), then dq/dp = y^T B
+                y0 = _det3(jv0, A[1, 0], A[2, 0], jv1, A[1, 1], A[2, 1], jv2, A[1, 2], A[2, 2]) / det
+                y1 = _det3(A[0, 0], jv0, A[2, 0], A[0, 1], jv1, A[2, 1], A[0, 2], jv2, A[2, 2]) / det
+                y2 = _det3(A[0, 0], A[1, 0], jv0, A[0, 1], A[1, 1], jv1, A[0, 2], A[1, 2], jv2) / det
+                for k in range(3):
+                    J[i, row, 3 + k] = y0 * B[0, k] + y1 * B[1, k] + y2 * B[2, k]
+                for k in range(3):   # dq/dr_k = dq/dp_head (dR_k p)
+                    w0 = dR[0, 0, k] * p[i, 0] + dR[0, 1, k] * p[i, 1] + dR[0, 2, k] * p[i, 2]
+                    w1 = dR[1, 0, k] * p[i, 0] + dR[1, 1, k] * p[i, 1] + dR[1, 2, k] * p[i, 2]
+                    w2 = dR[2, 0, k] * p[i, 0] + dR[2, 1, k] * p[i, 1] + dR[2, 2, k] * p[i, 2]
+                    J[i, row, k] = J[i, row, 3] * w0 + J[i, row, 4] * w1 + J[i, row, 5] * w2
+
+
 def pose_jacobian(p, R, T, dR, table, n_lon, n_lat, step, W, H, tol, max_iterations):
     """(q (N, 2), d q / d(rvec, tvec) (N, 2, 6)) of points p (N, 3) (head frame R p + T; dR (3, 3, 3),
     [i, j, k] = dR_ij / dr_k): KMeansGridModel.project_head's analytic chain per point, dq/dp =
@@ -198,96 +266,37 @@ def pose_jacobian(p, R, T, dR, table, n_lon, n_lat, step, W, H, tol, max_iterati
     n = p.shape[0]
     q = np.empty((n, 2))
     J = np.empty((n, 2, 6))
-    n_blocks = (n + BLOCK - 1) // BLOCK
-    n_chunks = min(n_blocks, CHUNKS)
-    for chunk in prange(n_chunks):
-        S = np.empty((SCRATCH_ROWS, BLOCK))
-        tv, ov = np.empty((3, 3)), np.empty((3, 3))
-        t_at, o_at = np.empty(3), np.empty(3)
-        A, B = np.empty((3, 3)), np.empty((3, 3))
-        for block in range(chunk * n_blocks // n_chunks, (chunk + 1) * n_blocks // n_chunks):
-            lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
-            _directions(p, lo, hi, R, T, S, table, n_lon, n_lat, step, tol, max_iterations)
-            for j in range(hi - lo):
-                i = lo + j
-                r = math.sqrt(S[G0, j] * S[G0, j] + S[G1, j] * S[G1, j] + S[G2, j] * S[G2, j])
-                v0, v1, v2 = S[G0, j] / r, S[G1, j] / r, S[G2, j] / r
-                a, b, c, d, f, g = _corners(S[FU, j], S[FV, j], n_lon)
-                # the cell coordinates' gradients (|v| = 1); t, o and their slopes along them in the cell
-                rho2 = v0 * v0 + v2 * v2
-                rho = math.sqrt(rho2)
-                du = (v2 / (step * rho2), 0.0, -v0 / (step * rho2))
-                dv = (-v0 * v1 / (rho * step), rho / step, -v2 * v1 / (rho * step))
-                for m in range(3):
-                    t_at[m], tu, tvv = _value_and_slopes(table, m, a, b, c, d, f, g)
-                    o_at[m], ou, ovv = _value_and_slopes(table, 3 + m, a, b, c, d, f, g)
-                    for k in range(3):
-                        tv[m, k] = tu * du[k] + tvv * dv[k]
-                        ov[m, k] = ou * du[k] + ovv * dv[k]
-                s0, s1, s2 = v0 + t_at[0], v1 + t_at[1], v2 + t_at[2]
-                g0, g1, g2 = S[X0, j] - o_at[0], S[X1, j] - o_at[1], S[X2, j] - o_at[2]
-                gn = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-                q[i, 0], q[i, 1] = _pixel(s0, s1, s2, W, H)
-                # A = I + N do/dv, B = N; dv/dp = A^-1 B (Cramer, column by column)
-                vv = (v0, v1, v2)
-                for r in range(3):
-                    for k in range(3):
-                        B[r, k] = ((1.0 if r == k else 0.0) - vv[r] * vv[k]) / gn
-                for r in range(3):
-                    for k in range(3):
-                        A[r, k] = (1.0 if r == k else 0.0) + B[r, 0] * ov[0, k] + B[r, 1] * ov[1, k] + \
-                            B[r, 2] * ov[2, k]
-                det = _det3(A[0, 0], A[0, 1], A[0, 2], A[1, 0], A[1, 1], A[1, 2], A[2, 0], A[2, 1], A[2, 2])
-                # the panorama pixel's jacobian at s (not unit)
-                hxz2 = s0 * s0 + s2 * s2
-                hxz = math.sqrt(hxz2)
-                rr = hxz2 + s1 * s1
-                fu, fv = W / (2.0 * math.pi), H / math.pi
-                P = ((fu * s2 / hxz2, 0.0, -fu * s0 / hxz2),
-                     (-fv * s0 * s1 / (hxz * rr), fv * hxz / rr, -fv * s2 * s1 / (hxz * rr)))
-                for row in range(2):
-                    # Jv = P (I + dt/dv)
-                    jv0 = P[row][0] * (1.0 + tv[0, 0]) + P[row][1] * tv[1, 0] + P[row][2] * tv[2, 0]
-                    jv1 = P[row][0] * tv[0, 1] + P[row][1] * (1.0 + tv[1, 1]) + P[row][2] * tv[2, 1]
-                    jv2 = P[row][0] * tv[0, 2] + P[row][1] * tv[1, 2] + P[row][2] * (1.0 + tv[2, 2])
-                    # y^T = jv^T A^-1 (solve A^T y = jv), then dq/dp = y^T B
-                    y0 = _det3(jv0, A[1, 0], A[2, 0], jv1, A[1, 1], A[2, 1], jv2, A[1, 2], A[2, 2]) / det
-                    y1 = _det3(A[0, 0], jv0, A[2, 0], A[0, 1], jv1, A[2, 1], A[0, 2], jv2, A[2, 2]) / det
-                    y2 = _det3(A[0, 0], A[1, 0], jv0, A[0, 1], A[1, 1], jv1, A[0, 2], A[1, 2], jv2) / det
-                    for k in range(3):
-                        J[i, row, 3 + k] = y0 * B[0, k] + y1 * B[1, k] + y2 * B[2, k]
-                    for k in range(3):   # dq/dr_k = dq/dp_head (dR_k p)
-                        w0 = dR[0, 0, k] * p[i, 0] + dR[0, 1, k] * p[i, 1] + dR[0, 2, k] * p[i, 2]
-                        w1 = dR[1, 0, k] * p[i, 0] + dR[1, 1, k] * p[i, 1] + dR[1, 2, k] * p[i, 2]
-                        w2 = dR[2, 0, k] * p[i, 0] + dR[2, 1, k] * p[i, 1] + dR[2, 2, k] * p[i, 2]
-                        J[i, row, k] = J[i, row, 3] * w0 + J[i, row, 4] * w1 + J[i, row, 5] * w2
+    run_blocks(_pose_jacobian_blocks, n, BLOCK, p, R, T, dR, table, n_lon, n_lat, step, W, H, tol, max_iterations, q, J)
     return q, J
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
+@njit(cache=True, error_model="numpy", nogil=True)
+def _unproject_blocks(b0, b1, q, table, n_lon, n_lat, step, W, H, tol, max_iterations, origins, dirs):
+    """unproject's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
+    n = q.shape[0]
+    S = np.empty((SCRATCH_ROWS, BLOCK))
+    for block in range(b0, b1):
+        lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
+        for j in range(hi - lo):
+            lon = ((q[lo + j, 0] + 0.5) / W - 0.5) * 2.0 * math.pi
+            lat = ((q[lo + j, 1] + 0.5) / H - 0.5) * math.pi
+            s_lon, c_lon = sincos(lon)
+            s_lat, c_lat = sincos(lat)
+            S[X0, j], S[X1, j], S[X2, j] = c_lat * s_lon, s_lat, c_lat * c_lon
+        _solve(S, hi - lo, True, table, n_lon, n_lat, step, tol, max_iterations)
+        for j in range(hi - lo):
+            a, b, c, d, f, g = _corners(S[FU, j], S[FV, j], n_lon)
+            wa, wb, wc, wd = (1 - f) * (1 - g), f * (1 - g), (1 - f) * g, f * g
+            for k in range(3):
+                dirs[lo + j, k] = S[G0 + k, j]
+                origins[lo + j, k] = _read(table, 3 + k, a, b, c, d, wa, wb, wc, wd)
+
+
 def unproject(q, table, n_lon, n_lat, step, W, H, tol, max_iterations):
     """(origins (N, 3), unit directions (N, 3)) of panorama pixels q (N, 2): the direction v with
     v + t(v) parallel to the pixel's bearing d (v = lam d - t(v), |v| = 1: _bearings, _solve), and o(v)."""
     n = q.shape[0]
     origins = np.empty((n, 3))
     dirs = np.empty((n, 3))
-    n_blocks = (n + BLOCK - 1) // BLOCK
-    n_chunks = min(n_blocks, CHUNKS)
-    for chunk in prange(n_chunks):
-        S = np.empty((SCRATCH_ROWS, BLOCK))
-        for block in range(chunk * n_blocks // n_chunks, (chunk + 1) * n_blocks // n_chunks):
-            lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
-            for j in range(hi - lo):
-                lon = ((q[lo + j, 0] + 0.5) / W - 0.5) * 2.0 * math.pi
-                lat = ((q[lo + j, 1] + 0.5) / H - 0.5) * math.pi
-                s_lon, c_lon = sincos(lon)
-                s_lat, c_lat = sincos(lat)
-                S[X0, j], S[X1, j], S[X2, j] = c_lat * s_lon, s_lat, c_lat * c_lon
-            _solve(S, hi - lo, True, table, n_lon, n_lat, step, tol, max_iterations)
-            for j in range(hi - lo):
-                a, b, c, d, f, g = _corners(S[FU, j], S[FV, j], n_lon)
-                wa, wb, wc, wd = (1 - f) * (1 - g), f * (1 - g), (1 - f) * g, f * g
-                for k in range(3):
-                    dirs[lo + j, k] = S[G0 + k, j]
-                    origins[lo + j, k] = _read(table, 3 + k, a, b, c, d, wa, wb, wc, wd)
+    run_blocks(_unproject_blocks, n, BLOCK, q, table, n_lon, n_lat, step, W, H, tol, max_iterations, origins, dirs)
     return origins, dirs

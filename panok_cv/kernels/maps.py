@@ -11,9 +11,12 @@ computed exactly by the caller.
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from .rig import _cube_cell
+from .threads import run_blocks
+
+DIRECTION_BLOCK = 1024
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -32,15 +35,11 @@ def _view_direction(x, y, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat)
             R[0, 2] * d0 + R[1, 2] * d1 + R[2, 2] * d2)
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
-def one_camera_cells(X, Y, depth, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat, F, sure_cam, sure_r):
-    """(ncy, ncx) int64: the camera through which every pixel of each map cell goes, by the owner cells'
-    sure tier (kernels.rig.owner_cells: the owner, or the camera that takes points none sees) at the
-    map's depth, or -1 where that is not proven for every pixel. X (ncx + 1,), Y (ncy + 1,): the cells'
-    corner columns and rows."""
+@njit(cache=True, error_model="numpy", nogil=True)
+def _one_camera_rows(b0, b1, X, Y, depth, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat, F, sure_cam, sure_r,
+                     out):
     ncx, ncy = len(X) - 1, len(Y) - 1
-    out = np.full((ncy, ncx), -1, np.int64)
-    for cy in prange(ncy):
+    for cy in range(b0, b1):
         y_end = Y[cy + 1] + 1 if cy == ncy - 1 else Y[cy + 1]
         for cx in range(ncx):
             x_end = X[cx + 1] + 1 if cx == ncx - 1 else X[cx + 1]
@@ -59,6 +58,16 @@ def one_camera_cells(X, Y, depth, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, 
                 if cam == -1:
                     break
             out[cy, cx] = cam
+
+
+def one_camera_cells(X, Y, depth, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat, F, sure_cam, sure_r):
+    """(ncy, ncx) int64: the camera through which every pixel of each map cell goes, by the owner cells'
+    sure tier (kernels.rig.owner_cells: the owner, or the camera that takes points none sees) at the
+    map's depth, or -1 where that is not proven for every pixel. X (ncx + 1,), Y (ncy + 1,): the cells'
+    corner columns and rows."""
+    out = np.full((len(Y) - 1, len(X) - 1), -1, np.int64)
+    run_blocks(_one_camera_rows, len(Y) - 1, 1, X, Y, float(depth), equirect, Kinv, R, cos_lon, sin_lon, cos_lat,
+               sin_lat, int(F), sure_cam, sure_r, out, min_items=2)
     return out
 
 
@@ -89,22 +98,10 @@ def _fill_rect(mapx, mapy, x0, x1, x_end, y0, y1, y_end, u00, u10, u01, u11, v00
             mapy[y, x] = _bilinear(fx, fy, v00, v10, v01, v11)
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
-def fill(samples, xs, ys, cell_ok, W, tolerance, mapx, mapy, filled):
-    """Fill mapx, mapy (h, w) float32 in the cells that allow it (filled[cy, cx] = 1, else 0 and the cell's
-    pixels untouched: ``unfilled_pixels``).
-
-    samples (2 ncy + 1, 2 ncx + 1, 2): the exact map at the pixels xs (2 ncx + 1,) x ys (2 ncy + 1,): the
-    cells' corners (even indices), edge midpoints and centres (odd); cell_ok (ncy, ncx): the cells that
-    may be interpolated (one camera). The bilinear interpolation of a cell's four corners (u taken across
-    the panorama's seam, W its width) errs at its five inner samples by e: a cell with e <= tolerance / 2
-    is filled from its corners; one with e <= 2 tolerance as four half cells, each from its own corners
-    (the 3 x 3 samples), whose error is e / 4 (a bilinear interpolation's error scales with the square
-    of the cell). Returns the number of cells filled whole and as half cells."""
+@njit(cache=True, error_model="numpy", nogil=True)
+def _fill_rows(b0, b1, samples, xs, ys, cell_ok, W, tolerance, mapx, mapy, filled, whole, halves):
     ncx, ncy = (len(xs) - 1) // 2, (len(ys) - 1) // 2
-    whole = np.zeros(ncy, np.int64)
-    halves = np.zeros(ncy, np.int64)
-    for cy in prange(ncy):
+    for cy in range(b0, b1):
         u = np.empty((3, 3))
         v = np.empty((3, 3))
         for cx in range(ncx):
@@ -147,7 +144,24 @@ def fill(samples, xs, ys, cell_ok, W, tolerance, mapx, mapy, filled):
                         _fill_rect(mapx, mapy, hx0, hx1, hx1 + 1 if last_x and b == 1 else hx1, hy0, hy1,
                                    hy1 + 1 if last_y and a == 1 else hy1, u[a, b], u[a, b + 1], u[a + 1, b],
                                    u[a + 1, b + 1], v[a, b], v[a, b + 1], v[a + 1, b], v[a + 1, b + 1], W)
-    return whole.sum(), halves.sum()
+
+
+def fill(samples, xs, ys, cell_ok, W, tolerance, mapx, mapy, filled):
+    """Fill mapx, mapy (h, w) float32 in the cells that allow it (filled[cy, cx] = 1, else 0 and the cell's
+    pixels untouched: ``unfilled_pixels``).
+
+    samples (2 ncy + 1, 2 ncx + 1, 2): the exact map at the pixels xs (2 ncx + 1,) x ys (2 ncy + 1,): the
+    cells' corners (even indices), edge midpoints and centres (odd); cell_ok (ncy, ncx): the cells that
+    may be interpolated (one camera). The bilinear interpolation of a cell's four corners (u taken across
+    the panorama's seam, W its width) errs at its five inner samples by e: a cell with e <= tolerance / 2
+    is filled from its corners; one with e <= 2 tolerance as four half cells, each from its own corners
+    (the 3 x 3 samples), whose error is e / 4 (a bilinear interpolation's error scales with the square
+    of the cell). Returns the number of cells filled whole and as half cells."""
+    ncy = (len(ys) - 1) // 2
+    whole, halves = np.zeros(ncy, np.int64), np.zeros(ncy, np.int64)
+    run_blocks(_fill_rows, ncy, 1, samples, xs, ys, cell_ok, float(W), float(tolerance), mapx, mapy, filled, whole,
+               halves, min_items=2)
+    return int(whole.sum()), int(halves.sum())
 
 
 @njit(cache=True, error_model="numpy")
@@ -182,19 +196,23 @@ def unfilled_pixels(filled, xs, ys, w, h):
     return x, y
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
+@njit(cache=True, error_model="numpy", nogil=True)
 def scatter(mapx, mapy, x, y, q):
-    """mapx[y, x], mapy[y, x] = q (M, 2)."""
-    for i in prange(len(x)):
+    """mapx[y, x], mapy[y, x] = q (M, 2) (memory-bound: one thread)."""
+    for i in range(len(x)):
         mapx[y[i], x[i]], mapy[y[i], x[i]] = q[i, 0], q[i, 1]
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
-def view_directions(x, y, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat):
-    """(N, 3) head-frame unit directions of the view's pixels (x, y) (N,) int."""
-    n = len(x)
-    d = np.empty((n, 3))
-    for i in prange(n):
+@njit(cache=True, error_model="numpy", nogil=True)
+def _view_direction_blocks(b0, b1, x, y, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat, d):
+    for i in range(b0 * DIRECTION_BLOCK, min(len(x), b1 * DIRECTION_BLOCK)):
         d[i, 0], d[i, 1], d[i, 2] = _view_direction(x[i], y[i], equirect, Kinv, R, cos_lon, sin_lon, cos_lat,
                                                     sin_lat)
+
+
+def view_directions(x, y, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat):
+    """(N, 3) head-frame unit directions of the view's pixels (x, y) (N,) int."""
+    d = np.empty((len(x), 3))
+    run_blocks(_view_direction_blocks, len(x), DIRECTION_BLOCK, x, y, equirect, Kinv, R, cos_lon, sin_lon, cos_lat,
+               sin_lat, d)
     return d

@@ -16,14 +16,14 @@ owning camera's ray), and ``owner_cells`` / ``direction_cells`` (the cells' proo
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from .elementary import atan2, sincos
+from .threads import run_blocks
 
 NOT_SEEN = -3.0
 HALF_PI_LESS_ONE = 0.5 * math.pi - 1.0
 BLOCK = 256   # points per block: its steps run stage by stage over the block
-CHUNKS = 64   # parallel tasks of a call (each a run of blocks, its scratch allocated once)
 
 
 # The steps of a point through camera k, each written once; _through composes them for one point, and
@@ -279,7 +279,96 @@ def _through_pairs(x, pair_point, pair_cam, n_pairs, d, C, A, EA, K0, K1, B, rho
         d[4, t] = _pixel_v(d[0, t], d[1, t], d[2, t], H)
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
+@njit(cache=True, error_model="numpy", nogil=True)
+def _project_blocks(b0, b1, n, p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen, cand_r, blind_r, FD,
+                    dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm,
+                    focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, c_norm, stitch, lipschitz,
+                    surely_angle, chosen, q, consistent):
+    """project_by_owner's work on its blocks b0 .. b1 - 1 (one thread's run, threads.run_blocks)."""
+    n_cam = C.shape[0]
+    # scratch once per chunk of blocks (not per point, not (N, n_cam) arrays)
+    cos, score, sc = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam)
+    reach, centre, theta = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam)
+    kind = np.empty(BLOCK, np.int8)          # 0: general, 1: sure, 2: candidates, 3: blind
+    seen = np.empty(BLOCK, np.int64)         # candidates: the cameras that surely see the point
+    first = np.empty(BLOCK + 1, np.int64)    # point j's pairs: first[j] .. first[j + 1] - 1
+    pair_point = np.empty(BLOCK * MAX_CANDIDATES, np.int64)
+    pair_cam = np.empty(BLOCK * MAX_CANDIDATES, np.int64)
+    d = np.empty((5, BLOCK * MAX_CANDIDATES))
+    x = np.empty((BLOCK, 3))
+    for block in range(b0, b1):
+        lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
+        n_pairs = 0
+        for j in range(hi - lo):
+            first[j], kind[j] = n_pairs, 0
+            for a in range(3):
+                x[j, a] = R[a, 0] * p[lo + j, 0] + R[a, 1] * p[lo + j, 1] + R[a, 2] * p[lo + j, 2] + T[a]
+            x0, x1, x2 = x[j, 0], x[j, 1], x[j, 2]
+            r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+            if F == 0 or not (r > 0.0 and r < np.inf):
+                continue
+            cell = _cube_cell(x0, x1, x2, F)
+            if r >= sure_r[cell]:          # one camera owns every point of the cell this far (or takes it)
+                k = sure_cam[cell]
+                kind[j], pair_point[n_pairs], pair_cam[n_pairs] = (1, j, k) if k >= 0 else (3, j, -2 - k)
+                n_pairs += 1
+                continue
+            if r >= blind_r[cell]:         # no camera sees it: the axis nearest its direction from the centres
+                nearest, best = 0, -np.inf
+                for k in range(n_cam):
+                    c = _cos_axis(x0, x1, x2, k, C, axis)
+                    if c > best:
+                        nearest, best = k, c
+                kind[j], pair_point[n_pairs], pair_cam[n_pairs] = 3, j, nearest
+                n_pairs += 1
+                continue
+            level = -1                     # the fewest candidates proven for points this far
+            for lv in range(cand_r.shape[1]):
+                if r >= cand_r[cell, lv]:
+                    level = lv
+            if level >= 0:                 # no camera outside the mask owns a point of the cell this far
+                kind[j], seen[j] = 2, cand_seen[cell, level]
+                for k in range(n_cam):
+                    if (cand[cell, level] >> k) & 1:
+                        pair_point[n_pairs], pair_cam[n_pairs] = j, k
+                        n_pairs += 1
+        first[hi - lo] = n_pairs
+        _through_pairs(x, pair_point, pair_cam, n_pairs, d, C, A, EA, K0, K1, B, rho, W, H)
+        for j in range(hi - lo):
+            i = lo + j
+            x0, x1, x2 = x[j, 0], x[j, 1], x[j, 2]
+            if kind[j] == 1 or kind[j] == 3:
+                t = first[j]
+                chosen[i], q[i, 0], q[i, 1], consistent[i] = pair_cam[t], d[3, t], d[4, t], kind[j] == 1
+                continue
+            if kind[j] == 2:
+                owner_cam, owners = -1, 0
+                for t in range(first[j], first[j + 1]):
+                    k = pair_cam[t]
+                    if owner_cam >= 0 and not count_owners:
+                        break
+                    if not (seen[j] >> k) & 1 and not _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal,
+                                                            lens_k1, principal, sensor, surely_cos, view_cos):
+                        continue
+                    s0, s1, s2 = d[0, t], d[1, t], d[2, t]
+                    o = dir_owner[_cube_cell(s0, s1, s2, FD)]
+                    if o < 0:
+                        o = _owner_of_direction(s0, s1, s2, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis,
+                                                rho2_BB, focal, lens_k1, principal, sensor, surely_cos,
+                                                view_cos, sc)
+                    if o == k:
+                        owners += 1
+                        if owner_cam < 0:
+                            owner_cam, q[i, 0], q[i, 1] = k, d[3, t], d[4, t]
+                if owner_cam >= 0:
+                    chosen[i], consistent[i] = owner_cam, owners == 1
+                    continue
+            chosen[i], q[i, 0], q[i, 1], consistent[i] = _project_general(
+                x0, x1, x2, count_owners, cos, score, sc, reach, centre, theta, c_norm, stitch, lipschitz,
+                surely_angle, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm,
+                focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H)
+
+
 def project_by_owner(p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen, cand_r, blind_r, FD, dir_owner,
                      C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal, lens_k1,
                      principal, sensor, surely_cos, view_cos, W, H):
@@ -292,108 +381,22 @@ def project_by_owner(p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen
     camera; one whose cell proves a few candidates through each of them (the first in the layout's order
     that sees it and whose image lies in its own region owns it); these images stage by stage together
     (_through_pairs). The rest (and a candidates' point that none owns: a gap) by _project_general."""
-    n, n_cam = p.shape[0], C.shape[0]
+    n = p.shape[0]
     chosen = np.empty(n, np.int64)
     q = np.empty((n, 2))
     consistent = np.zeros(n, np.bool_)
-    b_norm = np.empty(n_cam)
-    c_norm = np.empty(n_cam)
-    for k in range(n_cam):
-        b_norm[k] = math.sqrt(B[k, 0] ** 2 + B[k, 1] ** 2 + B[k, 2] ** 2)
-        c_norm[k] = math.sqrt(C[k, 0] ** 2 + C[k, 1] ** 2 + C[k, 2] ** 2)
+    b_norm, c_norm = np.linalg.norm(B, axis=1), np.linalg.norm(C, axis=1)
     lipschitz = 2.0 / max(1e-6, 1.0 - rho * b_norm.max())
     surely_angle = np.arccos(np.minimum(1.0, surely_cos))
-    stitch = np.empty(n_cam)
-    for k in range(n_cam):
-        stitch[k] = math.asin(min(1.0, rho * b_norm[k]))
-    n_blocks = (n + BLOCK - 1) // BLOCK
-    n_chunks = min(n_blocks, CHUNKS)
-    for chunk in prange(n_chunks):
-        # scratch once per chunk of blocks (not per point, not (N, n_cam) arrays)
-        cos, score, sc = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam)
-        reach, centre, theta = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam)
-        kind = np.empty(BLOCK, np.int8)          # 0: general, 1: sure, 2: candidates, 3: blind
-        seen = np.empty(BLOCK, np.int64)         # candidates: the cameras that surely see the point
-        first = np.empty(BLOCK + 1, np.int64)    # point j's pairs: first[j] .. first[j + 1] - 1
-        pair_point = np.empty(BLOCK * MAX_CANDIDATES, np.int64)
-        pair_cam = np.empty(BLOCK * MAX_CANDIDATES, np.int64)
-        d = np.empty((5, BLOCK * MAX_CANDIDATES))
-        x = np.empty((BLOCK, 3))
-        for block in range(chunk * n_blocks // n_chunks, (chunk + 1) * n_blocks // n_chunks):
-            lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
-            n_pairs = 0
-            for j in range(hi - lo):
-                first[j], kind[j] = n_pairs, 0
-                for a in range(3):
-                    x[j, a] = R[a, 0] * p[lo + j, 0] + R[a, 1] * p[lo + j, 1] + R[a, 2] * p[lo + j, 2] + T[a]
-                x0, x1, x2 = x[j, 0], x[j, 1], x[j, 2]
-                r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-                if F == 0 or not (r > 0.0 and r < np.inf):
-                    continue
-                cell = _cube_cell(x0, x1, x2, F)
-                if r >= sure_r[cell]:          # one camera owns every point of the cell this far (or takes it)
-                    k = sure_cam[cell]
-                    kind[j], pair_point[n_pairs], pair_cam[n_pairs] = (1, j, k) if k >= 0 else (3, j, -2 - k)
-                    n_pairs += 1
-                    continue
-                if r >= blind_r[cell]:         # no camera sees it: the axis nearest its direction from the centres
-                    nearest, best = 0, -np.inf
-                    for k in range(n_cam):
-                        c = _cos_axis(x0, x1, x2, k, C, axis)
-                        if c > best:
-                            nearest, best = k, c
-                    kind[j], pair_point[n_pairs], pair_cam[n_pairs] = 3, j, nearest
-                    n_pairs += 1
-                    continue
-                level = -1                     # the fewest candidates proven for points this far
-                for lv in range(cand_r.shape[1]):
-                    if r >= cand_r[cell, lv]:
-                        level = lv
-                if level >= 0:                 # no camera outside the mask owns a point of the cell this far
-                    kind[j], seen[j] = 2, cand_seen[cell, level]
-                    for k in range(n_cam):
-                        if (cand[cell, level] >> k) & 1:
-                            pair_point[n_pairs], pair_cam[n_pairs] = j, k
-                            n_pairs += 1
-            first[hi - lo] = n_pairs
-            _through_pairs(x, pair_point, pair_cam, n_pairs, d, C, A, EA, K0, K1, B, rho, W, H)
-            for j in range(hi - lo):
-                i = lo + j
-                x0, x1, x2 = x[j, 0], x[j, 1], x[j, 2]
-                if kind[j] == 1 or kind[j] == 3:
-                    t = first[j]
-                    chosen[i], q[i, 0], q[i, 1], consistent[i] = pair_cam[t], d[3, t], d[4, t], kind[j] == 1
-                    continue
-                if kind[j] == 2:
-                    owner_cam, owners = -1, 0
-                    for t in range(first[j], first[j + 1]):
-                        k = pair_cam[t]
-                        if owner_cam >= 0 and not count_owners:
-                            break
-                        if not (seen[j] >> k) & 1 and not _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal,
-                                                                lens_k1, principal, sensor, surely_cos, view_cos):
-                            continue
-                        s0, s1, s2 = d[0, t], d[1, t], d[2, t]
-                        o = dir_owner[_cube_cell(s0, s1, s2, FD)]
-                        if o < 0:
-                            o = _owner_of_direction(s0, s1, s2, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis,
-                                                    rho2_BB, focal, lens_k1, principal, sensor, surely_cos,
-                                                    view_cos, sc)
-                        if o == k:
-                            owners += 1
-                            if owner_cam < 0:
-                                owner_cam, q[i, 0], q[i, 1] = k, d[3, t], d[4, t]
-                    if owner_cam >= 0:
-                        chosen[i], consistent[i] = owner_cam, owners == 1
-                        continue
-                chosen[i], q[i, 0], q[i, 1], consistent[i] = _project_general(
-                    x0, x1, x2, count_owners, cos, score, sc, reach, centre, theta, c_norm, stitch, lipschitz,
-                    surely_angle, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm,
-                    focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H)
+    stitch = np.arcsin(np.minimum(1.0, rho * b_norm))
+    run_blocks(_project_blocks, n, BLOCK, n, p, R, T, bool(count_owners), int(F), sure_cam, sure_r, cand, cand_seen,
+               cand_r, blind_r, int(FD), dir_owner, C, A, EA, M, K0, K1, B, axis, float(rho), float(rho_far), rho_B,
+               rho_B_axis, rho2_BB, rot_norm, focal, lens_k1, principal, sensor, surely_cos, float(view_cos),
+               float(W), float(H), c_norm, stitch, float(lipschitz), surely_angle, chosen, q, consistent)
     return chosen, q, consistent
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def _owner_of_direction(s0, s1, s2, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB, focal, lens_k1,
                         principal, sensor, surely_cos, view_cos, sc):
     """The camera whose region holds the unit stitched direction S: of the cameras that see its sphere
@@ -439,73 +442,75 @@ def _unbent(tp, k0, k1):
     return th
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
+@njit(cache=True, error_model="numpy", nogil=True)
+def _unproject_blocks(b0, b1, q, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis,
+                      rho2_BB, rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, owner,
+                      origins, dirs):
+    """unproject's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
+    n, n_cam = q.shape[0], C.shape[0]
+    sc = np.empty(n_cam)
+    d = np.empty((5, BLOCK))
+    for block in range(b0, b1):
+        lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
+        for j in range(hi - lo):                        # the pixel's unit direction S
+            lat = ((q[lo + j, 1] + 0.5) / H - 0.5) * math.pi
+            d[1, j], d[0, j] = sincos(lat)
+        for j in range(hi - lo):
+            lon = ((q[lo + j, 0] + 0.5) / W - 0.5) * 2.0 * math.pi
+            s_lon, c_lon = sincos(lon)
+            d[2, j] = d[0, j] * c_lon
+            d[0, j] *= s_lon
+        for j in range(hi - lo):                        # its owner; (E A)^T (S - rho B) in the camera frame
+            i = lo + j
+            s0, s1, s2 = d[0, j], d[1, j], d[2, j]
+            k = dir_owner[_cube_cell(s0, s1, s2, FD)] if FD > 0 else -1
+            if k < 0:
+                k = _owner_of_direction(s0, s1, s2, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB,
+                                        focal, lens_k1, principal, sensor, surely_cos, view_cos, sc)
+            owner[i] = k
+            w0, w1, w2 = s0 - rho * B[k, 0], s1 - rho * B[k, 1], s2 - rho * B[k, 2]
+            d[0, j] = EA[k, 0, 0] * w0 + EA[k, 1, 0] * w1 + EA[k, 2, 0] * w2
+            d[1, j] = EA[k, 0, 1] * w0 + EA[k, 1, 1] * w1 + EA[k, 2, 1] * w2
+            d[2, j] = EA[k, 0, 2] * w0 + EA[k, 1, 2] * w1 + EA[k, 2, 2] * w2
+            d[3, j] = math.sqrt(d[0, j] * d[0, j] + d[1, j] * d[1, j])
+        for j in range(hi - lo):
+            d[4, j] = atan2(d[3, j], d[2, j])
+        for j in range(hi - lo):
+            k = owner[lo + j]
+            d[4, j] = _unbent(d[4, j], K0[k], K1[k])
+        for j in range(hi - lo):
+            i, k = lo + j, owner[lo + j]
+            th, radial = d[4, j], d[3, j]
+            e0, e1 = (d[0, j] / radial, d[1, j] / radial) if radial > 0.0 else (1.0, 0.0)
+            s_th, c2 = sincos(th)
+            c0, c1 = s_th * e0, s_th * e1
+            for a in range(3):
+                dirs[i, a] = A[k, a, 0] * c0 + A[k, a, 1] * c1 + A[k, a, 2] * c2
+                origins[i, a] = C[k, a]
+
+
 def unproject(q, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal,
               lens_k1, principal, sensor, surely_cos, view_cos, W, H):
     """(owner (N,), origins (N, 3), unit directions (N, 3)) of panorama pixels q (N, 2), head frame: the
     owning camera's centre and the ray whose stitched image is the pixel (the lens mismatch inverted,
     _unbent). FD, dir_owner: the direction cells (FD = 0: none); the rest as project_by_owner's. Stage by
     stage over blocks of pixels, as project_by_owner."""
-    n, n_cam = q.shape[0], C.shape[0]
+    n = q.shape[0]
     owner = np.empty(n, np.int64)
     origins = np.empty((n, 3))
     dirs = np.empty((n, 3))
-    n_blocks = (n + BLOCK - 1) // BLOCK
-    n_chunks = min(n_blocks, CHUNKS)
-    for chunk in prange(n_chunks):
-        sc = np.empty(n_cam)
-        d = np.empty((5, BLOCK))
-        for block in range(chunk * n_blocks // n_chunks, (chunk + 1) * n_blocks // n_chunks):
-            lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
-            for j in range(hi - lo):                        # the pixel's unit direction S
-                lat = ((q[lo + j, 1] + 0.5) / H - 0.5) * math.pi
-                d[1, j], d[0, j] = sincos(lat)
-            for j in range(hi - lo):
-                lon = ((q[lo + j, 0] + 0.5) / W - 0.5) * 2.0 * math.pi
-                s_lon, c_lon = sincos(lon)
-                d[2, j] = d[0, j] * c_lon
-                d[0, j] *= s_lon
-            for j in range(hi - lo):                        # its owner; (E A)^T (S - rho B) in the camera frame
-                i = lo + j
-                s0, s1, s2 = d[0, j], d[1, j], d[2, j]
-                k = dir_owner[_cube_cell(s0, s1, s2, FD)] if FD > 0 else -1
-                if k < 0:
-                    k = _owner_of_direction(s0, s1, s2, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB,
-                                            focal, lens_k1, principal, sensor, surely_cos, view_cos, sc)
-                owner[i] = k
-                w0, w1, w2 = s0 - rho * B[k, 0], s1 - rho * B[k, 1], s2 - rho * B[k, 2]
-                d[0, j] = EA[k, 0, 0] * w0 + EA[k, 1, 0] * w1 + EA[k, 2, 0] * w2
-                d[1, j] = EA[k, 0, 1] * w0 + EA[k, 1, 1] * w1 + EA[k, 2, 1] * w2
-                d[2, j] = EA[k, 0, 2] * w0 + EA[k, 1, 2] * w1 + EA[k, 2, 2] * w2
-                d[3, j] = math.sqrt(d[0, j] * d[0, j] + d[1, j] * d[1, j])
-            for j in range(hi - lo):
-                d[4, j] = atan2(d[3, j], d[2, j])
-            for j in range(hi - lo):
-                k = owner[lo + j]
-                d[4, j] = _unbent(d[4, j], K0[k], K1[k])
-            for j in range(hi - lo):
-                i, k = lo + j, owner[lo + j]
-                th, radial = d[4, j], d[3, j]
-                e0, e1 = (d[0, j] / radial, d[1, j] / radial) if radial > 0.0 else (1.0, 0.0)
-                s_th, c2 = sincos(th)
-                c0, c1 = s_th * e0, s_th * e1
-                for a in range(3):
-                    dirs[i, a] = A[k, a, 0] * c0 + A[k, a, 1] * c1 + A[k, a, 2] * c2
-                    origins[i, a] = C[k, a]
+    run_blocks(_unproject_blocks, n, BLOCK, q, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B,
+               rho_B_axis, rho2_BB, rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, owner,
+               origins, dirs)
     return owner, origins, dirs
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
-def regions(S, cams, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB, focal, lens_k1, principal, sensor,
-            surely_cos, view_cos):
-    """For unit stitched directions S (N, 3): the camera whose region holds each (of the cameras that see
-    its sphere point the nearest axis, the first of equals; where none sees it the nearest axis of all),
-    and, where cams[i] >= 0, camera cams[i]'s seam margin there (its score less the best other's, as in
-    project_by_owner; NaN where cams[i] < 0)."""
+@njit(cache=True, error_model="numpy", nogil=True)
+def _regions_blocks(b0, b1, S, cams, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB, focal, lens_k1,
+                    principal, sensor, surely_cos, view_cos, owner, margin):
+    """regions's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n, n_cam = S.shape[0], C.shape[0]
-    owner = np.empty(n, np.int64)
-    margin = np.full(n, np.nan)
-    for block in prange((n + BLOCK - 1) // BLOCK):
+    for block in range(b0, b1):
         sc = np.empty(n_cam)
         for i in range(block * BLOCK, min(n, (block + 1) * BLOCK)):
             s0, s1, s2 = S[i, 0], S[i, 1], S[i, 2]
@@ -515,21 +520,40 @@ def regions(S, cams, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB,
                 margin[i] = _region_margin(s0, s1, s2, cams[i], sc, C, A, M, K0, K1, axis, rho_far, rho_B,
                                            rho_B_axis, rho2_BB, focal, lens_k1, principal, sensor, surely_cos,
                                            view_cos)[1]
+
+
+def regions(S, cams, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB, focal, lens_k1, principal, sensor,
+            surely_cos, view_cos):
+    """For unit stitched directions S (N, 3): the camera whose region holds each (of the cameras that see
+    its sphere point the nearest axis, the first of equals; where none sees it the nearest axis of all),
+    and, where cams[i] >= 0, camera cams[i]'s seam margin there (its score less the best other's, as in
+    project_by_owner; NaN where cams[i] < 0)."""
+    n = S.shape[0]
+    owner = np.empty(n, np.int64)
+    margin = np.full(n, np.nan)
+    run_blocks(_regions_blocks, n, BLOCK, S, cams, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB, focal,
+               lens_k1, principal, sensor, surely_cos, view_cos, owner, margin)
     return owner, margin
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
-def project_through(p, R, T, cams, C, A, EA, K0, K1, B, rho, W, H):
-    """Pixels (N, 2) of points p (N, 3) (head frame R p + T) through their cameras cams (N,), whether or
-    not these own them."""
+@njit(cache=True, error_model="numpy", nogil=True)
+def _project_through_blocks(b0, b1, p, R, T, cams, C, A, EA, K0, K1, B, rho, W, H, q):
+    """project_through's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n = p.shape[0]
-    q = np.empty((n, 2))
-    for i in prange(n):
+    for i in range(b0, b1):
         P0, P1, P2 = p[i, 0], p[i, 1], p[i, 2]
         x0 = R[0, 0] * P0 + R[0, 1] * P1 + R[0, 2] * P2 + T[0]
         x1 = R[1, 0] * P0 + R[1, 1] * P1 + R[1, 2] * P2 + T[1]
         x2 = R[2, 0] * P0 + R[2, 1] * P1 + R[2, 2] * P2 + T[2]
         _, _, _, q[i, 0], q[i, 1] = _through(x0, x1, x2, cams[i], C, A, EA, K0, K1, B, rho, W, H)
+
+
+def project_through(p, R, T, cams, C, A, EA, K0, K1, B, rho, W, H):
+    """Pixels (N, 2) of points p (N, 3) (head frame R p + T) through their cameras cams (N,), whether or
+    not these own them."""
+    n = p.shape[0]
+    q = np.empty((n, 2))
+    run_blocks(_project_through_blocks, n, 1, p, R, T, cams, C, A, EA, K0, K1, B, rho, W, H, q)
     return q
 
 
@@ -538,18 +562,11 @@ def project_through(p, R, T, cams, C, A, EA, K0, K1, B, rho, W, H):
 JAC_ROTATION, JAC_CENTRE, JAC_LENS, JAC_ORIGIN, JAC_RHO, JAC_CAMERA_COLUMNS = 0, 3, 6, 8, 11, 12
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
-def jacobians(p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, W, H, intrinsics):
-    """(d(u, v)/d(rvec, tvec) (N, 2, 6), d(u, v)/d(camera) (N, 2, JAC_CAMERA_COLUMNS), or (0, 2, ...) when
-    not intrinsics) of points p (N, 3) (head frame R p + T; dR (3, 3, 3), [i, j, k] = dR_ij / dr_k)
-    through their cameras cams (N,): the chain of the lens mismatch, the rotation mismatch (dEA
-    (n_cam, 3, 3, 3), [k, i, j, m] = d(E_k A_k)_ij / dr_m), the stitcher's sphere hit from its origin and
-    the panorama's longitude and latitude, per point, then the pose. The camera columns are those of
-    the point's own camera (the model places them)."""
+@njit(cache=True, error_model="numpy", nogil=True)
+def _jacobians_blocks(b0, b1, p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, W, H, intrinsics, J, Jc):
+    """jacobians's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n = p.shape[0]
-    J = np.empty((n, 2, 6))
-    Jc = np.empty((n if intrinsics else 0, 2, JAC_CAMERA_COLUMNS))
-    for block in prange((n + BLOCK - 1) // BLOCK):
+    for block in range(b0, b1):
         Jl = np.empty((3, 3))
         M1 = np.empty((3, 3))
         d = np.empty(3)
@@ -650,6 +667,19 @@ def jacobians(p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, W, H, intrinsics
             if intrinsics:            # the camera's centre moves the ray's start: -dq/dp_head
                 for c in range(3):
                     Jc[i, 0, JAC_CENTRE + c], Jc[i, 1, JAC_CENTRE + c] = -J[i, 0, 3 + c], -J[i, 1, 3 + c]
+
+
+def jacobians(p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, W, H, intrinsics):
+    """(d(u, v)/d(rvec, tvec) (N, 2, 6), d(u, v)/d(camera) (N, 2, JAC_CAMERA_COLUMNS), or (0, 2, ...) when
+    not intrinsics) of points p (N, 3) (head frame R p + T; dR (3, 3, 3), [i, j, k] = dR_ij / dr_k)
+    through their cameras cams (N,): the chain of the lens mismatch, the rotation mismatch (dEA
+    (n_cam, 3, 3, 3), [k, i, j, m] = d(E_k A_k)_ij / dr_m), the stitcher's sphere hit from its origin and
+    the panorama's longitude and latitude, per point, then the pose. The camera columns are those of
+    the point's own camera (the model places them)."""
+    n = p.shape[0]
+    J = np.empty((n, 2, 6))
+    Jc = np.empty((n if intrinsics else 0, 2, JAC_CAMERA_COLUMNS))
+    run_blocks(_jacobians_blocks, n, BLOCK, p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, W, H, intrinsics, J, Jc)
     return J, Jc
 
 
@@ -756,30 +786,14 @@ def _sight_cap(x0, x1, x2, rad, k, C, A, M, K0, K1, axis, rot_norm, focal, lens_
     return UNSURE
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
-def owner_cells(F, depths, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal,
-                lens_k1, principal, sensor, surely_cos, view_cos, W, H):
-    """Per cube cell of directions (F x F per face), what the seam rule gives for the cell's points, proven
-    from bounds (docs/kernels.md, "Owner cells"):
-
-    - sure_cam, sure_r: the one camera that owns every head-frame point of the cell at a distance >= sure_r
-      from the head centre (inf: none), seeing it surely; or -2 - k where no camera sees those points and
-      camera k's axis is the nearest to every one (they go through k, owned by none);
-    - cand, cand_r (n_cell, MAX_CANDIDATES): level l, a bit mask of at most MAX_CANDIDATES - l cameras
-      outside which no camera owns a point of the cell at a distance >= cand_r[:, l];
-    - cand_seen: of those, a mask of the cameras that surely see every such point;
-    - blind_r: from this distance on no camera sees a point of the cell (the nearest axis takes it).
-
-    depths (ascending): the distances tried for sure_r and cand_r."""
+@njit(cache=True, error_model="numpy", nogil=True)
+def _owner_cells_blocks(b0, b1, F, depths, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB,
+                        rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, sure_cam, sure_r,
+                        cand, cand_seen, cand_r, blind_r):
+    """owner_cells's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n_cell, n_cam = 6 * F * F, C.shape[0]
     # small types (the sure tier's two arrays stay in a core's cache: 5 bytes a cell); the depths are exact
     # in float32 (LadybugRigModel.CELL_DEPTHS), so a comparison with them is the proof's
-    sure_cam = np.full(n_cell, -1, np.int8)
-    sure_r = np.full(n_cell, np.inf, np.float32)
-    cand = np.zeros((n_cell, MAX_CANDIDATES), np.int64)
-    cand_seen = np.zeros((n_cell, MAX_CANDIDATES), np.int64)
-    cand_r = np.full((n_cell, MAX_CANDIDATES), np.inf, np.float32)
-    blind_r = np.full(n_cell, np.inf, np.float32)
     c_norm, gfar, l_hit = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam)
     surely_angle = np.empty(n_cam)
     view_angle = math.acos(view_cos)
@@ -793,7 +807,7 @@ def owner_cells(F, depths, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rh
         surely_angle[k] = min(math.acos(min(1.0, surely_cos[k])), view_angle)
     lipschitz = 2.0 / max(1e-6, 1.0 - b_max)                              # a margin's change per radian of S
     far = 1e12
-    for cell in prange(n_cell):
+    for cell in range(b0, b1):
         c0, c1, c2, eps = _cell_cap(cell, F)
         sc = np.empty(n_cam)
         # each camera's image S_j of the cell's far centre and the scores there
@@ -869,18 +883,40 @@ def owner_cells(F, depths, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rh
                                    view_angle) == SEES:
                     sure_cam[cell], sure_r[cell] = k, r0
                     break
+
+
+def owner_cells(F, depths, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal,
+                lens_k1, principal, sensor, surely_cos, view_cos, W, H):
+    """Per cube cell of directions (F x F per face), what the seam rule gives for the cell's points, proven
+    from bounds (docs/kernels.md, "Owner cells"):
+
+    - sure_cam, sure_r: the one camera that owns every head-frame point of the cell at a distance >= sure_r
+      from the head centre (inf: none), seeing it surely; or -2 - k where no camera sees those points and
+      camera k's axis is the nearest to every one (they go through k, owned by none);
+    - cand, cand_r (n_cell, MAX_CANDIDATES): level l, a bit mask of at most MAX_CANDIDATES - l cameras
+      outside which no camera owns a point of the cell at a distance >= cand_r[:, l];
+    - cand_seen: of those, a mask of the cameras that surely see every such point;
+    - blind_r: from this distance on no camera sees a point of the cell (the nearest axis takes it).
+
+    depths (ascending): the distances tried for sure_r and cand_r."""
+    n_cell = 6 * F * F
+    sure_cam = np.full(n_cell, -1, np.int8)
+    sure_r = np.full(n_cell, np.inf, np.float32)
+    cand = np.zeros((n_cell, MAX_CANDIDATES), np.int64)
+    cand_seen = np.zeros((n_cell, MAX_CANDIDATES), np.int64)
+    cand_r = np.full((n_cell, MAX_CANDIDATES), np.inf, np.float32)
+    blind_r = np.full(n_cell, np.inf, np.float32)
+    run_blocks(_owner_cells_blocks, n_cell, 1, F, depths, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B,
+               rho_B_axis, rho2_BB, rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, sure_cam,
+               sure_r, cand, cand_seen, cand_r, blind_r)
     return sure_cam, sure_r, cand, cand_seen, cand_r, blind_r
 
 
-@njit(cache=True, error_model="numpy", parallel=True)
-def direction_cells(F, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal, lens_k1,
-                    principal, sensor, surely_cos, view_cos):
-    """Per cube cell of stitched directions (F x F per face): the camera whose region holds every direction
-    of the cell (-1: not one), proven from bounds: it is the nearest axis by more than the cell can move the
-    scores, and surely sees every sphere point of the cell, or no camera sees any (docs/kernels.md, "Owner
-    cells")."""
+@njit(cache=True, error_model="numpy", nogil=True)
+def _direction_cells_blocks(b0, b1, F, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal,
+                            lens_k1, principal, sensor, surely_cos, view_cos, owner):
+    """direction_cells's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n_cell, n_cam = 6 * F * F, C.shape[0]
-    owner = np.full(n_cell, -1, np.int8)
     gfar, surely_angle = np.empty(n_cam), np.empty(n_cam)
     view_angle = math.acos(view_cos)
     b_max = 0.0
@@ -889,7 +925,7 @@ def direction_cells(F, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_B
         gfar[k] = 1.0 / max(1e-12, 1.0 - rho_far * math.sqrt(C[k, 0] ** 2 + C[k, 1] ** 2 + C[k, 2] ** 2))
         surely_angle[k] = min(math.acos(min(1.0, surely_cos[k])), view_angle)
     lipschitz = 2.0 / max(1e-6, 1.0 - b_max)
-    for cell in prange(n_cell):
+    for cell in range(b0, b1):
         c0, c1, c2, eps = _cell_cap(cell, F)
         sc = np.empty(n_cam)
         _scores(c0, c1, c2, axis, rho_B, rho_B_axis, rho2_BB, sc)
@@ -912,4 +948,16 @@ def direction_cells(F, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_B
                     break
             else:
                 owner[cell] = k
+
+
+def direction_cells(F, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal, lens_k1,
+                    principal, sensor, surely_cos, view_cos):
+    """Per cube cell of stitched directions (F x F per face): the camera whose region holds every direction
+    of the cell (-1: not one), proven from bounds: it is the nearest axis by more than the cell can move the
+    scores, and surely sees every sphere point of the cell, or no camera sees any (docs/kernels.md, "Owner
+    cells")."""
+    n_cell = 6 * F * F
+    owner = np.full(n_cell, -1, np.int8)
+    run_blocks(_direction_cells_blocks, n_cell, 1, F, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB,
+               rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, owner)
     return owner

@@ -1,0 +1,45 @@
+"""How a kernel runs in parallel: its blocks split into one contiguous run per thread, the runs on a pool
+of Python threads, each a call of a compiled function that releases the GIL (``nogil=True``).
+
+Why not numba's own parallel loops (``parallel=True`` and ``prange``): a loop body that calls a helper
+with many arrays compiles for minutes (LLVM's SROA pass on the loop's generated gufunc; measured with
+numba 0.67: 2 s with 20 arrays passed, 26 s with 30, 220 s with 40; the rig's projection passed 33), and
+numba's default threading layer (workqueue) must not be entered from two threads at once, which a
+threaded caller (a Dask worker, a user's thread pool) does. Here the compiled functions are plain, their
+machine code cached like every kernel's, and any number of threads may call them at once.
+
+Small calls run in the calling thread: handing work to a thread costs tens of microseconds, more than
+MIN_PARALLEL_ITEMS items take. The thread count is numba's (``numba.get_num_threads()``:
+NUMBA_NUM_THREADS, or ``numba.set_num_threads``), so one setting governs every kernel."""
+from concurrent.futures import ThreadPoolExecutor
+
+import numba
+
+MIN_PARALLEL_ITEMS = 4096
+_pool = None
+
+
+def _executor():
+    global _pool
+    if _pool is None:
+        _pool = ThreadPoolExecutor(max_workers=numba.config.NUMBA_NUM_THREADS, thread_name_prefix="panok-kernel")
+    return _pool
+
+
+def run_blocks(kernel, n_items, block, *args, min_items=MIN_PARALLEL_ITEMS):
+    """kernel(b0, b1, *args) over the blocks 0 .. ceil(n_items / block) - 1 of a call, one contiguous run
+    of blocks per thread (in the calling thread alone for a call of fewer than ``min_items`` items: an
+    item is a point, or for maps a row of cells); returns when all are done, the first exception raised
+    again."""
+    n_blocks = -(-n_items // block)
+    threads = min(numba.get_num_threads(), n_blocks)
+    if threads <= 1 or n_items < min_items:
+        kernel(0, n_blocks, *args)
+        return
+    bounds = [t * n_blocks // threads for t in range(threads + 1)]
+    pending = [_executor().submit(kernel, bounds[t], bounds[t + 1], *args) for t in range(1, threads)]
+    try:
+        kernel(bounds[0], bounds[1], *args)               # the calling thread takes the first run
+    finally:
+        for f in pending:
+            f.result()
