@@ -253,6 +253,15 @@ def cmd_sfm(a):
     return 0
 
 
+def _batch_arguments(parser):
+    parser.add_argument("--scheduler", default=None, metavar="none|local|ADDRESS",
+                        help="where the per-image tasks run: none (this process), local (a Dask LocalCluster on this "
+                        "machine) or a Dask scheduler's address (tcp://host:8786); default: local for 200 images "
+                        "or more on 4 cores or more, else this process (docs/batch.md)")
+    parser.add_argument("--workers", type=int, default=None, help="the local cluster's worker processes (default: one "
+                        "per core); alone, it means --scheduler local")
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors (exit 2), as every other bad input."""
 
@@ -306,18 +315,22 @@ def cmd_export(a):
 
 
 def cmd_remap(a):
+    from .batch import check_scheduler
     from .model_io import load_model
     from .remap import remap_files
     m = load_model(a.model)
     size = parse_size(a.size, "--size") if a.size else None
     if a.seams and m.camera_of_pixel(np.zeros((1, 2))) is None:
         raise InputError(f"--seams: the {m.name} model has no physical cameras, so its panoramas have no seams")
+    scheduler, workers = check_scheduler(a.scheduler, a.workers)
     out = _out_folder(a.output)
-    written, failed = remap_files(m, a.images, out, view=a.view, progress=_progress, size=size, yaw=a.yaw,
-                                  pitch=a.pitch, fov=a.fov, depth=a.depth, seams=a.seams)
+    written, failed, skipped = remap_files(m, a.images, out, view=a.view, size=size, yaw=a.yaw, pitch=a.pitch,
+                                           fov=a.fov, depth=a.depth, seams=a.seams, scheduler=scheduler,
+                                           workers=workers)
     for path, why in failed:
         print(f"panok: skipped {path}: {why}", file=sys.stderr)
-    print(f"wrote {len(written)} image(s) to {out}; {len(failed)} of {len(a.images)} input(s) failed")
+    print(f"wrote {len(written)} image(s) to {out}; {len(failed)} of {len(a.images)} input(s) failed" +
+          (f"; {len(skipped)} already done (kept)" if skipped else ""))
     return 0 if not failed else EXIT_BAD_INPUT
 
 
@@ -498,7 +511,9 @@ def build_parser():
     rm = sub.add_parser("remap", help="apply a calibration to panorama images",
                         description="Write corrected equirectangular panoramas, perspective views in any direction, "
                         "or cube maps of each IMAGE into DIR (same names; _front, _right, ... for cube faces). Maps "
-                        "are computed once per view. Exit 0 if every image was done, 2 if some could not be read "
+                        "are computed once per view (once per worker on Dask). One task per image, in-process or on "
+                        "Dask (--scheduler); DIR keeps a log of the images done, so a rerun with the same model and "
+                        "options skips them. Exit 0 if every image was done, 2 if some could not be read "
                         "(each named on stderr; the others are written).")
     rm.add_argument("model", help="model file (JSON)")
     rm.add_argument("images", nargs="+", help="panorama image files")
@@ -515,6 +530,7 @@ def build_parser():
                     "perspective, 1024x1024 cube faces)")
     rm.add_argument("--depth", type=float, default=None, help="non-central models: depth (m) the correction is "
                     "made for (default: the model's, e.g. its stitching sphere)")
+    _batch_arguments(rm)
     rm.set_defaults(func=cmd_remap)
 
     hd = sub.add_parser("head", help="heads from factory calibration files",

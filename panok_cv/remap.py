@@ -3,6 +3,7 @@
 Maps come from the model's initUndistortRectifyMap, once per view, and are reused for every image;
 cv2.remap does the resampling (BORDER_WRAP on panoramas, so the seam is continuous).
 """
+import json
 from pathlib import Path
 
 import cv2
@@ -94,37 +95,106 @@ def read_image(path):
     return img, None if img is not None else "cannot be read as an image"
 
 
-def remap_files(model, images, out_dir, view="equirect", progress=None, seams=False, **view_options):
-    """Remap each image file into out_dir (same names, a suffix per cube face; with seams also
-    NAME_seams.png, the input with the model's camera regions outlined). Returns (written, failed)
-    where failed lists (path, reason) of images that could not be read or written; the others are done."""
-    out = Path(out_dir)
-    maps = view_maps(model, view, **view_options)
-    cams = panorama_cameras(model) if seams else None
-    written, failed = [], []
-    for k, path in enumerate(images):
-        if progress:
-            progress(f"remapping {k + 1}/{len(images)}: {path}")
-        img, why = read_image(path)
-        if img is None:
-            failed.append((str(path), why))
-            continue
-        h, w = img.shape[:2]
-        if (w, h) != tuple(model.image_size):
-            failed.append((str(path), f"is {w}x{h}, the model is for {model.image_size[0]}x{model.image_size[1]}"))
-            continue
+class RemapJob:
+    """What every image of a remap batch needs: the model (as its JSON text: small, and the same bytes on
+    every worker), the view and its options, and the output folder. Its maps (and the seam map) are
+    made on first use, so once in each process that runs its images (batch.run ships one job a worker)."""
+
+    def __init__(self, model, out_dir, view="equirect", seams=False, **view_options):
+        from .model_io import model_to_dict
+        self.model_text = json.dumps(model_to_dict(model), sort_keys=True)
+        self.out_dir, self.view, self.seams, self.view_options = str(out_dir), view, bool(seams), view_options
+        view_maps(model, view, **{**view_options, "size": (8, 8)})     # a bad view fails here, not per image
+        self._model, self._maps, self._cams = model, None, None
+
+    def __getstate__(self):
+        return {k: v for k, v in self.__dict__.items() if k not in ("_model", "_maps", "_cams")}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state, _model=None, _maps=None, _cams=None)
+
+    @property
+    def key(self):
+        """What makes two batches the same work (batch.Manifest)."""
+        from .batch import job_key
+        return job_key(self.model_text, self.view, self.seams, self.view_options)
+
+    @property
+    def model(self):
+        if self._model is None:
+            from .model_io import model_from_dict
+            self._model = model_from_dict(json.loads(self.model_text))
+        return self._model
+
+    def maps(self):
+        if self._maps is None:
+            self._maps = view_maps(self.model, self.view, **self.view_options)
+            self._cams = panorama_cameras(self.model) if self.seams else None
+        return self._maps, self._cams
+
+    def outputs(self, path):
+        """The files an image makes (same stem, a suffix per cube face; NAME_seams.png with seams)."""
         stem, ext = Path(path).stem, Path(path).suffix or ".png"
-        for suffix, m1, m2 in maps:
-            ok, data = cv2.imencode(ext, remap_image(img, m1, m2))
-            if not ok:
-                failed.append((str(path), f"cannot be encoded as {ext}"))
-                break
-            target = out / f"{stem}{suffix}{ext}"
-            atomic_write_bytes(target, data.tobytes())
-            written.append(str(target))
-        if cams is not None:
-            ok, data = cv2.imencode(".png", seam_overlay(img, cams))
-            target = out / f"{stem}_seams.png"
-            atomic_write_bytes(target, data.tobytes())
-            written.append(str(target))
-    return written, failed
+        names = [f"{stem}{suffix}{ext}" for suffix in VIEW_SUFFIXES[self.view]]
+        return names + ([f"{stem}_seams.png"] if self.seams else [])
+
+
+VIEW_SUFFIXES = {"equirect": [""], "perspective": [""], "cube": [f"_{name}" for name in CUBE_FACES]}
+
+
+def remap_one(job, path):
+    """Remap one image file of ``job`` into its folder. Returns (written paths, None) or ([], why) for an
+    image that cannot be read, has the wrong size or cannot be encoded; nothing of it is written then."""
+    img, why = read_image(path)
+    if img is None:
+        return [], why
+    h, w = img.shape[:2]
+    model = job.model
+    if (w, h) != tuple(model.image_size):
+        return [], f"is {w}x{h}, the model is for {model.image_size[0]}x{model.image_size[1]}"
+    maps, cams = job.maps()
+    ext = Path(path).suffix or ".png"
+    encoded = []
+    for (_, m1, m2), name in zip(maps, job.outputs(path)):
+        ok, data = cv2.imencode(ext, remap_image(img, m1, m2))
+        if not ok:
+            return [], f"cannot be encoded as {ext}"
+        encoded.append((name, data))
+    if cams is not None:
+        encoded.append((job.outputs(path)[-1], cv2.imencode(".png", seam_overlay(img, cams))[1]))
+    written = []
+    for name, data in encoded:
+        target = Path(job.out_dir) / name
+        atomic_write_bytes(target, data.tobytes())
+        written.append(str(target))
+    return written, None
+
+
+def remap_files(model, images, out_dir, view="equirect", seams=False, scheduler=None, workers=None, progress=True,
+                **view_options):
+    """Remap each image file into out_dir (same names, a suffix per cube face; with seams also
+    NAME_seams.png, the input with the model's camera regions outlined), one task per image on
+    ``scheduler`` (batch.run: none, local or an address; default by the batch's size). Images the
+    folder's manifest lists as done for the same model and options are skipped. Returns (written,
+    failed, skipped): failed lists (path, reason) of the images that could not be read or written
+    (the others are done), skipped the images already done."""
+    from .batch import Manifest, run
+    job = RemapJob(model, out_dir, view=view, seams=seams, **view_options)
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    manifest = Manifest(out_dir, job.key)
+    names = [Path(p).name for p in images]
+    if len(set(names)) < len(names):
+        dup = sorted({n for n in names if names.count(n) > 1})
+        raise InputError(f"remap: input names must be unique in one output folder: {', '.join(dup)} repeats")
+    todo = [str(p) for p in images if not manifest.done(Path(p).name)]
+    skipped = [str(p) for p in images if manifest.done(Path(p).name)]
+    written, failed = [], []
+    for path, (out, why) in run(remap_one, job, todo, scheduler, workers, progress=progress):
+        if why is not None:
+            failed.append((path, why))
+            continue
+        manifest.record(Path(path).name, out)
+        written += out
+    order = {str(p): k for k, p in enumerate(images)}
+    failed.sort(key=lambda f: order[f[0]])
+    return sorted(written), failed, skipped

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import panok_cv as pk
+from panok_cv.batch import MANIFEST
 from panok_cv.cli import main
 from panok_cv.maps import MAP_TOLERANCE_PX, MapView, cell_corners, exact_map
 from panok_cv.remap import view_rotation, perspective_matrix, view_maps
@@ -129,8 +130,8 @@ def test_remap_command_skips_unreadable_images(tmp_path, models):
     code = main(["remap", str(tmp_path / "m.json"), str(tmp_path / "a.png"), str(tmp_path / "broken.png"),
                  str(tmp_path / "b.png"), "-o", str(out), "--view", "cube", "--size", "256x256"])
     assert code == 2   # the contract's batch rule: every good image written, the bad ones named, exit 2
-    names = sorted(p.name for p in out.iterdir())
-    assert len(names) == 12 and "a_front.png" in names and "b_down.png" in names
+    names = sorted(p.name for p in out.iterdir() if p.name != MANIFEST)   # and the log of the images done
+    assert len(names) == 12 and "a_front.png" in names and "b_down.png" in names and (out / MANIFEST).exists()
     assert not any(n.startswith("broken") for n in names)
     assert main(["remap", str(tmp_path / "m.json"), str(tmp_path / "a.png"), "-o", str(tmp_path / "eq")]) == 0
     assert cv2.imread(str(tmp_path / "eq" / "a.png")).shape == (1024, 2048, 3)

@@ -1,0 +1,155 @@
+"""Batches of independent per-image tasks, in-process or on Dask (docs/batch.md).
+
+One task per image; what every task needs (the job: a model and its options) travels once per worker
+(``Client.scatter(..., broadcast=True)``: each worker holds one copy and its tasks share it, so a job's
+derived data, such as remap maps, is computed once a worker); only paths and short results travel per
+task, the images are read and written by the workers. At most IN_FLIGHT_PER_WORKER tasks per worker are
+submitted at a time, so the driver's memory does not grow with the number of images.
+
+Where it runs (``scheduler``): ``none``, in this process; ``local``, a LocalCluster on this machine of
+``workers`` single-threaded worker processes (default: one per core); an address (``tcp://host:8786``),
+the cluster of that scheduler. Default (``None``): a local cluster for CLUSTER_FROM_IMAGES images or more
+on a machine of CLUSTER_FROM_CORES cores or more, else in-process. In-process, the kernels and OpenCV's
+remap already use every core and only the image codecs run on one, so on two cores it is the faster
+(benchmarks/BATCH.md); with more cores the codecs' share grows and processes pay back their start-up
+(seconds: they start, import the package and make their maps).
+
+A task lost with its worker (a killed process, a lost machine) is run again elsewhere by Dask; the outputs
+are written atomically (a file is whole or absent), so a run that completes has every output right. A
+batch folder keeps a log of the images done (MANIFEST, one JSON line per image, with the job's key: a
+hash of the model and the options): a rerun skips the images done under the same key and redoes the
+others, so an interrupted run loses nothing and does nothing twice.
+"""
+import hashlib
+import json
+import os
+from pathlib import Path
+
+from tqdm.auto import tqdm
+
+from .errors import InputError
+
+CLUSTER_FROM_IMAGES = 200   # a local cluster's start-up (5-7 s here) paid back
+CLUSTER_FROM_CORES = 4      # on 2 cores in-process is faster (benchmarks/BATCH.md)
+IN_FLIGHT_PER_WORKER = 4
+MANIFEST = ".panok-batch.jsonl"
+# a local cluster's workers are one thread each (the kernels', OpenCV's and BLAS's): one image a core
+SINGLE_THREADED = {"NUMBA_NUM_THREADS": "1", "OPENCV_FOR_THREADS_NUM": "1", "OMP_NUM_THREADS": "1"}
+
+
+def job_key(*parts):
+    """A short hash of a job's parts (the model's JSON text, the options): what makes two runs the same."""
+    h = hashlib.sha256()
+    for part in parts:
+        h.update(json.dumps(part, sort_keys=True, default=str).encode())
+    return h.hexdigest()[:16]
+
+
+class Manifest:
+    """The log of a batch folder's completed images: ``done(name)`` if ``name`` was done under ``key``,
+    ``record(name, outputs)`` appends one line (flushed: a killed driver keeps every line written)."""
+
+    def __init__(self, folder, key):
+        self.path, self.key = Path(folder) / MANIFEST, key
+        self._done = set()
+        if self.path.exists():
+            for line in self.path.read_text().splitlines():
+                try:
+                    entry = json.loads(line)
+                except ValueError:
+                    continue            # a line cut short by a killed driver: that image is redone
+                if entry.get("key") == key and all(Path(folder, o).exists() for o in entry.get("outputs", [])):
+                    self._done.add(entry["image"])
+
+    def done(self, name):
+        return name in self._done
+
+    def record(self, name, outputs):
+        with open(self.path, "a") as f:
+            f.write(json.dumps({"image": name, "key": self.key, "outputs": [Path(o).name for o in outputs]}) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        self._done.add(name)
+
+
+def check_scheduler(scheduler, workers):
+    """(scheduler, workers) checked: scheduler None, 'none', 'local' or an address; workers None or >= 1,
+    and only for a local cluster (given alone, it asks for one)."""
+    if scheduler not in (None, "none", "local") and ":" not in str(scheduler):
+        raise InputError(f"--scheduler: expected none, local or a scheduler address such as tcp://host:8786, "
+                         f"got {scheduler!r}")
+    if workers is None:
+        return scheduler, None
+    if int(workers) < 1:
+        raise InputError(f"--workers: expected at least 1, got {workers}")
+    if scheduler not in (None, "local"):
+        raise InputError(f"--workers is for --scheduler local (a cluster at an address has its own workers), "
+                         f"not {scheduler}")
+    return "local", int(workers)
+
+
+def where(scheduler, n_tasks):
+    """The scheduler a batch of n_tasks runs on: the given one, or by default a local cluster for a large
+    batch on a machine of CLUSTER_FROM_CORES cores or more, else in-process."""
+    if scheduler is not None:
+        return scheduler
+    return "local" if n_tasks >= CLUSTER_FROM_IMAGES and (os.cpu_count() or 1) >= CLUSTER_FROM_CORES else "none"
+
+
+def run(task, job, items, scheduler=None, workers=None, label="images", progress=True):
+    """task(job, item) for every item; yields (item, result) as they complete (any order). One progress
+    bar for the batch (done / total, rate, time left), the same on every scheduler."""
+    items = list(items)
+    if not items:
+        return
+    scheduler = where(scheduler, len(items))
+    bar = tqdm(total=len(items), unit=label, desc="panok", disable=not progress, leave=False)
+    try:
+        if scheduler == "none":
+            for item in items:
+                yield item, task(job, item)
+                bar.update(1)
+            return
+        for item, result in _run_dask(task, job, items, scheduler, workers):
+            yield item, result
+            bar.update(1)
+    finally:
+        bar.close()
+
+
+def _run_dask(task, job, items, scheduler, workers):
+    from distributed import Client, LocalCluster, as_completed
+    cluster = None
+    if scheduler == "local":
+        n = workers or (os.cpu_count() or 1)
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                               worker_dashboard_address=":0", silence_logs=40, env=SINGLE_THREADED)
+        client = Client(cluster)
+    else:
+        client = Client(scheduler, timeout="20s")
+    try:
+        n_workers = max(1, len(client.scheduler_info(n_workers=-1)["workers"]))
+        shared = client.scatter(job, broadcast=True, hash=False)
+        pending = iter(items)
+        running = as_completed()
+        owner = {}
+
+        def submit_next():
+            item = next(pending, None)
+            if item is not None:
+                f = client.submit(task, shared, item, pure=False, retries=2)
+                owner[f.key] = item
+                running.add(f)
+
+        for _ in range(IN_FLIGHT_PER_WORKER * n_workers):
+            submit_next()
+        for f in running:
+            item = owner.pop(f.key)
+            result = f.result()
+            f.release()
+            submit_next()
+            yield item, result
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
