@@ -1,13 +1,13 @@
 """Batch remap throughput and the driver's memory -> benchmarks/BATCH.md.
 
-Run: .venv/bin/python benchmarks/batch.py [--images N]   (about 5 min on 2 cores)
+Run: .venv/bin/python benchmarks/batch.py [--images N]   (about 8 min on 2 cores)
 
 Throughput: panoramas per second remapping N 2048x1024 panoramas (a Ladybug5+ model from its factory
 file, the corrected equirectangular view, PNG) in-process (`--scheduler none`, the process's threads)
 and on a LocalCluster of 1 and of 2 single-threaded workers once started (its start-up timed apart);
 then whole runs of N and 2N panoramas, in-process and by the default, as a user waits for them. The
 issue's targets: 2 single-threaded workers >= 1.6x one, the default no slower than in-process. Memory: the driver's peak Python allocations
-(tracemalloc) remapping 250 and 1000 small panoramas on 2 workers: flat in the number of images.
+(tracemalloc) remapping 250, 1000 and 3000 small panoramas on 2 workers: flat in the number of images.
 """
 import argparse
 import gc
@@ -110,7 +110,7 @@ def main():
             batch = panoramas(Path(work) / f"e2e{n}", n, big.image_size)
             whole[n] = {"none": end_to_end(big, batch, work, "none"), "default": end_to_end(big, batch, work, None)}
             print(f"{n} images, whole run: {whole[n]}", file=sys.stderr, flush=True)
-        memory = {n: driver_peak_mb(small, n, work) for n in (250, 1000)}
+        memory = {n: driver_peak_mb(small, n, work) for n in (250, 1000, 3000)}
     none = steady["in-process (--scheduler none)"][0]
     one, two = steady["LocalCluster, 1 single-threaded worker"][0], steady["LocalCluster, 2 single-threaded workers"][0]
     lines = ["# Batch remap on Dask", "",
@@ -127,9 +127,9 @@ def main():
     lines += ["", "| target | measured | met |", "|---|---|---|",
               f"| 2 single-threaded workers >= 1.6x one | {two / one:.2f}x | {'yes' if two / one >= 1.6 else 'no'} |",
               f"| the default no slower than in-process | worst {worst:.2f}x | {'yes' if worst >= 0.95 else 'no'} |",
-              f"| driver memory flat in the number of images (peak, 2 workers, 128x64 panoramas) | "
-              f"{memory[250]:.1f} MB for 250, {memory[1000]:.1f} MB for 1000 | "
-              f"{'yes' if memory[1000] < 1.5 * memory[250] else 'no'} |", ""]
+              f"| driver memory flat in the number of images (peak, 2 workers, 128x64 panoramas; met: 12x the "
+              f"images, under 1.5x the memory) | {memory[250]:.1f} MB for 250, {memory[1000]:.1f} MB for 1000, "
+              f"{memory[3000]:.1f} MB for 3000 | {'yes' if memory[3000] < 1.5 * memory[250] else 'no'} |", ""]
     (HERE / "BATCH.md").write_text("\n".join(lines))
     (HERE / "BATCH.json").write_text(json.dumps({"steady": steady, "whole_runs": whole, "driver_peak_mb": memory},
                                                 indent=1))

@@ -34,6 +34,9 @@ CLUSTER_FROM_CORES = 4      # on 2 cores in-process is faster (benchmarks/BATCH.
 IN_FLIGHT_PER_WORKER = 4
 MANIFEST = ".panok-batch.jsonl"
 # a local cluster's workers are one thread each (the kernels', OpenCV's and BLAS's): one image a core
+# Dask keeps its last messages and transitions for debugging (1000 by default, a few kB each): fewer, so
+# that the driver's memory stops growing after the first hundred images, not the first thousand
+DASK_LOG_LENGTH = 100
 SINGLE_THREADED = {"NUMBA_NUM_THREADS": "1", "OPENCV_FOR_THREADS_NUM": "1", "OMP_NUM_THREADS": "1"}
 
 
@@ -118,6 +121,13 @@ def run(task, job, items, scheduler=None, workers=None, label="images", progress
 
 
 def _run_dask(task, job, items, scheduler, workers):
+    import dask
+    import distributed  # noqa: F401  (its defaults into dask's config first)
+    with dask.config.set({"distributed.admin.low-level-log-length": DASK_LOG_LENGTH}):
+        yield from _run_on_cluster(task, job, items, scheduler, workers)
+
+
+def _run_on_cluster(task, job, items, scheduler, workers):
     from distributed import Client, LocalCluster, as_completed
     cluster = None
     if scheduler == "local":

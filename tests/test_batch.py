@@ -58,8 +58,9 @@ def test_a_worker_killed_mid_run_loses_nothing(model, images, tmp_path):
     remap_files(model, images, reference, scheduler="none", progress=False)
     out = tmp_path / "out"
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
-                      silence_logs=40) as cluster, Client(cluster) as client:
-        pids = list(client.run(os.getpid).values())
+                      silence_logs=40) as cluster:
+        with Client(cluster) as client:        # closed before the run's own client starts (one loop at a time)
+            pids = list(client.run(os.getpid).values())
         killed = {}
 
         def kill_one_when_started():
