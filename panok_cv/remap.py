@@ -132,15 +132,6 @@ class RemapJob:
             self._cams = panorama_cameras(self.model) if self.seams else None
         return self._maps, self._cams
 
-    def outputs(self, path):
-        """The files an image makes (same stem, a suffix per cube face; NAME_seams.png with seams)."""
-        stem, ext = Path(path).stem, Path(path).suffix or ".png"
-        names = [f"{stem}{suffix}{ext}" for suffix in VIEW_SUFFIXES[self.view]]
-        return names + ([f"{stem}_seams.png"] if self.seams else [])
-
-
-VIEW_SUFFIXES = {"equirect": [""], "perspective": [""], "cube": [f"_{name}" for name in CUBE_FACES]}
-
 
 def remap_one(job, path):
     """Remap one image file of ``job`` into its folder. Returns (written paths, None) or ([], why) for an
@@ -153,15 +144,15 @@ def remap_one(job, path):
     if (w, h) != tuple(model.image_size):
         return [], f"is {w}x{h}, the model is for {model.image_size[0]}x{model.image_size[1]}"
     maps, cams = job.maps()
-    ext = Path(path).suffix or ".png"
+    stem, ext = Path(path).stem, Path(path).suffix or ".png"
     encoded = []
-    for (_, m1, m2), name in zip(maps, job.outputs(path)):
+    for suffix, m1, m2 in maps:
         ok, data = cv2.imencode(ext, remap_image(img, m1, m2))
         if not ok:
             return [], f"cannot be encoded as {ext}"
-        encoded.append((name, data))
+        encoded.append((f"{stem}{suffix}{ext}", data))
     if cams is not None:
-        encoded.append((job.outputs(path)[-1], cv2.imencode(".png", seam_overlay(img, cams))[1]))
+        encoded.append((f"{stem}_seams.png", cv2.imencode(".png", seam_overlay(img, cams))[1]))
     written = []
     for name, data in encoded:
         target = Path(job.out_dir) / name
