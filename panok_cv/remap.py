@@ -186,6 +186,9 @@ def remap_files(model, images, out_dir, view="equirect", seams=False, scheduler=
             continue
         manifest.record(Path(path).name, out)
         written += out
+    for target in map(Path, written):     # a worker killed mid-write leaves its temporary file: the output is whole now
+        for tmp in target.parent.glob(f".{target.name}.*.tmp"):
+            tmp.unlink(missing_ok=True)
     order = {str(p): k for k, p in enumerate(images)}
     failed.sort(key=lambda f: order[f[0]])
     return sorted(written), failed, skipped
