@@ -20,6 +20,7 @@ batch folder keeps a log of the images done (MANIFEST, one JSON line per image, 
 hash of the model and the options): a rerun skips the images done under the same key and redoes the
 others, so an interrupted run loses nothing and does nothing twice.
 """
+import contextlib
 import hashlib
 import json
 import os
@@ -99,13 +100,14 @@ def where(scheduler, n_tasks):
     return "local" if n_tasks >= CLUSTER_FROM_IMAGES and (os.cpu_count() or 1) >= CLUSTER_FROM_CORES else "none"
 
 
-def run(task, job, items, scheduler=None, workers=None, label="images", progress=True):
+def run(task, job, items, scheduler=None, workers=None, label="images", progress=True, client=None):
     """task(job, item) for every item; yields (item, result) as they complete (any order). One progress
-    bar for the batch (done / total, rate, time left), the same on every scheduler."""
+    bar for the batch (done / total, rate, time left), the same on every scheduler. ``client``: a Dask
+    client from :func:`connect` to run on (several batches, one cluster); else the batch opens its own."""
     items = list(items)
     if not items:
         return
-    scheduler = where(scheduler, len(items))
+    scheduler = "dask" if client is not None else where(scheduler, len(items))
     bar = tqdm(total=len(items), unit=label, desc="panok", disable=not progress, leave=False)
     try:
         if scheduler == "none":
@@ -113,46 +115,59 @@ def run(task, job, items, scheduler=None, workers=None, label="images", progress
                 yield item, task(job, item)
                 bar.update(1)
             return
-        for item, result in _run_dask(task, job, items, scheduler, workers):
-            yield item, result
-            bar.update(1)
+        with contextlib.ExitStack() as stack:
+            if client is None:
+                client = stack.enter_context(connect(scheduler, workers))
+            for item, result in _run_on(client, task, job, items):
+                yield item, result
+                bar.update(1)
     finally:
         bar.close()
 
 
-def _run_dask(task, job, items, scheduler, workers):
+@contextlib.contextmanager
+def connect(scheduler, workers=None):
+    """A Dask client of ``scheduler`` ('local': a LocalCluster of ``workers`` single-threaded worker
+    processes, default one a core; else the address of a running scheduler), closed (and the local
+    cluster with it) on leaving."""
     import dask
-    import distributed  # noqa: F401  (its defaults into dask's config first)
+    import distributed
     with dask.config.set({"distributed.admin.low-level-log-length": DASK_LOG_LENGTH}):
-        yield from _run_on_cluster(task, job, items, scheduler, workers)
+        cluster = None
+        if scheduler == "local":
+            n = workers or (os.cpu_count() or 1)
+            cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                               dashboard_address=":0", worker_dashboard_address=":0",
+                                               silence_logs=40, env=SINGLE_THREADED)
+            client = distributed.Client(cluster)
+        else:
+            client = distributed.Client(scheduler, timeout="20s")
+        try:
+            yield client
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
 
 
-def _run_on_cluster(task, job, items, scheduler, workers):
-    from distributed import Client, LocalCluster, as_completed
-    cluster = None
-    if scheduler == "local":
-        n = workers or (os.cpu_count() or 1)
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                               worker_dashboard_address=":0", silence_logs=40, env=SINGLE_THREADED)
-        client = Client(cluster)
-    else:
-        client = Client(scheduler, timeout="20s")
+def _run_on(client, task, job, items):
+    from distributed import as_completed
+    n_workers = max(1, len(client.scheduler_info(n_workers=-1)["workers"]))
+    shared = client.scatter(job, broadcast=True, hash=False)
+    pending = iter(items)
+    running = as_completed()
+    owner = {}
+
+    def submit_next():
+        item = next(pending, None)
+        if item is not None:
+            f = client.submit(task, shared, item, pure=False, retries=2)
+            owner[f.key] = item
+            running.add(f)
+
+    for _ in range(IN_FLIGHT_PER_WORKER * n_workers):
+        submit_next()
     try:
-        n_workers = max(1, len(client.scheduler_info(n_workers=-1)["workers"]))
-        shared = client.scatter(job, broadcast=True, hash=False)
-        pending = iter(items)
-        running = as_completed()
-        owner = {}
-
-        def submit_next():
-            item = next(pending, None)
-            if item is not None:
-                f = client.submit(task, shared, item, pure=False, retries=2)
-                owner[f.key] = item
-                running.add(f)
-
-        for _ in range(IN_FLIGHT_PER_WORKER * n_workers):
-            submit_next()
         for f in running:
             item = owner.pop(f.key)
             result = f.result()
@@ -160,6 +175,4 @@ def _run_on_cluster(task, job, items, scheduler, workers):
             submit_next()
             yield item, result
     finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        shared.release()

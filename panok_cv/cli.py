@@ -236,12 +236,14 @@ def cmd_sfm(a):
                 if given:
                     raise InputError(f"sfm --raw: {flag} is for panoramas (the raw route's views are the real cameras)")
             result = reconstruct_raw(read_ladybug_calibration(a.raw), a.inputs, a.output, matcher=a.matcher,
-                                     max_features=a.max_features, refine_rig=a.refine_rig is not False, seed=a.seed)
+                                     max_features=a.max_features, refine_rig=a.refine_rig is not False, seed=a.seed,
+                                     scheduler=a.scheduler, workers=a.workers)
         else:
             if len(a.inputs) < 2:
                 raise InputError("sfm: expected MODEL.json PANORAMA... (or --raw FILE FRAME_DIR...)")
             result = reconstruct(load_model(a.inputs[0]), a.inputs[1:], a.output, views=a.views, matcher=a.matcher,
-                                 max_features=a.max_features, mask=a.mask, refine_rig=a.refine_rig, seed=a.seed)
+                                 max_features=a.max_features, mask=a.mask, refine_rig=a.refine_rig, seed=a.seed,
+                                 scheduler=a.scheduler, workers=a.workers)
     except ReconstructionError as e:
         print(f"panok: sfm failed: {e}", file=sys.stderr)
         return EXIT_NOT_CONVERGED
@@ -507,6 +509,7 @@ def build_parser():
     sf.add_argument("--no-refine-rig", dest="refine_rig", action="store_false",
                     help="keep the calibrated rig (with --raw: the factory file's)")
     sf.add_argument("--seed", type=int, default=0, help="seed of COLMAP's random choices (default 0)")
+    _batch_arguments(sf)
     sf.set_defaults(func=cmd_sfm)
     rm = sub.add_parser("remap", help="apply a calibration to panorama images",
                         description="Write corrected equirectangular panoramas, perspective views in any direction, "

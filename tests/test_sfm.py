@@ -281,6 +281,22 @@ def test_sfm_rig_views_register_every_panorama_metric_and_beat_colmaps_recipe(se
     assert "4 of 4" in report and "metric" in report and "mean reprojection error" in report
 
 
+def test_sfm_writes_the_same_reconstruction_in_process_and_on_local_clusters_of_1_and_2_workers(sequence, tmp_path):
+    """The per-panorama stages (views, masks, SIFT) as Dask tasks on real worker processes, the features
+    written into the database by the driver: the same images, masks and database features, byte for
+    byte, as in this process (the image ids fixed before any feature), and the same head poses (within
+    COLMAP's own run-to-run noise); refined, the views are rendered again on the cluster."""
+    from conftest import assert_same_sfm_outputs
+    d, seq = sequence
+    assert _sfm(d, seq, tmp_path / "none", "--scheduler", "none", "--no-refine-rig") == 0
+    for n in (1, 2):
+        assert _sfm(d, seq, tmp_path / f"local{n}", "--scheduler", "local", "--workers", str(n), "--no-refine-rig") == 0
+        assert_same_sfm_outputs(tmp_path / "none", tmp_path / f"local{n}")
+    report = (tmp_path / "local2" / "report.md").read_text()
+    assert "| views and features |" in report and "| features |" not in report
+    assert "| features |" in (tmp_path / "none" / "report.md").read_text()
+
+
 def test_a_central_model_goes_through_perspective_views(sequence, tmp_path):
     d, seq = sequence
     with warnings.catch_warnings():
@@ -328,7 +344,10 @@ def test_sfm_bad_input_exits_2_and_writes_nothing(sequence, tmp_path, capsys):
              "wrong size": [model, panos[0], str(tmp_path / "small.png")],
              "one panorama": [model, panos[0]],
              "mask size": [model] + panos[:2] + ["--mask", str(tmp_path / "small.png")],
-             "views": [model] + panos[:2] + ["--views", "cube"]}
+             "views": [model] + panos[:2] + ["--views", "cube"],
+             "scheduler": [model] + panos[:2] + ["--scheduler", "nowhere"],
+             "workers": [model] + panos[:2] + ["--workers", "0"],
+             "workers of a cluster": [model] + panos[:2] + ["--scheduler", "none", "--workers", "2"]}
     for what, args in cases.items():
         out = tmp_path / f"out-{what.replace(' ', '-')}"
         assert main(["sfm"] + args + ["-o", str(out)]) == 2, what

@@ -1,7 +1,8 @@
 """``panok sfm``: a sequence of stitched panoramas from a calibrated head -> a COLMAP reconstruction.
 
 Steps (pycolmap, CPU): the panoramas are re-sampled into virtual views (panok_cv.views: one central
-camera per physical camera for ``rig``); SIFT on each view with its mask; the views become a COLMAP rig
+camera per physical camera for ``rig``); SIFT on each view with its mask (prepare.py: these per-panorama
+stages are one batch task a panorama, in this process or on Dask); the views become a COLMAP rig
 (each view's calibrated pose in the head, its translation metric) and each panorama a frame; sequential
 or exhaustive matching with rig verification; incremental mapping with the rig and the intrinsics held
 fixed; for rig views the rig is then refined on the sequence's own observations (rig_refinement.py:
@@ -23,17 +24,19 @@ import numpy as np
 import pycolmap
 from tqdm import tqdm
 
+from panok_cv import batch
 from panok_cv.errors import InputError, PanokError
 from panok_cv.io import check_output_folder, atomic_write_text
 from panok_cv.poses import poses_csv_text
 from panok_cv.views import build_views
 
 from .export import rigid_from_pose
+from .prepare import (COLMAP_LOG_LEVEL, ViewsJob, extract_view, prepare_panorama, read_grey, render_panorama,
+                      write_features, write_layout)
 
 DEFAULT_MAX_FEATURES = 8192        # per panorama, split over its views by the area each keeps
 SEQUENTIAL_OVERLAP = 10            # frames each frame is matched with (sequential matching)
 MATCHERS = ("sequential", "exhaustive")
-COLMAP_LOG_LEVEL = 2               # COLMAP's own log: errors only (the stages show progress)
 
 
 class ReconstructionError(PanokError, RuntimeError):
@@ -56,10 +59,6 @@ class SfmResult:
     stats: dict = field(default_factory=dict)
 
 
-def _read_panorama(path):
-    return cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-
-
 def check_panoramas(paths, image_size):
     """(names, paths) of panorama files, all checked before anything is written: readable images of the
     model's image size, unique base names, at least two. Each is read here and again when its views are
@@ -74,7 +73,7 @@ def check_panoramas(paths, image_size):
     for p in paths:
         if not p.is_file():
             raise InputError(f"{p}: no such panorama file")
-        img = _read_panorama(p)
+        img = read_grey(p)
         if img is None:
             raise InputError(f"{p}: cannot be read as an image")
         if (img.shape[1], img.shape[0]) != tuple(image_size):
@@ -108,7 +107,7 @@ def check_shots(folders, calibration):
             paths.append(found[0])
         shape = []
         for k, p in enumerate(paths):
-            img = _read_panorama(p)
+            img = read_grey(p)
             if img is None:
                 raise InputError(f"{p}: cannot be read as an image")
             calibration.cameras[k].reduction((img.shape[1], img.shape[0]))     # refuses a wrong size, naming it
@@ -121,7 +120,7 @@ def check_shots(folders, calibration):
 
 
 def reconstruct_raw(calibration, shots, output, matcher="sequential", max_features=DEFAULT_MAX_FEATURES,
-                    refine_rig=True, seed=0, progress=True):
+                    refine_rig=True, seed=0, progress=True, scheduler=None, workers=None):
     """Reconstruct a sequence of raw shots (folders of one shot's raw images each, cam0.* ...) of the head
     whose factory calibration is ``calibration`` into ``output``, as :func:`reconstruct` does for
     panoramas: the views are the real cameras (views.raw_views: ideal equidistant fisheyes at their own
@@ -130,12 +129,13 @@ def reconstruct_raw(calibration, shots, output, matcher="sequential", max_featur
     a rotation, a centre shift and a radial lens term, held to the file by the priors, so what the head
     drifted since its factory calibration comes out of the sequence; the raw images are re-sampled
     through the refined views; the file itself is not rewritten). Metric. panoramas.csv holds the head
-    poses, one row per shot."""
+    poses, one row per shot. scheduler, workers: where the per-shot stages run, as for :func:`reconstruct`."""
     from panok_cv.views import raw_views
     if matcher not in MATCHERS:
         raise InputError(f"sfm: --matcher must be one of {', '.join(MATCHERS)}, got {matcher!r}")
     if int(max_features) < 100:
         raise InputError(f"sfm: --max-features must be at least 100, got {max_features}")
+    scheduler, workers = batch.check_scheduler(scheduler, workers)
     output = check_output_folder(output)
     names, inputs, sizes = check_shots(shots, calibration)
     vs = raw_views(calibration, sizes)
@@ -143,7 +143,8 @@ def reconstruct_raw(calibration, shots, output, matcher="sequential", max_featur
                              image_size=sizes[0])
     stages = _Stages(progress)
     return _built_into(output, lambda work: _reconstruct_in(work, source, names, inputs, "raw", vs, matcher,
-                                                            int(max_features), bool(refine_rig), seed, stages))
+                                                            int(max_features), bool(refine_rig), seed, stages,
+                                                            scheduler, workers))
 
 
 def _built_into(output, build):
@@ -171,29 +172,6 @@ def read_mask(path, image_size):
     if (img.shape[1], img.shape[0]) != tuple(image_size):
         raise InputError(f"{path}: the mask is {img.shape[1]}x{img.shape[0]}, the panoramas {image_size[0]}x{image_size[1]}")
     return img
-
-
-def _write_png(path, image):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), image):
-        raise OSError(f"cannot write {path}")
-
-
-def _write_views(image_dir, mask_dir, names, inputs, views, bar=None):
-    """images/VIEW/NAME and masks/VIEW/NAME.png (COLMAP's mask naming) of every input in every view; an
-    input is a panorama's path, or a shot's raw images' paths (a tuple: view v samples the raw image of
-    its camera v.camera)."""
-    for name, source in zip(names, inputs):
-        shot = isinstance(source, tuple)
-        images = [_read_panorama(p) for p in (source if shot else (source,))]
-        for p, img in zip(source if shot else (source,), images):
-            if img is None:
-                raise InputError(f"{p}: can no longer be read as an image")
-        for v in views:
-            _write_png(image_dir / v.name / name, v.render(images[v.camera] if shot else images[0]))
-            _write_png(mask_dir / v.name / f"{name}.png", v.mask)
-        if bar is not None:
-            bar.update(1)
 
 
 def _feature_budget(views, max_features):
@@ -255,16 +233,20 @@ class _Stages:
 
 
 def reconstruct(model, panoramas, output, views="auto", matcher="sequential", max_features=DEFAULT_MAX_FEATURES,
-                mask=None, refine_rig=None, seed=0, progress=True):
+                mask=None, refine_rig=None, seed=0, progress=True, scheduler=None, workers=None):
     """Reconstruct a sequence of panoramas (file paths) taken with the calibrated head ``model`` into
     the folder ``output`` (replaced as a whole when done): sparse/ (COLMAP binary, rigs and frames),
     panoramas.csv, report.md, model-refined.json (rig refined), images/, masks/, database.db.
-    refine_rig: None = yes for rig views. Returns an :class:`SfmResult`; raises InputError for bad
-    input (nothing written) and ReconstructionError when no reconstruction comes out."""
+    refine_rig: None = yes for rig views. scheduler, workers: where the per-panorama stages (views, masks,
+    SIFT) run (panok_cv.batch: none, local or a Dask scheduler's address, default by the sequence's
+    length; the features go into the database from here; matching and mapping are COLMAP's, here).
+    Returns an :class:`SfmResult`; raises InputError for bad input (nothing written) and
+    ReconstructionError when no reconstruction comes out."""
     if matcher not in MATCHERS:
         raise InputError(f"sfm: --matcher must be one of {', '.join(MATCHERS)}, got {matcher!r}")
     if int(max_features) < 100:
         raise InputError(f"sfm: --max-features must be at least 100, got {max_features}")
+    scheduler, workers = batch.check_scheduler(scheduler, workers)
     output = check_output_folder(output)
     names, paths = check_panoramas(panoramas, model.image_size)
     pano_mask = read_mask(mask, model.image_size) if mask is not None else None
@@ -274,33 +256,56 @@ def reconstruct(model, panoramas, output, views="auto", matcher="sequential", ma
         raise InputError(f"sfm: --refine-rig needs rig views, not {mode}")
     stages = _Stages(progress)
     return _built_into(output, lambda work: _reconstruct_in(work, model, names, paths, mode, vs, matcher,
-                                                            int(max_features), refine, seed, stages))
+                                                            int(max_features), refine, seed, stages, scheduler,
+                                                            workers))
 
 
-def _reconstruct_in(work, model, names, paths, mode, vs, matcher, max_features, refine, seed, stages):
+def _prepare(work, names, inputs, vs, max_features, stages, client):
+    """Views, masks and SIFT features of every input into work/images, work/masks, work/database.db:
+    one batch task an input on ``client`` (a Dask client), or in this process (None: there COLMAP's
+    extractor runs one image a core, one call a view)."""
     image_dir, mask_dir, db = work / "images", work / "masks", work / "database.db"
-    with stages.stage("views", len(paths), "pano") as b:
-        _write_views(image_dir, mask_dir, names, paths, vs, b)
-
-    pycolmap.set_random_seed(int(seed))
+    ids = write_layout(db, vs, names)
     budget = _feature_budget(vs, max_features)
-    with stages.stage("features", len(vs), "view") as b:
-        for v, n in zip(vs, budget):
-            opts = pycolmap.FeatureExtractionOptions()
-            opts.sift.max_num_features = n
-            opts.use_gpu = False
-            pycolmap.extract_features(
-                db, image_dir, image_names=[f"{v.name}/{name}" for name in names],
-                camera_mode=pycolmap.CameraMode.SINGLE,
-                reader_options=pycolmap.ImageReaderOptions(camera_model=v.colmap_model,
-                                                           camera_params=",".join(repr(float(x)) for x in v.colmap_params()),
-                                                           mask_path=str(mask_dir)),
-                extraction_options=opts, device=pycolmap.Device.cpu)
+    items = list(zip(names, inputs))
+    if client is None:
+        _render(work, items, vs, stages, None)
+        with stages.stage("features", len(vs), "view") as b:
+            for v, n in zip(vs, budget):
+                extract_view(db, image_dir, mask_dir, v, names, n)
+                b.update(1)
+        return
+    job = ViewsJob.of(vs, image_dir, mask_dir, budget)
+    with stages.stage("views and features", len(items), "pano") as b:
+        for (name, _), features in batch.run(prepare_panorama, job, items, client=client, progress=False):
+            write_features(db, ids, vs, name, features)
             b.update(1)
+
+
+def _render(work, items, vs, stages, client):
+    """The views and masks of every input (name, source) into work/images and work/masks."""
+    job = ViewsJob.of(vs, work / "images", work / "masks")
+    with stages.stage("views", len(items), "pano") as b:
+        for _ in batch.run(render_panorama, job, items, "none" if client is None else None, client=client,
+                           progress=False):
+            b.update(1)
+
+
+def _reconstruct_in(work, model, names, paths, mode, vs, matcher, max_features, refine, seed, stages, scheduler,
+                    workers):
+    with contextlib.ExitStack() as stack:
+        where = batch.where(scheduler, len(names))
+        client = None if where == "none" else stack.enter_context(batch.connect(where, workers))
+        pycolmap.set_random_seed(int(seed))
+        _prepare(work, names, paths, vs, max_features, stages, client)
+        return _reconstruct_prepared(work, model, names, paths, mode, vs, matcher, refine, seed, stages, client)
+
+
+def _reconstruct_prepared(work, model, names, paths, mode, vs, matcher, refine, seed, stages, client):
+    image_dir, db = work / "images", work / "database.db"
     rigged = len(vs) > 1
-    if rigged:
-        with pycolmap.Database.open(str(db)) as d:
-            pycolmap.apply_rig_config([rig_config(vs)], d)
+    with pycolmap.Database.open(str(db)) as d:      # the frames (a single view: a rig of one)
+        pycolmap.apply_rig_config([rig_config(vs)], d)
 
     def match():
         mo = pycolmap.FeatureMatchingOptions()
@@ -337,8 +342,7 @@ def _reconstruct_in(work, model, names, paths, mode, vs, matcher, max_features, 
         except (ValueError, np.linalg.LinAlgError) as e:
             raise ReconstructionError(f"the rig refinement failed ({e}); --no-refine-rig keeps the calibrated rig") \
                 from None
-        with stages.stage("views", len(paths), "pano") as b:    # again, through the refined views
-            _write_views(image_dir, mask_dir, names, paths, vs, b)
+        _render(work, list(zip(names, paths)), vs, stages, client)     # again, through the refined views
     poses = head_poses(rec, vs, names)
     if sum(p is not None for p in poses) < 2:
         raise ReconstructionError(f"no reconstruction: {sum(p is not None for p in poses)} of {len(names)} panoramas "
