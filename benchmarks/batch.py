@@ -1,6 +1,6 @@
-"""Batch remap throughput and the driver's memory -> benchmarks/BATCH.md.
+"""Batch remap and sfm preparation throughput, and the driver's memory -> benchmarks/BATCH.md.
 
-Run: .venv/bin/python benchmarks/batch.py [--images N]   (about 8 min on 2 cores)
+Run: .venv/bin/python benchmarks/batch.py [--images N] [--sequence N]   (about 15 min on 2 cores)
 
 Throughput: panoramas per second remapping N 2048x1024 panoramas (a Ladybug5+ model from its factory
 file, the corrected equirectangular view, PNG) in-process (`--scheduler none`, the process's threads)
@@ -8,8 +8,12 @@ and on a LocalCluster of 1 and of 2 single-threaded workers once started (its st
 then whole runs of N and 2N panoramas, in-process and by the default, as a user waits for them. The
 issue's targets: 2 single-threaded workers >= 1.6x one, the default no slower than in-process. Memory: the driver's peak Python allocations
 (tracemalloc) remapping 250, 1000 and 3000 small panoramas on 2 workers: flat in the number of images.
+SfM preparation: panoramas per second through panok sfm's per-panorama stages (rig views, masks, SIFT at
+8192 features a panorama) of a rendered 2048x1024 sequence, in-process (COLMAP's extractor, one image a
+core) and on LocalClusters of 1 and 2 workers once started (start-up apart).
 """
 import argparse
+import contextlib
 import gc
 import json
 import sys
@@ -76,6 +80,41 @@ def end_to_end(model, paths, work, scheduler, workers=None):
     return len(paths) / (time.perf_counter() - t0)
 
 
+def sfm_preparation(n, work):
+    """{execution: (panoramas per second, cluster start-up s)} of sfm's views + masks + SIFT stage."""
+    from panok_adapters.colmap.sfm import DEFAULT_MAX_FEATURES, _prepare, _Stages
+    from panok_cv import batch
+    from panok_cv.datasets.sequence import TrueHead, render_sequence, write_sequence
+    from panok_cv.views import build_views
+    seq = render_sequence(seed=7, n_panoramas=n, image_size=(2048, 1024))
+    folder = Path(work) / "sequence"
+    write_sequence(seq, folder)
+    names, paths = seq.names, [folder / name for name in seq.names]
+    _, views = build_views(TrueHead(seq.room.head), "rig")
+    out = {}
+    for label, workers in (("in-process (--scheduler none)", None), ("LocalCluster, 1 single-threaded worker", 1),
+                           ("LocalCluster, 2 single-threaded workers", 2)):
+        with contextlib.ExitStack() as stack:
+            t0 = time.perf_counter()
+            client = None if workers is None else stack.enter_context(batch.connect("local", workers))
+            if client is not None:
+                _prepare(_empty(work, f"sfm-warm{workers}"), names[:workers], paths[:workers], views, DEFAULT_MAX_FEATURES,
+                         _Stages(False), client)
+            start = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            _prepare(_empty(work, f"sfm-run{workers}"), names, paths, views, DEFAULT_MAX_FEATURES, _Stages(False), client)
+            out[label] = (n / (time.perf_counter() - t0), start)
+        print(f"sfm preparation, {label}: {out[label][0]:.3f} panoramas/s, start {start:.1f} s", file=sys.stderr,
+              flush=True)
+    return out
+
+
+def _empty(work, name):
+    folder = Path(work) / name
+    folder.mkdir()
+    return folder
+
+
 def driver_peak_mb(model, n, work):
     """The driver's peak Python allocations (MB) remapping n small panoramas on a local cluster of 2
     workers (its scheduler runs in the driver's process), after a first run has imported everything."""
@@ -92,6 +131,7 @@ def driver_peak_mb(model, n, work):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--images", type=int, default=64)
+    ap.add_argument("--sequence", type=int, default=8)
     a = ap.parse_args()
     factory = pk.heads.factory_file("ladybug5p")
     big, small = pk.import_head(factory, (2048, 1024)), pk.import_head(factory, (128, 64))
@@ -111,6 +151,7 @@ def main():
             whole[n] = {"none": end_to_end(big, batch, work, "none"), "default": end_to_end(big, batch, work, None)}
             print(f"{n} images, whole run: {whole[n]}", file=sys.stderr, flush=True)
         memory = {n: driver_peak_mb(small, n, work) for n in (250, 1000, 3000)}
+        sfm = sfm_preparation(a.sequence, work)
     none = steady["in-process (--scheduler none)"][0]
     one, two = steady["LocalCluster, 1 single-threaded worker"][0], steady["LocalCluster, 2 single-threaded workers"][0]
     lines = ["# Batch remap on Dask", "",
@@ -130,8 +171,15 @@ def main():
               f"| driver memory flat in the number of images (peak, 2 workers, 128x64 panoramas; met: 12x the "
               f"images, under 1.5x the memory) | {memory[250]:.1f} MB for 250, {memory[1000]:.1f} MB for 1000, "
               f"{memory[3000]:.1f} MB for 3000 | {'yes' if memory[3000] < 1.5 * memory[250] else 'no'} |", ""]
+    lines += ["## panok sfm's per-panorama stages", "",
+              f"Rig views, masks and SIFT (8192 features a panorama) of {a.sequence} rendered 2048x1024 panoramas "
+              "of a Ladybug2 head; in-process COLMAP's extractor runs one image a core; a cluster started and warmed "
+              "up first:", "", "| execution | panoramas / s | cluster start-up (s) |", "|---|---|---|"]
+    lines += [f"| {k} | {v:.3f} | {t:.1f} |" for k, (v, t) in sfm.items()]
+    lines.append("")
     (HERE / "BATCH.md").write_text("\n".join(lines))
-    (HERE / "BATCH.json").write_text(json.dumps({"steady": steady, "whole_runs": whole, "driver_peak_mb": memory},
+    (HERE / "BATCH.json").write_text(json.dumps({"steady": steady, "whole_runs": whole, "driver_peak_mb": memory,
+                                                 "sfm_preparation": sfm},
                                                 indent=1))
     print("\n".join(lines))
 

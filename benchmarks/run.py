@@ -299,7 +299,10 @@ def markdown(info, rows):
               "(docs/kernels.md, \"Maps\"). cv2.fisheye.projectPoints always allocates its 2N x 15 jacobian, so its "
               "own times are bimodal at 1e6 points and above: the ratio of medians and the ratio of the fastest "
               "repeats are both given. pycolmap OPENCV_FISHEYE's img_from_cam is the practical floor (no pose, no "
-              "jacobian).", ""]
+              "jacobian).", "",
+              "Batches of panoramas (panok remap and panok sfm's per-panorama stages, in-process and on Dask: "
+              "throughput, start-up, the driver's memory) are measured by `benchmarks/batch.py` in its own run: "
+              "[BATCH.md](BATCH.md).", ""]
     for what, title, cols in (("project", "Projection (ns per point; ratio to cv2.fisheye.projectPoints at the same N)",
                                ["n", "name", "ns_per_point", "ratio_to_cv2_fisheye", "ratio_of_fastest"]),
                               ("unproject", "Unprojection (ns per point; ratio to cv2.fisheye.undistortPoints)",

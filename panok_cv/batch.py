@@ -4,7 +4,7 @@ One task per image; what every task needs (the job: a model and its options) tra
 (``Client.scatter(..., broadcast=True)``: each worker holds one copy and its tasks share it, so a job's
 derived data, such as remap maps, is computed once a worker); only paths and short results travel per
 task, the images are read and written by the workers. At most IN_FLIGHT_PER_WORKER tasks per worker are
-submitted at a time, so the driver's memory does not grow with the number of images.
+submitted at a time, so the driver holds no pixels and, per image, only its names.
 
 Where it runs (``scheduler``): ``none``, in this process; ``local``, a LocalCluster on this machine of
 ``workers`` single-threaded worker processes (default: one per core); an address (``tcp://host:8786``),
@@ -34,10 +34,10 @@ CLUSTER_FROM_IMAGES = 200   # a local cluster's start-up (5-7 s here) paid back
 CLUSTER_FROM_CORES = 4      # on 2 cores in-process is faster (benchmarks/BATCH.md)
 IN_FLIGHT_PER_WORKER = 4
 MANIFEST = ".panok-batch.jsonl"
-# a local cluster's workers are one thread each (the kernels', OpenCV's and BLAS's): one image a core
 # Dask keeps its last messages and transitions for debugging (1000 by default, a few kB each): fewer, so
 # that the driver's memory stops growing after the first hundred images, not the first thousand
 DASK_LOG_LENGTH = 100
+# a local cluster's workers are one thread each (the kernels', OpenCV's and BLAS's): one image a core
 SINGLE_THREADED = {"NUMBA_NUM_THREADS": "1", "OPENCV_FOR_THREADS_NUM": "1", "OMP_NUM_THREADS": "1"}
 
 
@@ -132,7 +132,10 @@ def connect(scheduler, workers=None):
     cluster with it) on leaving."""
     import dask
     import distributed
-    with dask.config.set({"distributed.admin.low-level-log-length": DASK_LOG_LENGTH}):
+    with dask.config.set({"distributed.admin.low-level-log-length": DASK_LOG_LENGTH,
+                          # a local cluster's workers do not sample their stacks every 10 ms (the
+                          # dashboard's profile page; a few per cent of a core each)
+                          "distributed.worker.profile.enabled": False}):
         cluster = None
         if scheduler == "local":
             n = workers or (os.cpu_count() or 1)

@@ -255,11 +255,10 @@ def cmd_sfm(a):
     return 0
 
 
-def _batch_arguments(parser):
+def _batch_arguments(parser, default):
     parser.add_argument("--scheduler", default=None, metavar="none|local|ADDRESS",
                         help="where the per-image tasks run: none (this process), local (a Dask LocalCluster on this "
-                        "machine) or a Dask scheduler's address (tcp://host:8786); default: local for 200 images "
-                        "or more on 4 cores or more, else this process (docs/batch.md)")
+                        f"machine) or a Dask scheduler's address (tcp://host:8786); default: {default} (docs/batch.md)")
     parser.add_argument("--workers", type=int, default=None, help="the local cluster's worker processes (default: one "
                         "per core); alone, it means --scheduler local")
 
@@ -509,7 +508,7 @@ def build_parser():
     sf.add_argument("--no-refine-rig", dest="refine_rig", action="store_false",
                     help="keep the calibrated rig (with --raw: the factory file's)")
     sf.add_argument("--seed", type=int, default=0, help="seed of COLMAP's random choices (default 0)")
-    _batch_arguments(sf)
+    _batch_arguments(sf, "this process (COLMAP's extractor already runs one image a core)")
     sf.set_defaults(func=cmd_sfm)
     rm = sub.add_parser("remap", help="apply a calibration to panorama images",
                         description="Write corrected equirectangular panoramas, perspective views in any direction, "
@@ -533,7 +532,7 @@ def build_parser():
                     "perspective, 1024x1024 cube faces)")
     rm.add_argument("--depth", type=float, default=None, help="non-central models: depth (m) the correction is "
                     "made for (default: the model's, e.g. its stitching sphere)")
-    _batch_arguments(rm)
+    _batch_arguments(rm, "local for 200 images or more on 4 cores or more, else this process")
     rm.set_defaults(func=cmd_remap)
 
     hd = sub.add_parser("head", help="heads from factory calibration files",

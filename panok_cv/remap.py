@@ -4,6 +4,8 @@ Maps come from the model's initUndistortRectifyMap, once per view, and are reuse
 cv2.remap does the resampling (BORDER_WRAP on panoramas, so the seam is continuous).
 """
 import json
+import os
+from collections import OrderedDict
 from pathlib import Path
 
 import cv2
@@ -95,10 +97,14 @@ def read_image(path):
     return img, None if img is not None else "cannot be read as an image"
 
 
+MAPS_KEPT = 2                  # jobs whose maps a process keeps (a cube's six 1024x1024 faces: 50 MB)
+_MADE = OrderedDict()          # job key -> (maps, seam map)
+
+
 class RemapJob:
     """What every image of a remap batch needs: the model (as its JSON text: small, and the same bytes on
     every worker), the view and its options, and the output folder. Its maps (and the seam map) are
-    made on first use, so once in each process that runs its images (batch.run ships one job a worker)."""
+    made on first use, once in each process that runs its images (batch.run ships one job a worker)."""
 
     def __init__(self, model, out_dir, view="equirect", seams=False, **view_options):
         from .model_io import model_to_dict
@@ -127,9 +133,17 @@ class RemapJob:
         return self._model
 
     def maps(self):
+        """(maps, seam map) of this job: made once a process for each model and options (the last
+        MAPS_KEPT kept), so a worker that ran a batch of this job runs the next without making them again."""
         if self._maps is None:
-            self._maps = view_maps(self.model, self.view, **self.view_options)
-            self._cams = panorama_cameras(self.model) if self.seams else None
+            key = self.key
+            if key not in _MADE:
+                _MADE[key] = (view_maps(self.model, self.view, **self.view_options),
+                              panorama_cameras(self.model) if self.seams else None)
+                while len(_MADE) > MAPS_KEPT:
+                    _MADE.popitem(last=False)
+            _MADE.move_to_end(key)
+            self._maps, self._cams = _MADE[key]
         return self._maps, self._cams
 
 
@@ -186,9 +200,18 @@ def remap_files(model, images, out_dir, view="equirect", seams=False, scheduler=
             continue
         manifest.record(Path(path).name, out)
         written += out
-    for target in map(Path, written):     # a worker killed mid-write leaves its temporary file: the output is whole now
-        for tmp in target.parent.glob(f".{target.name}.*.tmp"):
-            tmp.unlink(missing_ok=True)
+    _remove_leftovers(out_dir, written)
     order = {str(p): k for k, p in enumerate(images)}
     failed.sort(key=lambda f: order[f[0]])
     return sorted(written), failed, skipped
+
+
+def _remove_leftovers(out_dir, written):
+    """Remove the temporary files (io.atomic_write_bytes' .NAME.XXXX.tmp) that a worker killed mid-write
+    left beside outputs that were then written whole elsewhere."""
+    done = {Path(p).name for p in written}
+    with os.scandir(out_dir) as entries:
+        for entry in entries:
+            name = entry.name
+            if name.startswith(".") and name.endswith(".tmp") and name[1:].rsplit(".", 2)[0] in done:
+                Path(entry.path).unlink(missing_ok=True)

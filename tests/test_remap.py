@@ -138,6 +138,26 @@ def test_remap_command_skips_unreadable_images(tmp_path, models):
     assert len(view_maps(m, "cube", size=(64, 64))) == 6
 
 
+def test_a_process_makes_a_jobs_maps_once_for_every_batch_of_the_same_model_and_options(tmp_path, models):
+    """A worker (or a script) running several batches of one model and options makes their maps once:
+    a new job of the same work finds them (the same arrays, equal to the view's maps); other options or
+    another model make their own; the process keeps the last MAPS_KEPT."""
+    import pickle
+    from panok_cv import remap
+    m = models["equirect"]
+    first = remap.RemapJob(m, tmp_path / "a", view="perspective", size=(64, 48))
+    maps, _ = first.maps()
+    again = pickle.loads(pickle.dumps(remap.RemapJob(m, tmp_path / "b", view="perspective", size=(64, 48))))
+    assert again.maps()[0] is maps      # another output folder, shipped to a worker: the same work
+    (_, m1, m2), = view_maps(m, "perspective", size=(64, 48))
+    assert np.array_equal(maps[0][1], m1) and np.array_equal(maps[0][2], m2)
+    other = remap.RemapJob(m, tmp_path / "a", view="perspective", size=(64, 48), yaw=10.0)
+    assert other.maps()[0] is not maps and not np.array_equal(other.maps()[0][0][1], m1)
+    for yaw in range(remap.MAPS_KEPT):
+        remap.RemapJob(models["ladybug-rig"], tmp_path, view="perspective", size=(32, 24), yaw=float(yaw)).maps()
+    assert len(remap._MADE) == remap.MAPS_KEPT and first.key not in remap._MADE
+
+
 def _exact_map(m, R, P, size, depth):
     """Every pixel through the model's projection (maps.exact_map)."""
     w, h = size

@@ -238,8 +238,9 @@ def reconstruct(model, panoramas, output, views="auto", matcher="sequential", ma
     the folder ``output`` (replaced as a whole when done): sparse/ (COLMAP binary, rigs and frames),
     panoramas.csv, report.md, model-refined.json (rig refined), images/, masks/, database.db.
     refine_rig: None = yes for rig views. scheduler, workers: where the per-panorama stages (views, masks,
-    SIFT) run (panok_cv.batch: none, local or a Dask scheduler's address, default by the sequence's
-    length; the features go into the database from here; matching and mapping are COLMAP's, here).
+    SIFT) run (panok_cv.batch: none, local or a Dask scheduler's address; default none: in this process
+    COLMAP's extractor already runs one image a core, and a local cluster was slower, benchmarks/BATCH.md;
+    the features go into the database from here; matching and mapping are COLMAP's, here).
     Returns an :class:`SfmResult`; raises InputError for bad input (nothing written) and
     ReconstructionError when no reconstruction comes out."""
     if matcher not in MATCHERS:
@@ -280,6 +281,10 @@ def _prepare(work, names, inputs, vs, max_features, stages, client):
         for (name, _), features in batch.run(prepare_panorama, job, items, client=client, progress=False):
             write_features(db, ids, vs, name, features)
             b.update(1)
+    unseen = [f"{v.name}/{name}" for v in vs for name in names if not (image_dir / v.name / name).is_file()]
+    if unseen:
+        raise InputError(f"sfm: the workers wrote views this machine cannot see ({unseen[0]} and {len(unseen) - 1} more "
+                         f"missing in {image_dir}): they need the output folder's parent at the same path")
 
 
 def _render(work, items, vs, stages, client):
@@ -294,7 +299,7 @@ def _render(work, items, vs, stages, client):
 def _reconstruct_in(work, model, names, paths, mode, vs, matcher, max_features, refine, seed, stages, scheduler,
                     workers):
     with contextlib.ExitStack() as stack:
-        where = batch.where(scheduler, len(names))
+        where = scheduler or "none"         # by default here: COLMAP's extractor already runs one image a core
         client = None if where == "none" else stack.enter_context(batch.connect(where, workers))
         pycolmap.set_random_seed(int(seed))
         _prepare(work, names, paths, vs, max_features, stages, client)
