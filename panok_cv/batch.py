@@ -31,7 +31,7 @@ from tqdm.auto import tqdm
 from .errors import InputError
 
 CLUSTER_FROM_IMAGES = 200   # a local cluster's start-up (5-7 s here) paid back
-CLUSTER_FROM_CORES = 4      # on 2 cores in-process is faster (benchmarks/BATCH.md)
+CLUSTER_FROM_CORES = 4      # on 2 cores in-process and 2 workers are close (benchmarks/BATCH.md, docs/batch.md)
 IN_FLIGHT_PER_WORKER = 4
 MANIFEST = ".panok-batch.jsonl"
 # Dask keeps its last messages and transitions for debugging (1000 by default, a few kB each): fewer, so

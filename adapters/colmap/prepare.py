@@ -8,7 +8,7 @@ same wherever and in whatever order its features were made. Features come from C
 one call a view over every panorama (COLMAP runs one image a core); on a worker one call a view for its
 panorama, into a scratch database on that worker, whose keypoints and descriptors travel back to the
 driver, which writes them under the image's id. Same extractor, same images, same ids: the same
-database (tests/test_sfm_batch.py).
+database (tests/test_sfm.py, test_raw_shots.py).
 """
 import dataclasses
 import tempfile
