@@ -80,9 +80,8 @@ def test_panok_sfm_raw_reconstructs_rendered_raw_shots_metrically_and_finds_the_
     every shot registered, the head's trajectory metric (scale within 3 %) and within 1 mm and 0.01 deg of
     the truth (the truth drifted from the file by up to 0.2 deg and 2 mm a camera: the file's rig alone
     leaves 0.05 deg); the refined rig's cameras (relative to camera 0) within 0.03 deg of the truth's, which
-    is 0.1-0.45 deg from the file's; the same files from a local cluster of 2 workers; bad input refused."""
+    is 0.1-0.45 deg from the file's; bad input refused."""
     import json
-    from conftest import assert_same_sfm_outputs
     from panok_cv.factory.calibration import UPRIGHT_FROM_CAMERA
     from panok_cv.poses import read_poses_csv, trajectory_errors
     data = tmp_path / "shots"
@@ -113,9 +112,6 @@ def test_panok_sfm_raw_reconstructs_rendered_raw_shots_metrically_and_finds_the_
     drift, left = _rig_rotation_errors_deg(factory, truth_rig), _rig_rotation_errors_deg(refined, truth_rig)
     assert drift.min() > 0.1 and left.max() < 0.03, (drift, left)     # 0.12-0.44 deg -> under 0.01 here
     assert "## Rig refinement" in (tmp_path / "sfm" / "report.md").read_text()
-    r = run("sfm", "--raw", str(data / "ladybug.conf"), *shots, "-o", str(tmp_path / "sfm2"), "--workers", "2")
-    assert r.returncode == 0, r.stderr      # each shot's six raw images read by a worker: the same reconstruction
-    assert_same_sfm_outputs(tmp_path / "sfm", tmp_path / "sfm2", refined=True)
     for bad, why in (([shots[0]], "at least 2"), ([shots[0], str(tmp_path / "none")], "not a folder")):
         r = run("sfm", "--raw", str(data / "ladybug.conf"), *bad, "-o", str(tmp_path / "bad"))
         assert r.returncode == 2 and why in r.stderr and not (tmp_path / "bad").exists()

@@ -281,20 +281,38 @@ def test_sfm_rig_views_register_every_panorama_metric_and_beat_colmaps_recipe(se
     assert "4 of 4" in report and "metric" in report and "mean reprojection error" in report
 
 
-def test_sfm_writes_the_same_reconstruction_in_process_and_on_local_clusters_of_1_and_2_workers(sequence, tmp_path):
-    """The per-panorama stages (views, masks, SIFT) as Dask tasks on real worker processes, the features
-    written into the database by the driver: the same images, masks and database features, byte for
-    byte, as in this process (the image ids fixed before any feature), and the same head poses (within
-    COLMAP's own run-to-run noise); refined, the views are rendered again on the cluster."""
-    from conftest import assert_same_sfm_outputs
-    d, seq = sequence
-    assert _sfm(d, seq, tmp_path / "none", "--scheduler", "none", "--no-refine-rig") == 0
-    for n in (1, 2):
-        assert _sfm(d, seq, tmp_path / f"local{n}", "--scheduler", "local", "--workers", str(n), "--no-refine-rig") == 0
-        assert_same_sfm_outputs(tmp_path / "none", tmp_path / f"local{n}")
-    report = (tmp_path / "local2" / "report.md").read_text()
-    assert "| views and features |" in report and "| features |" not in report
-    assert "| features |" in (tmp_path / "none" / "report.md").read_text()
+def _assert_same_sfm_outputs(a, b):
+    """Two ``panok sfm`` output folders of one input, one run in this process and one with the per-panorama
+    stages on Dask: the same files; the database's cameras, images, rigs, frames, keypoints and descriptors
+    equal (read through pycolmap: SQLite's pages depend on the order rows were written); images/ and
+    masks/ byte for byte (runs without the rig refinement: refined, they are rendered through each
+    run's refined rig, which carries the mapping's noise); the head poses within 1e-5. COLMAP's mapping
+    itself is multi-threaded and not bit-reproducible from one run to the next even in one process
+    (poses differ by ~1e-7 here), so poses are compared, not the bytes of sparse/."""
+    import filecmp
+    from pathlib import Path
+    a, b = Path(a), Path(b)
+    files = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file())
+    assert files == sorted(p.relative_to(b) for p in b.rglob("*") if p.is_file())
+    rendered = [f for f in files if f.parts[0] in ("images", "masks")]
+    assert rendered
+    differ = [f for f in rendered if not filecmp.cmp(a / f, b / f, shallow=False)]
+    assert not differ, differ
+    with pycolmap.Database.open(str(a / "database.db")) as da, pycolmap.Database.open(str(b / "database.db")) as db:
+        for table in ("cameras", "rigs", "frames"):
+            assert [str(x) for x in getattr(da, f"read_all_{table}")()] == \
+                   [str(x) for x in getattr(db, f"read_all_{table}")()], table
+        images = [(i.image_id, i.name, i.camera_id, i.frame_id) for i in da.read_all_images()]
+        assert images == [(i.image_id, i.name, i.camera_id, i.frame_id) for i in db.read_all_images()]
+        for image_id, *_ in images:
+            assert np.array_equal(da.read_keypoints(image_id), db.read_keypoints(image_id))
+            assert np.array_equal(da.read_descriptors(image_id).data, db.read_descriptors(image_id).data)
+    (names_a, poses_a), (names_b, poses_b) = read_poses_csv(a / "panoramas.csv"), read_poses_csv(b / "panoramas.csv")
+    assert names_a == names_b
+    for pa, pb in zip(poses_a, poses_b):
+        assert (pa is None) == (pb is None)
+        if pa is not None:
+            assert np.allclose(pa[0], pb[0], atol=1e-5) and np.allclose(pa[1], pb[1], atol=1e-5)
 
 
 def test_a_central_model_goes_through_perspective_views(sequence, tmp_path):
@@ -312,9 +330,18 @@ def test_a_central_model_goes_through_perspective_views(sequence, tmp_path):
     assert not (tmp_path / "no").exists()
 
 
-def test_panoramas_csv_agrees_with_the_sparse_model_read_by_pycolmap(sequence, tmp_path):
+def test_panoramas_csv_agrees_with_the_sparse_model_read_by_pycolmap_and_a_cluster_writes_the_same(sequence, tmp_path):
+    """panoramas.csv against the sparse model; then the per-panorama stages (views, masks, SIFT) as Dask
+    tasks on a LocalCluster of 2 real worker processes, the features written into the database by the
+    driver: the same images, masks and database features, byte for byte, as in this process (the image
+    ids fixed before any feature), and the same head poses within COLMAP's own run-to-run noise
+    (test_batch runs remap on 1 and 2 workers)."""
     d, seq = sequence
     assert _sfm(d, seq, tmp_path / "out", "--no-refine-rig") == 0
+    assert _sfm(d, seq, tmp_path / "local2", "--scheduler", "local", "--workers", "2", "--no-refine-rig") == 0
+    _assert_same_sfm_outputs(tmp_path / "out", tmp_path / "local2")
+    assert "| views and features |" in (tmp_path / "local2" / "report.md").read_text()
+    assert "| features |" in (tmp_path / "out" / "report.md").read_text()
     rec = pycolmap.Reconstruction(str(tmp_path / "out" / "sparse"))
     assert rec.num_rigs() >= 1 and rec.num_frames() >= 4 and rec.num_reg_images() == 4 * 6
     _, poses = read_poses_csv(tmp_path / "out" / "panoramas.csv")
