@@ -316,18 +316,16 @@ def cmd_export(a):
 
 
 def cmd_remap(a):
-    from .batch import check_scheduler
     from .model_io import load_model
     from .remap import remap_files
     m = load_model(a.model)
     size = parse_size(a.size, "--size") if a.size else None
     if a.seams and m.camera_of_pixel(np.zeros((1, 2))) is None:
         raise InputError(f"--seams: the {m.name} model has no physical cameras, so its panoramas have no seams")
-    scheduler, workers = check_scheduler(a.scheduler, a.workers)
-    out = _out_folder(a.output)
+    out = a.output        # remap_files checks every option before it creates the folder
     written, failed, skipped = remap_files(m, a.images, out, view=a.view, size=size, yaw=a.yaw, pitch=a.pitch,
-                                           fov=a.fov, depth=a.depth, seams=a.seams, scheduler=scheduler,
-                                           workers=workers)
+                                           fov=a.fov, depth=a.depth, seams=a.seams, scheduler=a.scheduler,
+                                           workers=a.workers)
     for path, why in failed:
         print(f"panok: skipped {path}: {why}", file=sys.stderr)
     print(f"wrote {len(written)} image(s) to {out}; {len(failed)} of {len(a.images)} input(s) failed" +

@@ -11,8 +11,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .errors import InputError
-from .io import atomic_write_bytes
+from .errors import FileFormatError, InputError
+from .io import atomic_write_bytes, check_output_folder
 
 CUBE_FACES = {"front": (0.0, 0.0), "right": (90.0, 0.0), "back": (180.0, 0.0), "left": (-90.0, 0.0),
               "up": (0.0, 90.0), "down": (0.0, -90.0)}
@@ -111,19 +111,15 @@ class RemapJob:
         self.model_text = json.dumps(model_to_dict(model), sort_keys=True)
         self.out_dir, self.view, self.seams, self.view_options = str(out_dir), view, bool(seams), view_options
         view_maps(model, view, **{**view_options, "size": (8, 8)})     # a bad view fails here, not per image
-        self._model, self._maps, self._cams = model, None, None
+        from .batch import job_key
+        self.key = job_key(self.model_text, self.view, self.seams, self.view_options)   # batch.Manifest's
+        self._model = model
 
     def __getstate__(self):
-        return {k: v for k, v in self.__dict__.items() if k not in ("_model", "_maps", "_cams")}
+        return {k: v for k, v in self.__dict__.items() if k != "_model"}
 
     def __setstate__(self, state):
-        self.__dict__.update(state, _model=None, _maps=None, _cams=None)
-
-    @property
-    def key(self):
-        """What makes two batches the same work (batch.Manifest)."""
-        from .batch import job_key
-        return job_key(self.model_text, self.view, self.seams, self.view_options)
+        self.__dict__.update(state, _model=None)
 
     @property
     def model(self):
@@ -135,16 +131,13 @@ class RemapJob:
     def maps(self):
         """(maps, seam map) of this job: made once a process for each model and options (the last
         MAPS_KEPT kept), so a worker that ran a batch of this job runs the next without making them again."""
-        if self._maps is None:
-            key = self.key
-            if key not in _MADE:
-                _MADE[key] = (view_maps(self.model, self.view, **self.view_options),
-                              panorama_cameras(self.model) if self.seams else None)
-                while len(_MADE) > MAPS_KEPT:
-                    _MADE.popitem(last=False)
-            _MADE.move_to_end(key)
-            self._maps, self._cams = _MADE[key]
-        return self._maps, self._cams
+        if self.key not in _MADE:
+            _MADE[self.key] = (view_maps(self.model, self.view, **self.view_options),
+                               panorama_cameras(self.model) if self.seams else None)
+            while len(_MADE) > MAPS_KEPT:
+                _MADE.popitem(last=False)
+        _MADE.move_to_end(self.key)
+        return _MADE[self.key]
 
 
 def remap_one(job, path):
@@ -183,9 +176,14 @@ def remap_files(model, images, out_dir, view="equirect", seams=False, scheduler=
     folder's manifest lists as done for the same model and options are skipped. Returns (written,
     failed, skipped): failed lists (path, reason) of the images that could not be read or written
     (the others are done), skipped the images already done."""
-    from .batch import Manifest, run
+    from .batch import Manifest, check_scheduler, run
+    scheduler, workers = check_scheduler(scheduler, workers)
     job = RemapJob(model, out_dir, view=view, seams=seams, **view_options)
-    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    out_dir = check_output_folder(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise FileFormatError(f"{out_dir}: cannot create the output folder ({e.strerror})") from None
     manifest = Manifest(out_dir, job.key)
     names = [Path(p).name for p in images]
     if len(set(names)) < len(names):

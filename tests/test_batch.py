@@ -94,7 +94,7 @@ def test_a_corrupt_image_is_named_the_others_written_exit_2(model, images, tmp_p
     assert sorted(_files(tmp_path / "out")) == sorted(Path(p).name for p in inputs if "bad" not in p)
     for bad_args, why in ((["--scheduler", "nowhere"], "--scheduler"), (["--workers", "0"], "--workers")):
         assert main(["remap", str(model_file), *inputs[:2], "-o", str(tmp_path / "x"), *bad_args]) == 2
-        assert why in capsys.readouterr().err
+        assert why in capsys.readouterr().err and not (tmp_path / "x").exists()
 
 
 def test_a_rerun_skips_what_is_done_and_redoes_what_changed(model, images, tmp_path):
