@@ -1,4 +1,6 @@
 """One-line argument checks that raise :class:`~panok_cv.errors.ShapeError` with expected and actual."""
+import math
+
 import numpy as np
 
 from .errors import InputError, ShapeError
@@ -25,8 +27,9 @@ def as_vector(x, n, name):
     a = np.asarray(x, dtype=np.float64).reshape(-1) if x is not None else None
     if a is None or a.shape != (n,):
         raise ShapeError(f"{name}: expected {n} numbers, got shape {None if x is None else np.shape(x)}")
-    if not np.all(np.isfinite(a)):
-        raise InputError(f"{name}: expected finite numbers, got {a.tolist()}")
+    values = a.tolist()
+    if not all(map(math.isfinite, values)):   # a few numbers: in Python, a fraction of numpy's call cost
+        raise InputError(f"{name}: expected finite numbers, got {values}")
     return a
 
 

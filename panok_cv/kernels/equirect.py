@@ -14,17 +14,26 @@ BLOCK = 1024
 
 @njit(cache=True, error_model="numpy", nogil=True)
 def _project_blocks(b0, b1, p, R, t, W, H, q):
-    for i in range(b0 * BLOCK, min(p.shape[0], b1 * BLOCK)):
-        x0, x1, x2 = p[i, 0], p[i, 1], p[i, 2]
-        x = R[0, 0] * x0 + R[0, 1] * x1 + R[0, 2] * x2 + t[0]
-        y = R[1, 0] * x0 + R[1, 1] * x1 + R[1, 2] * x2 + t[1]
-        z = R[2, 0] * x0 + R[2, 1] * x1 + R[2, 2] * x2 + t[2]
-        if x == 0.0 and y == 0.0 and z == 0.0:
-            q[i, 0] = np.nan
-            q[i, 1] = np.nan
-            continue
-        q[i, 0] = W * (atan2(x, z) / (2.0 * math.pi) + 0.5) - 0.5
-        q[i, 1] = H * (atan2(y, math.hypot(x, z)) / math.pi + 0.5) - 0.5
+    """Block by block, stage by stage: the head-frame points, then each angle in a loop of its own over the
+    block (those loops vectorise), then the pixels."""
+    x, y, z = np.empty(BLOCK), np.empty(BLOCK), np.empty(BLOCK)
+    centre = np.empty(BLOCK, np.bool_)
+    for b in range(b0, b1):
+        lo = b * BLOCK
+        m = min(p.shape[0] - lo, BLOCK)
+        for j in range(m):
+            x0, x1, x2 = p[lo + j, 0], p[lo + j, 1], p[lo + j, 2]
+            x[j] = R[0, 0] * x0 + R[0, 1] * x1 + R[0, 2] * x2 + t[0]
+            y[j] = R[1, 0] * x0 + R[1, 1] * x1 + R[1, 2] * x2 + t[1]
+            z[j] = R[2, 0] * x0 + R[2, 1] * x1 + R[2, 2] * x2 + t[2]
+            centre[j] = x[j] == 0.0 and y[j] == 0.0 and z[j] == 0.0
+        for j in range(m):   # the latitude (into y), then the longitude (into x)
+            y[j] = H * (atan2(y[j], math.sqrt(x[j] * x[j] + z[j] * z[j])) / math.pi + 0.5) - 0.5
+        for j in range(m):
+            x[j] = W * (atan2(x[j], z[j]) / (2.0 * math.pi) + 0.5) - 0.5
+        for j in range(m):
+            q[lo + j, 0] = np.nan if centre[j] else x[j]
+            q[lo + j, 1] = np.nan if centre[j] else y[j]
 
 
 def project_world(p, R, t, W, H):

@@ -172,11 +172,45 @@ def _region_margin(s0, s1, s2, k, sc, C, A, M, K0, K1, axis, rho_far, rho_B, rho
 
 
 @njit(cache=True, error_model="numpy")
-def _project_general(x0, x1, x2, count_owners, cos, score, sc, reach, centre, theta, c_norm, stitch, lipschitz,
-                     surely_angle, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm,
-                     focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H):
+def _camera_image(x0, x1, x2, k, image, sc, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB,
+                  focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H):
+    """Whether camera k sees the head-frame point x; where it does, image[k] holds (1, u, v, margin, owns):
+    its pixel, its margin and whether its image lies in its region (_region_margin). Computed once per
+    point: image[k, 0] NaN until then, 0 where k does not see x."""
+    if image[k, 0] != image[k, 0]:
+        image[k, 0] = 0.0
+        if _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1, principal, sensor, surely_cos, view_cos):
+            s0, s1, s2, u, v = _through(x0, x1, x2, k, C, A, EA, K0, K1, B, rho, W, H)
+            owns, margin = _region_margin(s0, s1, s2, k, sc, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis,
+                                          rho2_BB, focal, lens_k1, principal, sensor, surely_cos, view_cos)
+            image[k, 0], image[k, 1], image[k, 2], image[k, 3], image[k, 4] = 1.0, u, v, margin, 1.0 if owns else 0.0
+    return image[k, 0] == 1.0
+
+
+@njit(cache=True, error_model="numpy")
+def _general_bounds(C, B, rho, surely_cos):
+    """_project_general's per-camera bounds: the centres' distances |c_k|, the stitch's angle asin(rho |B_k|),
+    the seam margins' change per radian of S (2 / (1 - rho max |B_k|)), the angle within which k surely sees."""
+    n_cam = C.shape[0]
+    c_norm, stitch, surely_angle = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam)
+    b_max = 0.0
+    for k in range(n_cam):
+        c_norm[k] = math.sqrt(C[k, 0] * C[k, 0] + C[k, 1] * C[k, 1] + C[k, 2] * C[k, 2])
+        b = rho * math.sqrt(B[k, 0] * B[k, 0] + B[k, 1] * B[k, 1] + B[k, 2] * B[k, 2])
+        b_max = max(b_max, b)
+        stitch[k] = math.asin(min(1.0, b))
+        surely_angle[k] = math.acos(min(1.0, surely_cos[k]))
+    return c_norm, stitch, 2.0 / max(1e-6, 1.0 - b_max), surely_angle
+
+
+@njit(cache=True, error_model="numpy")
+def _project_general(x0, x1, x2, count_owners, known_gap, cos, score, sc, reach, centre, theta, image, c_norm,
+                     stitch, lipschitz, surely_angle, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis,
+                     rho2_BB, rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H):
     """(owner, u, v, consistent) of the head-frame point x by the seam rule, from its own bounds alone (the
-    points the owner cells do not decide; scratch arrays over the cameras passed in)."""
+    points the owner cells do not decide; scratch arrays over the cameras passed in: image (n_cam, 5) holds
+    each camera's image once computed, _camera_image). known_gap: the caller has proven that no camera owns
+    x (the owner cells' candidates), so only the gap's rule is left."""
     n_cam = C.shape[0]
     qu, qv = np.nan, np.nan
     r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
@@ -198,11 +232,14 @@ def _project_general(x0, x1, x2, count_owners, cos, score, sc, reach, centre, th
             stitch[k]
         reach[k] = d
         delta_max = max(delta_max, d)
+    owner_cam, owners = -1, 0
+    for k in range(n_cam):
+        image[k, 0] = np.nan       # not computed yet
     # the common case, decided by the nearest camera alone: it surely sees p, its image S lies in its
     # region by more than any image of p through another camera can move (so at every such image it
     # still outscores every other camera), and it surely sees all their sphere points
     k = nearest
-    if cos[k] >= surely_cos[k]:
+    if not known_gap and cos[k] >= surely_cos[k]:
         s0, s1, s2, u, v = _through(x0, x1, x2, k, C, A, EA, K0, K1, B, rho, W, H)
         _scores(s0, s1, s2, axis, rho_B, rho_B_axis, rho2_BB, sc)
         other = -np.inf
@@ -214,44 +251,39 @@ def _project_general(x0, x1, x2, count_owners, cos, score, sc, reach, centre, th
             c_far = _cos_axis(s0 / rho_far, s1 / rho_far, s2 / rho_far, k, C, axis)
             if c_far > math.cos(surely_angle[k] - 2.0 * move):
                 return k, u, v, True
-    # the general case: the cameras that could own p (within the bound of the best score of a camera
-    # that surely sees every image of p), in the layout's order
-    _scores(x0 / r, x1 / r, x2 / r, axis, rho_B, rho_B_axis, rho2_BB, score)
-    best = -np.inf
-    for k in range(n_cam):
-        if theta[k] + 2.0 * delta_max + 2.0 * centre[k] < surely_angle[k] and score[k] > best:
-            best = score[k]
-    owner_cam, owners = -1, 0
-    for k in range(n_cam):
-        if owner_cam >= 0 and not count_owners:
-            break                   # in the layout's order: the first owner is the one
-        if not cos[k] > view_cos:
-            continue
-        if k != nearest and best - score[k] > reach[k] * lipschitz + 1e-12:
-            continue
-        if not _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1, principal, sensor, surely_cos,
-                     view_cos):
-            continue
-        s0, s1, s2, u, v = _through(x0, x1, x2, k, C, A, EA, K0, K1, B, rho, W, H)
-        owns, _ = _region_margin(s0, s1, s2, k, sc, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis,
-                                 rho2_BB, focal, lens_k1, principal, sensor, surely_cos, view_cos)
-        if owns:
-            owners += 1
-            if owner_cam < 0:
-                owner_cam, qu, qv = k, u, v
+    if not known_gap:
+        # the general case: the cameras that could own p (within the bound of the best score of a camera
+        # that surely sees every image of p), in the layout's order
+        _scores(x0 / r, x1 / r, x2 / r, axis, rho_B, rho_B_axis, rho2_BB, score)
+        best = -np.inf
+        for k in range(n_cam):
+            if theta[k] + 2.0 * delta_max + 2.0 * centre[k] < surely_angle[k] and score[k] > best:
+                best = score[k]
+        for k in range(n_cam):
+            if owner_cam >= 0 and not count_owners:
+                break                   # in the layout's order: the first owner is the one
+            if not cos[k] > view_cos:
+                continue
+            if k != nearest and best - score[k] > reach[k] * lipschitz + 1e-12:
+                continue
+            if _camera_image(x0, x1, x2, k, image, sc, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B,
+                             rho_B_axis, rho2_BB, focal, lens_k1, principal, sensor, surely_cos, view_cos, W,
+                             H) and image[k, 4] == 1.0:
+                owners += 1
+                if owner_cam < 0:
+                    owner_cam, qu, qv = k, image[k, 1], image[k, 2]
     if owner_cam < 0:
-        # a gap: of the cameras that see p, the one whose image comes nearest its own region; else
-        # the nearest axis
+        # a gap: of the cameras that see p, the one whose image comes nearest its own region (each margin
+        # computed once); else the nearest axis
         gap_margin = -np.inf
         for k in range(n_cam):
-            if not cos[k] > view_cos or not _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1,
-                                                     principal, sensor, surely_cos, view_cos):
+            if not cos[k] > view_cos:
                 continue
-            s0, s1, s2, u, v = _through(x0, x1, x2, k, C, A, EA, K0, K1, B, rho, W, H)
-            _, m = _region_margin(s0, s1, s2, k, sc, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis,
-                                  rho2_BB, focal, lens_k1, principal, sensor, surely_cos, view_cos)
-            if m > gap_margin:
-                owner_cam, gap_margin, qu, qv = k, m, u, v
+            if not _camera_image(x0, x1, x2, k, image, sc, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B,
+                                 rho_B_axis, rho2_BB, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H):
+                continue
+            if image[k, 3] > gap_margin:
+                owner_cam, gap_margin, qu, qv = k, image[k, 3], image[k, 1], image[k, 2]
         if owner_cam < 0:
             s0, s1, s2, u, v = _through(x0, x1, x2, nearest, C, A, EA, K0, K1, B, rho, W, H)
             owner_cam, qu, qv = nearest, u, v
@@ -280,17 +312,20 @@ def _through_pairs(x, pair_point, pair_cam, n_pairs, d, C, A, EA, K0, K1, B, rho
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _project_blocks(b0, b1, n, p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen, cand_r, blind_r, FD,
+def _project_blocks(b0, b1, n, p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen, cand_r, cand_gap,
+                    blind_r, FD,
                     dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm,
-                    focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, c_norm, stitch, lipschitz,
-                    surely_angle, chosen, q, consistent):
+                    focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, chosen, q, consistent):
     """project_by_owner's work on its blocks b0 .. b1 - 1 (one thread's run, threads.run_blocks)."""
     n_cam = C.shape[0]
+    c_norm, stitch, lipschitz, surely_angle = _general_bounds(C, B, rho, surely_cos)
     # scratch once per chunk of blocks (not per point, not (N, n_cam) arrays)
     cos, score, sc = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam)
     reach, centre, theta = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam)
+    image = np.empty((n_cam, 5))              # _project_general's cameras' images of its point
     kind = np.empty(BLOCK, np.int8)          # 0: general, 1: sure, 2: candidates, 3: blind
     seen = np.empty(BLOCK, np.int64)         # candidates: the cameras that surely see the point
+    level_of = np.empty(BLOCK, np.int64)     # candidates: the level of the cell's masks
     first = np.empty(BLOCK + 1, np.int64)    # point j's pairs: first[j] .. first[j + 1] - 1
     pair_point = np.empty(BLOCK * MAX_CANDIDATES, np.int64)
     pair_cam = np.empty(BLOCK * MAX_CANDIDATES, np.int64)
@@ -327,7 +362,7 @@ def _project_blocks(b0, b1, n, p, R, T, count_owners, F, sure_cam, sure_r, cand,
                 if r >= cand_r[cell, lv]:
                     level = lv
             if level >= 0:                 # no camera outside the mask owns a point of the cell this far
-                kind[j], seen[j] = 2, cand_seen[cell, level]
+                kind[j], seen[j], level_of[j] = 2, cand_seen[cell, level], level
                 for k in range(n_cam):
                     if (cand[cell, level] >> k) & 1:
                         pair_point[n_pairs], pair_cam[n_pairs] = j, k
@@ -342,7 +377,7 @@ def _project_blocks(b0, b1, n, p, R, T, count_owners, F, sure_cam, sure_r, cand,
                 chosen[i], q[i, 0], q[i, 1], consistent[i] = pair_cam[t], d[3, t], d[4, t], kind[j] == 1
                 continue
             if kind[j] == 2:
-                owner_cam, owners = -1, 0
+                owner_cam, owners, sees = -1, 0, 0
                 for t in range(first[j], first[j + 1]):
                     k = pair_cam[t]
                     if owner_cam >= 0 and not count_owners:
@@ -350,6 +385,7 @@ def _project_blocks(b0, b1, n, p, R, T, count_owners, F, sure_cam, sure_r, cand,
                     if not (seen[j] >> k) & 1 and not _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal,
                                                             lens_k1, principal, sensor, surely_cos, view_cos):
                         continue
+                    sees |= 1 << k
                     s0, s1, s2 = d[0, t], d[1, t], d[2, t]
                     o = dir_owner[_cube_cell(s0, s1, s2, FD)]
                     if o < 0:
@@ -363,18 +399,35 @@ def _project_blocks(b0, b1, n, p, R, T, count_owners, F, sure_cam, sure_r, cand,
                 if owner_cam >= 0:
                     chosen[i], consistent[i] = owner_cam, owners == 1
                     continue
+                # a gap (no camera outside the candidates owns the point either): the seeing candidate whose
+                # image comes nearest its own region wins if it beats the cell's bound on the margins of the
+                # cameras outside (the first of equals, as _project_general's gap rule)
+                gap_cam, gap_margin, gap_t = -1, -np.inf, 0
+                for t in range(first[j], first[j + 1]):
+                    k = pair_cam[t]
+                    if (sees >> k) & 1:
+                        margin = _region_margin(d[0, t], d[1, t], d[2, t], k, sc, C, A, M, K0, K1, axis, rho_far,
+                                                rho_B, rho_B_axis, rho2_BB, focal, lens_k1, principal, sensor,
+                                                surely_cos, view_cos)[1]
+                        if margin > gap_margin:
+                            gap_cam, gap_margin, gap_t = k, margin, t
+                if gap_cam >= 0 and gap_margin > cand_gap[_cube_cell(x0, x1, x2, F), level_of[j]]:
+                    chosen[i], q[i, 0], q[i, 1], consistent[i] = gap_cam, d[3, gap_t], d[4, gap_t], False
+                    continue
+            # the rest; a candidates' point none of them owns is in a gap (no camera outside them owns it)
             chosen[i], q[i, 0], q[i, 1], consistent[i] = _project_general(
-                x0, x1, x2, count_owners, cos, score, sc, reach, centre, theta, c_norm, stitch, lipschitz,
-                surely_angle, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm,
-                focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H)
+                x0, x1, x2, count_owners, kind[j] == 2, cos, score, sc, reach, centre, theta, image, c_norm, stitch,
+                lipschitz, surely_angle, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB,
+                rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H)
 
 
-def project_by_owner(p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen, cand_r, blind_r, FD, dir_owner,
+def project_by_owner(p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen, cand_r, cand_gap, blind_r, FD,
+                     dir_owner,
                      C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal, lens_k1,
                      principal, sensor, surely_cos, view_cos, W, H):
     """(chosen (N,), q (N, 2), consistent (N,)) for points p (N, 3) whose head-frame points are R p + T
     (the pose: R (3, 3), T (3,)); consistent (exactly one camera owns the point) only if count_owners.
-    F, sure_cam ... cand_r: the model's owner cells
+    F, sure_cam ... blind_r: the model's owner cells
     (``owner_cells``; F = 0: none), and FD, dir_owner its direction cells (``direction_cells``).
 
     Per block of BLOCK points: a point whose cell's sure tier holds at its distance goes through that
@@ -385,14 +438,10 @@ def project_by_owner(p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen
     chosen = np.empty(n, np.int64)
     q = np.empty((n, 2))
     consistent = np.zeros(n, np.bool_)
-    b_norm, c_norm = np.linalg.norm(B, axis=1), np.linalg.norm(C, axis=1)
-    lipschitz = 2.0 / max(1e-6, 1.0 - rho * b_norm.max())
-    surely_angle = np.arccos(np.minimum(1.0, surely_cos))
-    stitch = np.arcsin(np.minimum(1.0, rho * b_norm))
     run_blocks(_project_blocks, n, BLOCK, n, p, R, T, bool(count_owners), int(F), sure_cam, sure_r, cand, cand_seen,
-               cand_r, blind_r, int(FD), dir_owner, C, A, EA, M, K0, K1, B, axis, float(rho), float(rho_far), rho_B,
+               cand_r, cand_gap, blind_r, int(FD), dir_owner, C, A, EA, M, K0, K1, B, axis, float(rho), float(rho_far), rho_B,
                rho_B_axis, rho2_BB, rot_norm, focal, lens_k1, principal, sensor, surely_cos, float(view_cos),
-               float(W), float(H), c_norm, stitch, float(lipschitz), surely_angle, chosen, q, consistent)
+               float(W), float(H), chosen, q, consistent)
     return chosen, q, consistent
 
 
@@ -789,7 +838,7 @@ def _sight_cap(x0, x1, x2, rad, k, C, A, M, K0, K1, axis, rot_norm, focal, lens_
 @njit(cache=True, error_model="numpy", nogil=True)
 def _owner_cells_blocks(b0, b1, F, depths, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB,
                         rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, sure_cam, sure_r,
-                        cand, cand_seen, cand_r, blind_r):
+                        cand, cand_seen, cand_r, cand_gap, blind_r):
     """owner_cells's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n_cell, n_cam = 6 * F * F, C.shape[0]
     # small types (the sure tier's two arrays stay in a core's cache: 5 bytes a cell); the depths are exact
@@ -825,7 +874,7 @@ def _owner_cells_blocks(b0, b1, F, depths, C, A, EA, M, K0, K1, B, axis, rho, rh
         for r0 in depths:
             if r0 <= 1.05 * c_norm.max():
                 continue
-            mask, seen, n_mask, only, blind = 0, 0, 0, -1, True
+            mask, seen, n_mask, only, blind, gap = 0, 0, 0, -1, True, -np.inf
             for j in range(n_cam):
                 cen = math.asin(c_norm[j] / r0) if r0 < np.inf else 0.0   # p - c_j against p's direction
                 reach[j] = _lens_lipschitz(theta_c[j] + eps + cen, K0[j], K1[j]) * l_hit[j] * (eps + cen)
@@ -836,15 +885,19 @@ def _owner_cells_blocks(b0, b1, F, depths, C, A, EA, M, K0, K1, B, axis, rho, rh
                     continue                       # j does not see the cell's points
                 # j's image of any cell point lies within reach[j] of S_j: there a camera that surely sees its
                 # sphere point outscores j (j's image is outside j's region)
-                outside = False
+                # (its margin there is then at most score_at[j, j] - score_at[j, m] + lipschitz reach[j]: the
+                # bound a gap's candidates must beat, the least over such m)
+                outside, bound = False, np.inf
                 for m in range(n_cam):
-                    if m != j and score_at[j, m] - score_at[j, j] > lipschitz * reach[j] + CELL_SAFETY and \
+                    lead = score_at[j, m] - score_at[j, j]
+                    if m != j and lead > lipschitz * reach[j] + CELL_SAFETY and -lead < bound and \
                             _sight_cap(S[j, 0] / rho_far, S[j, 1] / rho_far, S[j, 2] / rho_far, reach[j] * gfar[m], m,
                                        C, A, M, K0, K1, axis, rot_norm, focal, lens_k1, principal, sensor,
                                        surely_angle, view_angle) == SEES:
-                        outside = True
-                        break
-                if not outside:
+                        outside, bound = True, -lead
+                if outside:
+                    gap = max(gap, bound + lipschitz * reach[j] + CELL_SAFETY)
+                else:
                     mask |= 1 << j
                     n_mask += 1
                     only = j
@@ -869,6 +922,7 @@ def _owner_cells_blocks(b0, b1, F, depths, C, A, EA, M, K0, K1, B, axis, rho, rh
             for level in range(MAX_CANDIDATES):
                 if n_mask <= MAX_CANDIDATES - level and cand_r[cell, level] == np.inf:
                     cand[cell, level], cand_seen[cell, level], cand_r[cell, level] = mask, seen, r0
+                    cand_gap[cell, level] = gap
             if n_mask == 1 and (seen >> only) & 1:
                 # the one candidate owns the points: its image lies in its region (it outscores every other
                 # camera within reach of S_k, and surely sees the sphere points there)
@@ -896,6 +950,9 @@ def owner_cells(F, depths, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rh
     - cand, cand_r (n_cell, MAX_CANDIDATES): level l, a bit mask of at most MAX_CANDIDATES - l cameras
       outside which no camera owns a point of the cell at a distance >= cand_r[:, l];
     - cand_seen: of those, a mask of the cameras that surely see every such point;
+    - cand_gap: a bound on the seam margin (_region_margin) of every camera outside the mask that sees such a
+      point (-inf: none): a point the candidates leave in a gap goes to the candidate of the largest margin
+      where that margin exceeds it;
     - blind_r: from this distance on no camera sees a point of the cell (the nearest axis takes it).
 
     depths (ascending): the distances tried for sure_r and cand_r."""
@@ -905,11 +962,12 @@ def owner_cells(F, depths, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rh
     cand = np.zeros((n_cell, MAX_CANDIDATES), np.int64)
     cand_seen = np.zeros((n_cell, MAX_CANDIDATES), np.int64)
     cand_r = np.full((n_cell, MAX_CANDIDATES), np.inf, np.float32)
+    cand_gap = np.full((n_cell, MAX_CANDIDATES), np.inf)
     blind_r = np.full(n_cell, np.inf, np.float32)
     run_blocks(_owner_cells_blocks, n_cell, 1, F, depths, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B,
                rho_B_axis, rho2_BB, rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, sure_cam,
-               sure_r, cand, cand_seen, cand_r, blind_r)
-    return sure_cam, sure_r, cand, cand_seen, cand_r, blind_r
+               sure_r, cand, cand_seen, cand_r, cand_gap, blind_r)
+    return sure_cam, sure_r, cand, cand_seen, cand_r, cand_gap, blind_r
 
 
 @njit(cache=True, error_model="numpy", nogil=True)

@@ -32,8 +32,11 @@ def run_blocks(kernel, n_items, block, *args, min_items=MIN_PARALLEL_ITEMS):
     item is a point, or for maps a row of cells); returns when all are done, the first exception raised
     again."""
     n_blocks = -(-n_items // block)
+    if n_items < min_items:
+        kernel(0, n_blocks, *args)
+        return
     threads = min(numba.get_num_threads(), n_blocks)
-    if threads <= 1 or n_items < min_items:
+    if threads <= 1:
         kernel(0, n_blocks, *args)
         return
     bounds = [t * n_blocks // threads for t in range(threads + 1)]

@@ -32,7 +32,7 @@ class EquirectModel(CameraModel):
             return super().project_world(p_world, rvec, tvec, jacobian)
         r = self.rvec if rvec is None else as_vector(rvec, 3, "rvec")
         t = self.tvec if tvec is None else as_vector(tvec, 3, "tvec")
-        R = cv2.Rodrigues(np.asarray(r, dtype=np.float64).reshape(3, 1))[0]
+        R = self._rotation(r)[0]
         return equirect_kernel.project_world(np.ascontiguousarray(p_world, dtype=np.float64).reshape(-1, 3), R,
                                              np.ascontiguousarray(t, dtype=np.float64), float(self.image_size[0]),
                                              float(self.image_size[1]))

@@ -184,7 +184,7 @@ class KMeansGridModel(CameraModel):
             return super().project_world(p_world, rvec, tvec, jacobian)   # project_head counts the call
         r = self.rvec if rvec is None else as_vector(rvec, 3, "rvec")
         t = self.tvec if tvec is None else as_vector(tvec, 3, "tvec")
-        R, dR = rotation_and_jacobian(r)
+        R, dR = self._rotation(r)
         p = np.ascontiguousarray(p).reshape(-1, 3)
         if not jacobian:
             return grid_kernel.project(p, R, t, *self._kernel_table())

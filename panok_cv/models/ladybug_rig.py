@@ -75,7 +75,8 @@ CELL_DEPTHS = np.array([0.125, 0.1875, 0.25, 0.375, 0.5, 0.75, 1.0, 1.5, 2.0, 3.
                         np.inf])
 NO_CELLS = (0, np.empty(0, np.int8), np.empty(0, np.float32), np.empty((0, rig_kernel.MAX_CANDIDATES), np.int64),
             np.empty((0, rig_kernel.MAX_CANDIDATES), np.int64), np.empty((0, rig_kernel.MAX_CANDIDATES), np.float32),
-            np.empty(0, np.float32), 0, np.empty(0, np.int8))   # the kernels without cells
+            np.empty((0, rig_kernel.MAX_CANDIDATES)), np.empty(0, np.float32), 0,
+            np.empty(0, np.int8))   # the kernels without cells
 NO_ROTATION_DERIVATIVES = np.empty((0, 3, 3, 3))   # kernels.rig.jacobians without the camera columns
 
 
@@ -282,8 +283,8 @@ class LadybugRigModel(CameraModel):
         return chosen, q, consistent if count_owners else None
 
     def _owner_cells(self, n):
-        """(F, sure_cam, sure_r, cand, cand_seen, cand_r, blind_r, FD, dir_owner): kernels.rig.owner_cells (F =
-        OWNER_CELLS per cube face side) and direction_cells (FD = DIRECTION_CELLS) of this model, once they
+        """(F, sure_cam, sure_r, cand, cand_seen, cand_r, cand_gap, blind_r, FD, dir_owner): kernels.rig.owner_cells
+        (F = OWNER_CELLS per cube face side) and direction_cells (FD = DIRECTION_CELLS) of this model, once they
         pay (base._worth_building: calls of 4096 points with the same values; about 40 ms to build); until
         then F = FD = 0 (none). Exact either way: the cells only spare the kernels work."""
         key = self.intrinsics.tobytes()
@@ -545,7 +546,7 @@ class LadybugRigModel(CameraModel):
         (``fixed_owners``: (p_world, owners)), through those."""
         r = self.rvec if rvec is None else as_vector(rvec, 3, "rvec")
         t = self.tvec if tvec is None else as_vector(tvec, 3, "tvec")
-        R, dR = rotation.rotation_and_jacobian(r)
+        R, dR = self._rotation(r)
         fixed = self.fixed_owners
         own = fixed[1] if fixed is not None and fixed[0] is p_world else None
         p = np.ascontiguousarray(p_world, dtype=np.float64).reshape(-1, 3)
