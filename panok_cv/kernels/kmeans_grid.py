@@ -175,8 +175,10 @@ def _project_blocks(b0, b1, p, R, T, table, n_lon, n_lat, step, W, H, tol, max_i
             r = math.sqrt(S[G0, j] * S[G0, j] + S[G1, j] * S[G1, j] + S[G2, j] * S[G2, j])
             for k in range(3):
                 S[X0 + k, j] = S[G0 + k, j] / r + _read(table, k, a, b, c, d, wa, wb, wc, wd)
+        for j in range(hi - lo):   # the pixels into two rows (a loop that vectorises), then out
+            S[FU, j], S[FV, j] = _pixel(S[X0, j], S[X1, j], S[X2, j], W, H)
         for j in range(hi - lo):
-            q[lo + j, 0], q[lo + j, 1] = _pixel(S[X0, j], S[X1, j], S[X2, j], W, H)
+            q[lo + j, 0], q[lo + j, 1] = S[FU, j], S[FV, j]
 
 
 def project(p, R, T, table, n_lon, n_lat, step, W, H, tol, max_iterations):
