@@ -74,7 +74,7 @@ def _rig_rotation_errors_deg(rig_from_camera, truth):
                      for a, b in zip(rel(rig_from_camera), rel(truth))])
 
 
-def test_panok_sfm_raw_reconstructs_rendered_raw_shots_metrically_and_finds_the_heads_drift(tmp_path):
+def test_panok_sfm_raw_reconstructs_rendered_raw_shots_metrically_and_finds_the_heads_drift(tmp_path, capsys):
     """panok sfm --raw: four rendered raw shots of a drifted Ladybug5+ (raw images at 1/4 of the sensor)
     into a COLMAP reconstruction with the file's six real cameras as the rig, refined on the sequence:
     every shot registered, the head's trajectory metric (scale within 3 %) and within 1 mm and 0.01 deg of
@@ -84,13 +84,11 @@ def test_panok_sfm_raw_reconstructs_rendered_raw_shots_metrically_and_finds_the_
     import json
     from panok_cv.factory.calibration import UPRIGHT_FROM_CAMERA
     from panok_cv.poses import read_poses_csv, trajectory_errors
+    from panok_cv.cli import main
     data = tmp_path / "shots"
-    run = lambda *a: subprocess.run([sys.executable, "-m", "panok_cv.cli", *a], capture_output=True, text=True)
-    r = run("dataset", "ladybug5p-shots", "-o", str(data), "--panoramas", "4", "--size", "256x128")
-    assert r.returncode == 0, r.stderr
+    assert main(["dataset", "ladybug5p-shots", "-o", str(data), "--panoramas", "4", "--size", "256x128"]) == 0
     shots = [str(data / f"shot_{k:02d}") for k in range(4)]
-    r = run("sfm", "--raw", str(data / "ladybug.conf"), *shots, "-o", str(tmp_path / "sfm"))
-    assert r.returncode == 0, r.stderr
+    assert main(["sfm", "--raw", str(data / "ladybug.conf"), *shots, "-o", str(tmp_path / "sfm")]) == 0
     _, truth = read_poses_csv(data / "poses.csv")
     names, est = read_poses_csv(tmp_path / "sfm" / "panoramas.csv")
     assert names == [f"shot_{k:02d}.png" for k in range(4)]
@@ -112,8 +110,9 @@ def test_panok_sfm_raw_reconstructs_rendered_raw_shots_metrically_and_finds_the_
     drift, left = _rig_rotation_errors_deg(factory, truth_rig), _rig_rotation_errors_deg(refined, truth_rig)
     assert drift.min() > 0.1 and left.max() < 0.03, (drift, left)     # 0.12-0.44 deg -> under 0.01 here
     assert "## Rig refinement" in (tmp_path / "sfm" / "report.md").read_text()
+    capsys.readouterr()
     for bad, why in (([shots[0]], "at least 2"), ([shots[0], str(tmp_path / "none")], "not a folder")):
-        r = run("sfm", "--raw", str(data / "ladybug.conf"), *bad, "-o", str(tmp_path / "bad"))
-        assert r.returncode == 2 and why in r.stderr and not (tmp_path / "bad").exists()
-    r = run("sfm", "--raw", str(data / "ladybug.conf"), *shots, "-o", str(tmp_path / "bad"), "--views", "rig")
-    assert r.returncode == 2 and "--views" in r.stderr
+        assert main(["sfm", "--raw", str(data / "ladybug.conf"), *bad, "-o", str(tmp_path / "bad")]) == 2
+        assert why in capsys.readouterr().err and not (tmp_path / "bad").exists()
+    assert main(["sfm", "--raw", str(data / "ladybug.conf"), *shots, "-o", str(tmp_path / "bad"), "--views", "rig"]) == 2
+    assert "--views" in capsys.readouterr().err

@@ -286,9 +286,11 @@ def _assert_same_sfm_outputs(a, b):
     stages on Dask: the same files; the database's cameras, images, rigs, frames, keypoints and descriptors
     equal (read through pycolmap: SQLite's pages depend on the order rows were written); images/ and
     masks/ byte for byte (runs without the rig refinement: refined, they are rendered through each
-    run's refined rig, which carries the mapping's noise); the head poses within 1e-5. COLMAP's mapping
-    itself is multi-threaded and not bit-reproducible from one run to the next even in one process
-    (poses differ by ~1e-7 here), so poses are compared, not the bytes of sparse/."""
+    run's refined rig, which carries the mapping's noise); the head poses within 2e-3 (rotation entries,
+    metres). COLMAP's mapping itself is multi-threaded and not reproducible from one run to the next even
+    on one database in one process: usually the poses differ by ~1e-7, but one fresh-clone run in a few
+    triangulated one point more (1962 against 1961) and the poses moved by 3e-4; so the features are
+    compared exactly, the poses to COLMAP's own repeatability, not the bytes of sparse/."""
     import filecmp
     from pathlib import Path
     a, b = Path(a), Path(b)
@@ -312,7 +314,7 @@ def _assert_same_sfm_outputs(a, b):
     for pa, pb in zip(poses_a, poses_b):
         assert (pa is None) == (pb is None)
         if pa is not None:
-            assert np.allclose(pa[0], pb[0], atol=1e-5) and np.allclose(pa[1], pb[1], atol=1e-5)
+            assert np.allclose(pa[0], pb[0], atol=2e-3) and np.allclose(pa[1], pb[1], atol=2e-3)
 
 
 def test_a_central_model_goes_through_perspective_views(sequence, tmp_path):
