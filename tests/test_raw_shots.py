@@ -114,5 +114,6 @@ def test_panok_sfm_raw_reconstructs_rendered_raw_shots_metrically_and_finds_the_
     for bad, why in (([shots[0]], "at least 2"), ([shots[0], str(tmp_path / "none")], "not a folder")):
         assert main(["sfm", "--raw", str(data / "ladybug.conf"), *bad, "-o", str(tmp_path / "bad")]) == 2
         assert why in capsys.readouterr().err and not (tmp_path / "bad").exists()
-    assert main(["sfm", "--raw", str(data / "ladybug.conf"), *shots, "-o", str(tmp_path / "bad"), "--views", "rig"]) == 2
+    assert main(["sfm", "--raw", str(data / "ladybug.conf"), *shots, "-o", str(tmp_path / "bad"),
+                 "--views", "rig"]) == 2
     assert "--views" in capsys.readouterr().err

@@ -313,9 +313,8 @@ def _through_pairs(x, pair_point, pair_cam, n_pairs, d, C, A, EA, K0, K1, B, rho
 
 @njit(cache=True, error_model="numpy", nogil=True)
 def _project_blocks(b0, b1, n, p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen, cand_r, cand_gap,
-                    blind_r, FD,
-                    dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm,
-                    focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, chosen, q, consistent):
+                    blind_r, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB,
+                    rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, chosen, q, consistent):
     """project_by_owner's work on its blocks b0 .. b1 - 1 (one thread's run, threads.run_blocks)."""
     n_cam = C.shape[0]
     c_norm, stitch, lipschitz, surely_angle = _general_bounds(C, B, rho, surely_cos)
@@ -422,9 +421,8 @@ def _project_blocks(b0, b1, n, p, R, T, count_owners, F, sure_cam, sure_r, cand,
 
 
 def project_by_owner(p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen, cand_r, cand_gap, blind_r, FD,
-                     dir_owner,
-                     C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal, lens_k1,
-                     principal, sensor, surely_cos, view_cos, W, H):
+                     dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal,
+                     lens_k1, principal, sensor, surely_cos, view_cos, W, H):
     """(chosen (N,), q (N, 2), consistent (N,)) for points p (N, 3) whose head-frame points are R p + T
     (the pose: R (3, 3), T (3,)); consistent (exactly one camera owns the point) only if count_owners.
     F, sure_cam ... blind_r: the model's owner cells
@@ -439,9 +437,9 @@ def project_by_owner(p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen
     q = np.empty((n, 2))
     consistent = np.zeros(n, np.bool_)
     run_blocks(_project_blocks, n, BLOCK, n, p, R, T, bool(count_owners), int(F), sure_cam, sure_r, cand, cand_seen,
-               cand_r, cand_gap, blind_r, int(FD), dir_owner, C, A, EA, M, K0, K1, B, axis, float(rho), float(rho_far), rho_B,
-               rho_B_axis, rho2_BB, rot_norm, focal, lens_k1, principal, sensor, surely_cos, float(view_cos),
-               float(W), float(H), chosen, q, consistent)
+               cand_r, cand_gap, blind_r, int(FD), dir_owner, C, A, EA, M, K0, K1, B, axis, float(rho),
+               float(rho_far), rho_B, rho_B_axis, rho2_BB, rot_norm, focal, lens_k1, principal, sensor, surely_cos,
+               float(view_cos), float(W), float(H), chosen, q, consistent)
     return chosen, q, consistent
 
 
