@@ -196,3 +196,19 @@ def test_kmeans_grid_pose_kernel_equals_the_numpy_chain(fitted, rng):
     assert np.max(wrapped_pixel_error(m.project_world(p), q_numpy, m.image_size[0])) < 1e-9
     ok = np.all(np.isfinite(J_numpy), axis=(1, 2))
     np.testing.assert_allclose(J[ok], J_numpy[ok, :, :6], rtol=1e-8, atol=1e-8 * np.abs(J_numpy[ok, :, :6]).max())
+
+
+@pytest.mark.parametrize("name", pk.model_names())
+def test_projectpoints_in_batch_blocks_equals_one_call(fitted, rng, name, monkeypatch):
+    """projectPoints splits large calls into blocks of the model's batch_points (its working memory stays
+    constant in N; the rig and a built kmeans-grid take large ones): the pixels and pose jacobians of
+    blocks are those of one call, to the bit (each point's answer is its own)."""
+    m = fitted[name].copy_with()
+    p = np.vstack([random_directions(rng, 5000) * rng.uniform(0.8, 20.0, (5000, 1)), seam_and_pole_directions() * 3.0])
+    m.projectPoints(p, jacobian=False)                       # derived kernel data (cells, table) built first
+    q_one, J_one = m.projectPoints(p, jacobian="pose")
+    q_plain = m.projectPoints(p, jacobian=False)[0]
+    monkeypatch.setattr(type(m), "batch_points", 999)
+    q_blocks, J_blocks = m.projectPoints(p, jacobian="pose")
+    assert np.array_equal(q_blocks, q_one, equal_nan=True) and np.array_equal(J_blocks, J_one, equal_nan=True)
+    assert np.array_equal(m.projectPoints(p, jacobian=False)[0], q_plain, equal_nan=True)

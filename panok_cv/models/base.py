@@ -15,7 +15,6 @@ from ..errors import InputError
 from ..geometry import pano, rotation, point_on_ray_at_distance
 from ..maps import MapView, interpolated_map
 
-_CHUNK = 1 << 16  # points per block in batch calls: memory stays constant in N
 IDENTITY, ZERO = np.eye(3), np.zeros(3)   # the pose of head-frame points, for kernels that take one
 BUILD_AFTER_POINTS = 4096   # a model's derived kernel data is built once its calls with the same values reach this
 
@@ -27,6 +26,10 @@ class CameraModel:
     central = True
     description = ""
     min_points = 6
+    # points per project_world call in projectPoints' batches, so that its working memory stays constant in
+    # N: numpy chains hold several arrays of the block's size; a model whose compiled kernels allocate only
+    # their outputs takes larger blocks (each block's outputs are copied into the caller's arrays)
+    batch_points = 1 << 16
 
     def __init__(self, image_size, rvec=(0.0, 0.0, 0.0), tvec=(0.0, 0.0, 0.0), params=None):
         self.image_size = as_image_size(image_size)
@@ -276,7 +279,7 @@ class CameraModel:
 
     def _chunked(self, fn, p, *shapes):
         """fn over blocks of p, its results (one per shape: the per-point shape) into preallocated arrays."""
-        c = _CHUNK
+        c = self.batch_points
         if len(p) <= c:
             return fn(p)
         outs = [np.empty((len(p),) + s) for s in shapes]

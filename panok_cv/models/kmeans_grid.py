@@ -169,6 +169,12 @@ class KMeansGridModel(CameraModel):
         """The table is built for the current values."""
         return self._cache.get("table_key") == self.intrinsics.tobytes()
 
+    @property
+    def batch_points(self):
+        """Large blocks once the table is built (the kernels allocate only their outputs), the base class's
+        before (the node-weight chain holds arrays of the block's size times the nodes)."""
+        return 1 << 20 if self._table_built() else CameraModel.batch_points
+
     def _kernel_table(self, max_iterations=50):
         """(table, n_lon, n_lat, step, W, H, tol, max_iterations): the kernels' arguments after the points."""
         n_lon, n_lat = table_shape()

@@ -117,6 +117,7 @@ class LadybugRigModel(CameraModel):
     name = "ladybug-rig"
     central = False
     description = "non-central stitched rig: per-camera centre, rotation and lens mismatch, stitching sphere"
+    batch_points = 1 << 20   # the kernels allocate only their outputs (25 bytes a point; 121 with the pose's jacobian)
 
     def __init__(self, image_size, rvec=(0, 0, 0), tvec=(0, 0, 0), params=None, layout=None):
         self.layout = load_head("ladybug2") if layout is None else layout
