@@ -7,7 +7,9 @@ plane project through the mirror point; ``in_domain`` is z > 0), which is what t
 import cv2
 import numpy as np
 
+from .._checks import as_vector
 from ..fitting import FitResult, parameter_covariance
+from ..kernels import dlt as dlt_kernel
 from ..photogrammetry import dlt_decompose, dlt_solve
 from .base import CameraModel
 from .registry import register
@@ -48,6 +50,15 @@ class DLTModel(CameraModel):
         Ji[:, 0, 0], Ji[:, 0, 2], Ji[:, 0, 3] = x, y, 1.0
         Ji[:, 1, 1], Ji[:, 1, 4] = y, 1.0
         return q, Jp, Ji
+
+    def project_world(self, p_world, rvec=None, tvec=None, jacobian=False):
+        """Without a jacobian in the compiled kernel (kernels/dlt.py); with one, the base class's."""
+        if jacobian:
+            return super().project_world(p_world, rvec, tvec, jacobian)
+        r = self.rvec if rvec is None else as_vector(rvec, 3, "rvec")
+        t = self.tvec if tvec is None else as_vector(tvec, 3, "tvec")
+        return dlt_kernel.project_world(np.ascontiguousarray(p_world, dtype=np.float64).reshape(-1, 3),
+                                        self._rotation(r)[0], np.ascontiguousarray(t, dtype=np.float64), self.K())
 
     def unproject_head(self, q):
         q = np.asarray(q, dtype=np.float64)

@@ -1,6 +1,5 @@
 """``equirect``: the ideal central equirectangular panorama plus a pose (mrcal LENSMODEL_LONLAT with
 fx = W/2pi, fy = H/pi, cx = W/2 - 1/2, cy = H/2 - 1/2; COLMAP EQUIRECTANGULAR). No intrinsics."""
-import cv2
 import numpy as np
 
 from .._checks import as_vector

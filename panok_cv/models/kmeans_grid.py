@@ -28,7 +28,7 @@ import numpy as np
 from .._checks import as_vector
 from ..errors import InputError
 from ..fitting import refine, free_mask
-from ..geometry import pano, elliptic_from_sphere, lonlat_from_sphere, sphere_from_lonlat, rotation_and_jacobian
+from ..geometry import pano, elliptic_from_sphere, lonlat_from_sphere, sphere_from_lonlat
 from ..kmeans import kmeans_segmentation, choose_k, DISTANCES
 from ..photogrammetry import principal_frame
 from .base import BUILD_AFTER_POINTS, IDENTITY, ZERO, CameraModel
