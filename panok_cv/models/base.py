@@ -151,14 +151,17 @@ class CameraModel:
         R = rotation.rotation_and_jacobian(self.rvec)[0]
         return (p_head - self.tvec) @ R                          # p_world = R^T (p_head - t)
 
-    def _rotation(self, rvec):
-        """(R, dR/drvec) of rvec (3,) (rotation.rotation_and_jacobian), the last one kept: the calls of a
-        script, or of a fit's jacobian and residual at one pose, share it."""
-        key = rvec.tobytes()
+    def _pose(self, rvec=None, tvec=None):
+        """(R, dR/drvec, t) of a pose given to project_world (None: the model's own), checked; R and dR
+        (rotation.rotation_and_jacobian) of the last rvec are kept: the calls of a script, or of a fit's
+        jacobian and residual at one pose, share them. t is float64 and contiguous, as the kernels take it."""
+        r = self.rvec if rvec is None else as_vector(rvec, 3, "rvec")
+        t = self.tvec if tvec is None else as_vector(tvec, 3, "tvec")
+        key = r.tobytes()
         kept = self._cache.get("rotation")
         if kept is None or kept[0] != key:
-            kept = self._cache["rotation"] = (key,) + rotation.rotation_and_jacobian(rvec)
-        return kept[1], kept[2]
+            kept = self._cache["rotation"] = (key,) + rotation.rotation_and_jacobian(r)
+        return kept[1], kept[2], np.ascontiguousarray(t, dtype=np.float64)
 
     def head_from_world(self, p_world, rvec=None, tvec=None):
         R = cv2.Rodrigues(np.asarray(self.rvec if rvec is None else rvec, dtype=np.float64).reshape(3, 1))[0]
@@ -170,9 +173,7 @@ class CameraModel:
 
         ``jacobian`` may be True (all columns) or "pose" (the 6 pose columns only). Always exact.
         """
-        r = self.rvec if rvec is None else as_vector(rvec, 3, "rvec")
-        t = self.tvec if tvec is None else as_vector(tvec, 3, "tvec")
-        R, dR = self._rotation(r)
+        R, dR, t = self._pose(rvec, tvec)
         p_head = p_world @ R.T + t
         if not jacobian:
             return self.project_head(p_head)

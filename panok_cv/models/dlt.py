@@ -7,7 +7,6 @@ plane project through the mirror point; ``in_domain`` is z > 0), which is what t
 import cv2
 import numpy as np
 
-from .._checks import as_vector
 from ..fitting import FitResult, parameter_covariance
 from ..kernels import dlt as dlt_kernel
 from ..photogrammetry import dlt_decompose, dlt_solve
@@ -55,10 +54,9 @@ class DLTModel(CameraModel):
         """Without a jacobian in the compiled kernel (kernels/dlt.py); with one, the base class's."""
         if jacobian:
             return super().project_world(p_world, rvec, tvec, jacobian)
-        r = self.rvec if rvec is None else as_vector(rvec, 3, "rvec")
-        t = self.tvec if tvec is None else as_vector(tvec, 3, "tvec")
-        return dlt_kernel.project_world(np.ascontiguousarray(p_world, dtype=np.float64).reshape(-1, 3),
-                                        self._rotation(r)[0], np.ascontiguousarray(t, dtype=np.float64), self.K())
+        R, _, t = self._pose(rvec, tvec)
+        return dlt_kernel.project_world(np.ascontiguousarray(p_world, dtype=np.float64).reshape(-1, 3), R, t,
+                                        self.K())
 
     def unproject_head(self, q):
         q = np.asarray(q, dtype=np.float64)

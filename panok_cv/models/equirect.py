@@ -2,7 +2,6 @@
 fx = W/2pi, fy = H/pi, cx = W/2 - 1/2, cy = H/2 - 1/2; COLMAP EQUIRECTANGULAR). No intrinsics."""
 import numpy as np
 
-from .._checks import as_vector
 from ..fitting import refine, spherical_pose
 from ..geometry import pano
 from ..kernels import equirect as equirect_kernel
@@ -29,12 +28,9 @@ class EquirectModel(CameraModel):
         """Without a jacobian in the compiled kernel (kernels/equirect.py); with one, the base class's."""
         if jacobian:
             return super().project_world(p_world, rvec, tvec, jacobian)
-        r = self.rvec if rvec is None else as_vector(rvec, 3, "rvec")
-        t = self.tvec if tvec is None else as_vector(tvec, 3, "tvec")
-        R = self._rotation(r)[0]
-        return equirect_kernel.project_world(np.ascontiguousarray(p_world, dtype=np.float64).reshape(-1, 3), R,
-                                             np.ascontiguousarray(t, dtype=np.float64), float(self.image_size[0]),
-                                             float(self.image_size[1]))
+        R, _, t = self._pose(rvec, tvec)
+        return equirect_kernel.project_world(np.ascontiguousarray(p_world, dtype=np.float64).reshape(-1, 3), R, t,
+                                             float(self.image_size[0]), float(self.image_size[1]))
 
     def unproject_head(self, q):
         d = pano.sphere_from_pano(q, self.image_size, radius=1.0)

@@ -25,7 +25,6 @@ import functools
 
 import numpy as np
 
-from .._checks import as_vector
 from ..errors import InputError
 from ..fitting import refine, free_mask
 from ..geometry import pano, elliptic_from_sphere, lonlat_from_sphere, sphere_from_lonlat
@@ -188,9 +187,7 @@ class KMeansGridModel(CameraModel):
         p = np.asarray(p_world, dtype=np.float64)
         if jacobian not in (False, "pose") or not (self._table_built() or len(p) >= BUILD_AFTER_POINTS):
             return super().project_world(p_world, rvec, tvec, jacobian)   # project_head counts the call
-        r = self.rvec if rvec is None else as_vector(rvec, 3, "rvec")
-        t = self.tvec if tvec is None else as_vector(tvec, 3, "tvec")
-        R, dR = self._rotation(r)
+        R, dR, t = self._pose(rvec, tvec)
         p = np.ascontiguousarray(p).reshape(-1, 3)
         if not jacobian:
             return grid_kernel.project(p, R, t, *self._kernel_table())

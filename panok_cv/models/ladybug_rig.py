@@ -32,7 +32,6 @@ import warnings
 import cv2
 import numpy as np
 
-from .._checks import as_vector
 from ..errors import PanokWarning, CalibrationError
 from ..fitting import refine, free_mask, OUTLIER_SIGMAS
 from ..geometry import pano, rotation
@@ -545,9 +544,7 @@ class LadybugRigModel(CameraModel):
         jacobians: the pose applied there, the pose's and the intrinsics' jacobians chained per point). Each
         point goes through its owner by the seam rule, or, for the very array a fit fixed them for
         (``fixed_owners``: (p_world, owners)), through those."""
-        r = self.rvec if rvec is None else as_vector(rvec, 3, "rvec")
-        t = self.tvec if tvec is None else as_vector(tvec, 3, "tvec")
-        R, dR = self._rotation(r)
+        R, dR, t = self._pose(rvec, tvec)
         fixed = self.fixed_owners
         own = fixed[1] if fixed is not None and fixed[0] is p_world else None
         p = np.ascontiguousarray(p_world, dtype=np.float64).reshape(-1, 3)
