@@ -17,6 +17,8 @@ from .kernels import maps as map_kernel
 
 MAP_CELL_PX = 8             # cells of this many pixels a side are interpolated ...
 MAP_TOLERANCE_PX = 1 / 64   # ... where that is within this of the exact map (half cv2.remap's 1/32 px step)
+EXACT_BLOCK_PIXELS = 1 << 16  # exact pixels are computed this many at a time: the temporaries stay small and
+                              # are reused (a large fresh array costs a page fault every 4 KiB)
 
 
 class MapView:
@@ -54,9 +56,12 @@ def cell_corners(n):
 def exact_map(model, view, depth):
     """(mapx, mapy) float32: every pixel of the view through the model's projection (at depth m for
     non-central models)."""
-    uu, vv = np.meshgrid(np.arange(view.w), np.arange(view.h))
-    q = _samples(model, depth, map_kernel.view_directions(uu.ravel(), vv.ravel(), *view.kernel_arguments))
-    return q[:, 0].reshape(view.h, view.w).astype(np.float32), q[:, 1].reshape(view.h, view.w).astype(np.float32)
+    mapx, mapy = np.empty((view.h, view.w), np.float32), np.empty((view.h, view.w), np.float32)
+    rows = max(1, EXACT_BLOCK_PIXELS // view.w)
+    for y0 in range(0, view.h, rows):
+        uu, vv = np.meshgrid(np.arange(view.w), np.arange(y0, min(view.h, y0 + rows)))
+        _exact_pixels(model, view, depth, uu.ravel(), vv.ravel(), mapx, mapy)
+    return mapx, mapy
 
 
 def interpolated_map(model, view, depth):
@@ -78,11 +83,18 @@ def interpolated_map(model, view, depth):
     mapx, mapy = np.empty((h, w), np.float32), np.empty((h, w), np.float32)
     filled = np.empty(cell_ok.shape, np.int8)
     map_kernel.fill(np.ascontiguousarray(samples), xs, ys, cell_ok, W, MAP_TOLERANCE_PX, mapx, mapy, filled)
-    rest_x, rest_y = map_kernel.unfilled_pixels(filled, xs, ys, w, h)
-    if len(rest_x):
-        q = _samples(model, depth, map_kernel.view_directions(rest_x, rest_y, *args))
-        map_kernel.scatter(mapx, mapy, rest_x, rest_y, np.ascontiguousarray(q, dtype=np.float64))
+    band = max(1, EXACT_BLOCK_PIXELS // (MAP_CELL_PX * w))      # rows of cells at a time
+    for cy in range(0, len(Y) - 1, band):
+        rest_x, rest_y = map_kernel.unfilled_pixels(filled[cy:cy + band], xs, ys[2 * cy:], w, h)
+        if len(rest_x):
+            _exact_pixels(model, view, depth, rest_x, rest_y, mapx, mapy)
     return mapx, mapy
+
+
+def _exact_pixels(model, view, depth, x, y, mapx, mapy):
+    """mapx[y, x], mapy[y, x] = the exact map of the pixels (x, y) (M,) int64."""
+    q = _samples(model, depth, map_kernel.view_directions(x, y, *view.kernel_arguments))
+    map_kernel.scatter(mapx, mapy, x, y, np.ascontiguousarray(q, dtype=np.float64))
 
 
 def _samples(model, depth, d):

@@ -166,22 +166,25 @@ def test_equirect_kernel_is_the_equirectangular_projection(n):
 
 @pytest.mark.parametrize("n", [5, 5000])   # one thread, and the parallel blocks
 def test_dlt_kernel_is_the_perspective_projection(n):
-    """kernels/dlt.py against the numpy path (pose, then models/dlt.project_head), points behind the
-    principal plane (the mirror point) and on it (infinite) included."""
-    from panok_cv.models.base import CameraModel
+    """kernels/dlt.py (projectPoints, and project_head of head-frame points) against the numpy path
+    (the pose, then the jacobian branch of models/dlt.project_head), points behind the principal plane
+    (the mirror point) and on it (infinite) included."""
     from panok_cv.models.dlt import DLTModel
     rng = np.random.default_rng(n)
     m = DLTModel((2048, 1024), rvec=rng.normal(size=3), tvec=rng.normal(size=3),
                  params=[900.0, 880.0, 3.0, 1030.0, 500.0])
     p = rng.normal(size=(n, 3)) * 3
-    q = m.projectPoints(p, jacobian=False)[0].reshape(-1, 2)
-    ref = CameraModel.project_world(m, p)
-    np.testing.assert_allclose(q, ref, rtol=1e-9, atol=1e-9)
-    assert (m.head_from_world(p)[:, 2] < 0).any()
+    p_head = m.head_from_world(p)
+    ref = m.project_head(p_head, jacobian=True)[0]
+    np.testing.assert_allclose(m.projectPoints(p, jacobian=False)[0].reshape(-1, 2), ref, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(m.project_head(p_head), ref, rtol=1e-9, atol=1e-9)
+    assert (p_head[:, 2] < 0).any()
     on_plane = DLTModel((2048, 1024), params=[900.0, 880.0, 3.0, 1030.0, 500.0])   # the head pose: Z = 0 below
-    q0 = on_plane.projectPoints(np.array([[1.0, 2.0, 0.0], [0.0, 0.0, 0.0]]), jacobian=False)[0].reshape(-1, 2)
-    assert np.array_equal(q0, CameraModel.project_world(on_plane, np.array([[1.0, 2.0, 0.0], [0.0, 0.0, 0.0]])),
-                          equal_nan=True) and not np.isfinite(q0).any()
+    p0 = np.array([[1.0, 2.0, 0.0], [0.0, 0.0, 0.0]])
+    q0 = on_plane.projectPoints(p0, jacobian=False)[0].reshape(-1, 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ref0 = on_plane.project_head(p0, jacobian=True)[0]
+    assert np.array_equal(q0, ref0, equal_nan=True) and not np.isfinite(q0).any()
 
 
 def test_kmeans_grid_kernel_reads_the_same_table_as_the_fits(fitted, rng):

@@ -10,6 +10,7 @@ import numpy as np
 from numba import njit
 
 from .elementary import atan2, sincos
+from .jit import helper
 from .threads import run_blocks
 
 BLOCK = 256   # points per block: each stage of the fixed point runs over the block's points
@@ -34,12 +35,12 @@ def _corners(fu, fv, n_lon):
     return j0 * n_lon + i0, j0 * n_lon + i1, (j0 + 1) * n_lon + i0, (j0 + 1) * n_lon + i1, f, g
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@helper
 def _read(table, m, a, b, c, d, wa, wb, wc, wd):
     return wa * table[a, m] + wb * table[b, m] + wc * table[c, m] + wd * table[d, m]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@helper
 def _value_and_slopes(table, m, a, b, c, d, f, g):
     """Column m's bilinear value in the cell (a, b, c, d) at (f, g) and its d/dfu, d/dfv, each corner
     read once."""
@@ -56,7 +57,7 @@ X0, X1, X2, ZU, ZV, G0, G1, G2, GU0, GU1, GU2, GV0, GV1, GV2, FU, FV, DONE = ran
 SCRATCH_ROWS = 17
 
 
-@njit(cache=True, error_model="numpy")
+@helper
 def _origins(S, m, table, n_lon):
     """Projection's g: g(z) = x - o(z) (o bilinear in the table cell at z) and its slopes, for m points."""
     for j in range(m):
@@ -69,7 +70,7 @@ def _origins(S, m, table, n_lon):
         S[GV0, j], S[GV1, j], S[GV2, j] = -ov0, -ov1, -ov2
 
 
-@njit(cache=True, error_model="numpy")
+@helper
 def _bearings(S, m, table, n_lon):
     """Unprojection's g: the unit g(z) = lam d - t(z) with g + t(z) parallel to the pixel's bearing d
     (lam = d.t + sqrt((d.t)^2 - |t|^2 + 1)), and its slopes, for m pixels."""
@@ -91,7 +92,7 @@ def _bearings(S, m, table, n_lon):
         S[GV0, j], S[GV1, j], S[GV2, j] = lv * d0 - tv0, lv * d1 - tv1, lv * d2 - tv2
 
 
-@njit(cache=True, error_model="numpy")
+@helper
 def _newton_step(S, m, n_lon, n_lat, step, tol):
     """Stage: F(z) = the coordinates of g(z); a point with |F(z) - z| < tol (as an angle) is done (its z,
     hence its g and F, frozen), the others take Newton's step (I - dF/dz) dz = F(z) - z, dF/dz =
@@ -126,7 +127,7 @@ def _newton_step(S, m, n_lon, n_lat, step, tol):
     return left
 
 
-@njit(cache=True, error_model="numpy")
+@helper
 def _solve(S, m, bearings, table, n_lon, n_lat, step, tol, max_iterations):
     """F(z) = z for the block's m columns from z = the coordinates of X (the projection's g: _origins,
     the unprojection's: _bearings). Newton's step with the cell's slopes: 3-4 evaluations where the plain
@@ -144,7 +145,7 @@ def _solve(S, m, bearings, table, n_lon, n_lat, step, tol, max_iterations):
             break
 
 
-@njit(cache=True, error_model="numpy")
+@helper
 def _directions(p, lo, hi, R, T, S, table, n_lon, n_lat, step, tol, max_iterations):
     """For the points p[lo:hi] (head frame x = R p + T, into S[X0:X2]): the direction v =
     normalize(x - o(v)) to |v_new - v| < tol, as g = x - o(v) (S[G0:G2]: v = g / |g|) and the table

@@ -13,13 +13,14 @@ import math
 import numpy as np
 from numba import njit
 
+from .jit import helper
 from .rig import _cube_cell
 from .threads import run_blocks
 
 DIRECTION_BLOCK = 1024
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@helper
 def _view_direction(x, y, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat):
     """The head-frame unit direction R^T d of the view's pixel (x, y): d from the ideal panorama's
     longitude and latitude tables (equirect) or K^-1 (x, y, 1) normalised."""
@@ -84,7 +85,7 @@ def _bilinear(fx, fy, a00, a10, a01, a11):
     return (1 - fy) * ((1 - fx) * a00 + fx * a10) + fy * ((1 - fx) * a01 + fx * a11)
 
 
-@njit(cache=True, error_model="numpy")
+@helper
 def _fill_rect(mapx, mapy, x0, x1, x_end, y0, y1, y_end, u00, u10, u01, u11, v00, v10, v01, v11, W):
     """Pixels x0 .. x_end - 1, y0 .. y_end - 1 bilinear between the corners (x0, y0) .. (x1, y1)."""
     for y in range(y0, y_end):
@@ -164,7 +165,7 @@ def fill(samples, xs, ys, cell_ok, W, tolerance, mapx, mapy, filled):
     return int(whole.sum()), int(halves.sum())
 
 
-@njit(cache=True, error_model="numpy")
+@helper
 def _cell_span(c, corners, n):
     """The pixels [lo, hi) of cell c along an axis of n pixels (the last cell holds the last pixel too)."""
     lo, hi = corners[2 * c], corners[2 * c + 2]

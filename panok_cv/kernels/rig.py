@@ -19,6 +19,7 @@ import numpy as np
 from numba import njit
 
 from .elementary import atan2, sincos
+from .jit import helper
 from .threads import run_blocks
 
 NOT_SEEN = -3.0
@@ -29,7 +30,7 @@ BLOCK = 256   # points per block: its steps run stage by stage over the block
 # The steps of a point through camera k, each written once; _through composes them for one point, and
 # project_by_owner runs them stage by stage over a block of points (independent transcendental calls in a
 # loop of their own overlap in the processor: 1.5x faster than point by point).
-@njit(cache=True, error_model="numpy", inline="always")
+@helper
 def _to_camera(x0, x1, x2, k, C, A):
     """The head-frame point x in camera k's nominal frame, d = A_k^T (x - c_k)."""
     a0, a1, a2 = x0 - C[k, 0], x1 - C[k, 1], x2 - C[k, 2]
@@ -50,7 +51,7 @@ def _bent(d0, d1, radial, theta, k0, k1):
     return s * e0, s * e1, c
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@helper
 def _stitched(l0, l1, l2, k, EA, B, rho):
     """The stitcher's ray w = E_k A_k l from camera k's nominal centre B_k onto the unit sphere (radius
     rho R = 1): S = rho B + t w, |S| = 1."""
@@ -74,7 +75,7 @@ def _pixel_v(s0, s1, s2, H):
     return H * (atan2(s1, math.sqrt(s0 * s0 + s2 * s2)) / math.pi + 0.5) - 0.5
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@helper
 def _camera_ray(x0, x1, x2, k, C, A, K0, K1):
     """The head-frame point x in camera k's nominal frame through its lens mismatch."""
     d0, d1, d2 = _to_camera(x0, x1, x2, k, C, A)
@@ -82,7 +83,7 @@ def _camera_ray(x0, x1, x2, k, C, A, K0, K1):
     return _bent(d0, d1, radial, atan2(radial, d2), K0[k], K1[k])
 
 
-@njit(cache=True, error_model="numpy")
+@helper
 def _through(x0, x1, x2, k, C, A, EA, K0, K1, B, rho, W, H):
     """Point x through camera k: the unit stitched direction S (3,) and its pixel (u, v)."""
     l0, l1, l2 = _camera_ray(x0, x1, x2, k, C, A, K0, K1)
@@ -90,13 +91,13 @@ def _through(x0, x1, x2, k, C, A, EA, K0, K1, B, rho, W, H):
     return s0, s1, s2, _pixel_u(s0, s2, W), _pixel_v(s0, s1, s2, H)
 
 
-@njit(cache=True, error_model="numpy")
+@helper
 def _cos_axis(x0, x1, x2, k, C, axis):
     a0, a1, a2 = x0 - C[k, 0], x1 - C[k, 1], x2 - C[k, 2]
     return (a0 * axis[k, 0] + a1 * axis[k, 1] + a2 * axis[k, 2]) / math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@helper
 def _raw_pixel(x0, x1, x2, k, C, A, M, K0, K1, focal, lens_k1, principal):
     """Camera k's raw pixel (u, v) of the head-frame point x: its fitted geometry and lens mismatch, then
     the layout's nominal lens r = f (theta + k1 theta^3) (LadybugRigModel.raw_from_head, per point)."""
@@ -111,7 +112,7 @@ def _raw_pixel(x0, x1, x2, k, C, A, M, K0, K1, focal, lens_k1, principal):
     return principal[k, 0] + r * e0, principal[k, 1] + r * e1
 
 
-@njit(cache=True, error_model="numpy")
+@helper
 def _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1, principal, sensor, surely_cos, view_cos):
     """Camera k sees the head-frame point x: within the view limit and on its sensor (through raw_from_head)."""
     c = _cos_axis(x0, x1, x2, k, C, axis)
@@ -123,7 +124,7 @@ def _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1, principal, senso
     return u >= -0.5 and u <= sensor[k, 0] - 0.5 and v >= -0.5 and v <= sensor[k, 1] - 0.5
 
 
-@njit(cache=True, error_model="numpy")
+@helper
 def _scores(s0, s1, s2, axis, rho_B, rho_B_axis, rho2_BB, out):
     """The seam score of every camera at the unit direction S: cos of the angle between its axis and
     S - rho B_k (the sphere point seen from its stitch origin)."""
@@ -133,7 +134,7 @@ def _scores(s0, s1, s2, axis, rho_B, rho_B_axis, rho2_BB, out):
         out[j] = num / den
 
 
-@njit(cache=True, error_model="numpy")
+@helper
 def _region_margin(s0, s1, s2, k, sc, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB, focal, lens_k1,
                    principal, sensor, surely_cos, view_cos):
     """(owns, margin) of camera k at its stitched direction S: of the cameras that see S's sphere point,
@@ -171,7 +172,7 @@ def _region_margin(s0, s1, s2, k, sc, C, A, M, K0, K1, axis, rho_far, rho_B, rho
     return owns, mine - other
 
 
-@njit(cache=True, error_model="numpy")
+@helper
 def _camera_image(x0, x1, x2, k, image, sc, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB,
                   focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H):
     """Whether camera k sees the head-frame point x; where it does, image[k] holds (1, u, v, margin, owns):
@@ -203,7 +204,7 @@ def _general_bounds(C, B, rho, surely_cos):
     return c_norm, stitch, 2.0 / max(1e-6, 1.0 - b_max), surely_angle
 
 
-@njit(cache=True, error_model="numpy")
+@helper
 def _project_general(x0, x1, x2, count_owners, known_gap, cos, score, sc, reach, centre, theta, image, c_norm,
                      stitch, lipschitz, surely_angle, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis,
                      rho2_BB, rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H):
@@ -290,7 +291,7 @@ def _project_general(x0, x1, x2, count_owners, known_gap, cos, score, sc, reach,
     return owner_cam, qu, qv, owners == 1
 
 
-@njit(cache=True, error_model="numpy")
+@helper
 def _through_pairs(x, pair_point, pair_cam, n_pairs, d, C, A, EA, K0, K1, B, rho, W, H):
     """_through for n_pairs (point, camera) pairs (head-frame points x[pair_point]), stage by stage:
     d[0:3, t] gets pair t's stitched direction S, d[3:5, t] its pixel (rows: each stage's loop runs over
@@ -443,7 +444,7 @@ def project_by_owner(p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen
     return chosen, q, consistent
 
 
-@njit(cache=True, error_model="numpy")
+@helper
 def _owner_of_direction(s0, s1, s2, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB, focal, lens_k1,
                         principal, sensor, surely_cos, view_cos, sc):
     """The camera whose region holds the unit stitched direction S: of the cameras that see its sphere
@@ -772,7 +773,7 @@ def _angle(a0, a1, a2, b0, b1, b2):
     return atan2(math.sqrt(c0 * c0 + c1 * c1 + c2 * c2), a0 * b0 + a1 * b1 + a2 * b2)
 
 
-@njit(cache=True, error_model="numpy")
+@helper
 def _cell_cap(cell, F):
     """(centre direction, angular radius) of a cap holding the whole cube cell: the direction of the cell's
     middle and the largest angle to its corners (a cell is a convex spherical quadrilateral)."""
@@ -804,7 +805,7 @@ def _lens_lipschitz(theta_max, k0, k1):
 SEES, MISSES, UNSURE = 1, -1, 0
 
 
-@njit(cache=True, error_model="numpy")
+@helper
 def _sight_cap(x0, x1, x2, rad, k, C, A, M, K0, K1, axis, rot_norm, focal, lens_k1, principal, sensor,
                surely_angle, view_angle):
     """SEES: camera k sees (as _sees) every point whose direction from its centre lies within rad of the

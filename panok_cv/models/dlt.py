@@ -28,14 +28,14 @@ class DLTModel(CameraModel):
         return np.array([[fx, s, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
     def project_head(self, p_head, jacobian=False):
+        p = np.ascontiguousarray(p_head, dtype=np.float64)
+        if not jacobian:        # the compiled kernel, the head frame being the pose (I, 0)
+            return dlt_kernel.project_world(p, np.eye(3), np.zeros(3), self.K())
         fx, fy, s, cx, cy = self.intrinsics
-        p = np.asarray(p_head, dtype=np.float64)
         with np.errstate(divide="ignore", invalid="ignore"):
             x = p[:, 0] / p[:, 2]
             y = p[:, 1] / p[:, 2]
         q = np.column_stack([fx * x + s * y + cx, fy * y + cy])
-        if not jacobian:
-            return q
         n = len(p)
         with np.errstate(divide="ignore", invalid="ignore"):
             iz = 1.0 / p[:, 2]
