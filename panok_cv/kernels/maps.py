@@ -87,16 +87,27 @@ def _bilinear(fx, fy, a00, a10, a01, a11):
 
 @helper
 def _fill_rect(mapx, mapy, x0, x1, x_end, y0, y1, y_end, u00, u10, u01, u11, v00, v10, v01, v11, W):
-    """Pixels x0 .. x_end - 1, y0 .. y_end - 1 bilinear between the corners (x0, y0) .. (x1, y1)."""
+    """Pixels x0 .. x_end - 1, y0 .. y_end - 1 bilinear between the corners (x0, y0) .. (x1, y1): per row
+    the two edges' values, then a step per pixel. u is a convex combination of the corners' values, so
+    it is wrapped into [-0.5, W - 0.5) pixel by pixel only in a cell whose corners come within half a
+    pixel of the panorama's edges."""
+    near_edge = W > 0.0 and (min(u00, u10, u01, u11) < 0.0 or max(u00, u10, u01, u11) > W - 1.0)
     for y in range(y0, y_end):
         fy = (y - y0) / (y1 - y0)
-        for x in range(x0, x_end):
-            fx = (x - x0) / (x1 - x0)
-            u = _bilinear(fx, fy, u00, u10, u01, u11)
-            if W > 0.0 and not -0.5 <= u < W - 0.5:
-                u -= W * math.floor((u + 0.5) / W)
-            mapx[y, x] = u
-            mapy[y, x] = _bilinear(fx, fy, v00, v10, v01, v11)
+        u_left, u_right = u00 + fy * (u01 - u00), u10 + fy * (u11 - u10)
+        v_left, v_right = v00 + fy * (v01 - v00), v10 + fy * (v11 - v10)
+        du, dv = (u_right - u_left) / (x1 - x0), (v_right - v_left) / (x1 - x0)
+        if near_edge:
+            for x in range(x0, x_end):
+                u = u_left + du * (x - x0)
+                if not -0.5 <= u < W - 0.5:
+                    u -= W * math.floor((u + 0.5) / W)
+                mapx[y, x] = u
+                mapy[y, x] = v_left + dv * (x - x0)
+        else:
+            for x in range(x0, x_end):
+                mapx[y, x] = u_left + du * (x - x0)
+                mapy[y, x] = v_left + dv * (x - x0)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
