@@ -508,14 +508,19 @@ def _unproject_blocks(b0, b1, q, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rh
             s_lon, c_lon = sincos(lon)
             d[2, j] = d[0, j] * c_lon
             d[0, j] *= s_lon
-        for j in range(hi - lo):                        # its owner; (E A)^T (S - rho B) in the camera frame
-            i = lo + j
+        if FD > 0:                                      # its owner: the direction cell's, or decided here
+            for j in range(hi - lo):
+                owner[lo + j] = dir_owner[_cube_cell(d[0, j], d[1, j], d[2, j], FD)]
+        else:
+            owner[lo:hi] = -1
+        for j in range(hi - lo):
+            if owner[lo + j] < 0:
+                owner[lo + j] = _owner_of_direction(d[0, j], d[1, j], d[2, j], C, A, M, K0, K1, axis, rho_far, rho_B,
+                                                    rho_B_axis, rho2_BB, focal, lens_k1, principal, sensor,
+                                                    surely_cos, view_cos, sc)
+        for j in range(hi - lo):                        # (E A)^T (S - rho B) in the camera frame
+            i, k = lo + j, owner[lo + j]
             s0, s1, s2 = d[0, j], d[1, j], d[2, j]
-            k = dir_owner[_cube_cell(s0, s1, s2, FD)] if FD > 0 else -1
-            if k < 0:
-                k = _owner_of_direction(s0, s1, s2, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB,
-                                        focal, lens_k1, principal, sensor, surely_cos, view_cos, sc)
-            owner[i] = k
             w0, w1, w2 = s0 - rho * B[k, 0], s1 - rho * B[k, 1], s2 - rho * B[k, 2]
             d[0, j] = EA[k, 0, 0] * w0 + EA[k, 1, 0] * w1 + EA[k, 2, 0] * w2
             d[1, j] = EA[k, 0, 1] * w0 + EA[k, 1, 1] * w1 + EA[k, 2, 1] * w2
