@@ -619,30 +619,42 @@ JAC_ROTATION, JAC_CENTRE, JAC_LENS, JAC_ORIGIN, JAC_RHO, JAC_CAMERA_COLUMNS = 0,
 def _jacobians_blocks(b0, b1, p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, W, H, intrinsics, J, Jc):
     """jacobians's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n = p.shape[0]
+    Jl = np.empty((3, 3))
+    M1 = np.empty((3, 3))
+    d = np.empty((8, BLOCK))        # per point, stage by stage: A^T (p - C) (3), |its xy|, theta, theta', sin, cos
     for block in range(b0, b1):
-        Jl = np.empty((3, 3))
-        M1 = np.empty((3, 3))
-        d = np.empty(3)
-        for i in range(block * BLOCK, min(n, (block + 1) * BLOCK)):
+        lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
+        for j in range(hi - lo):
+            i = lo + j
             k = cams[i]
             P0, P1, P2 = p[i, 0], p[i, 1], p[i, 2]
             a0 = R[0, 0] * P0 + R[0, 1] * P1 + R[0, 2] * P2 + T[0] - C[k, 0]
             a1 = R[1, 0] * P0 + R[1, 1] * P1 + R[1, 2] * P2 + T[1] - C[k, 1]
             a2 = R[2, 0] * P0 + R[2, 1] * P1 + R[2, 2] * P2 + T[2] - C[k, 2]
             for c in range(3):
-                d[c] = a0 * A[k, 0, c] + a1 * A[k, 1, c] + a2 * A[k, 2, c]          # A^T (p - C)
+                d[c, j] = a0 * A[k, 0, c] + a1 * A[k, 1, c] + a2 * A[k, 2, c]          # A^T (p - C)
+            d[3, j] = math.sqrt(d[0, j] * d[0, j] + d[1, j] * d[1, j])
+        for j in range(hi - lo):
+            d[4, j] = atan2(d[3, j], d[2, j])
+        for j in range(hi - lo):
+            k, theta = cams[lo + j], d[4, j]
+            d[5, j] = theta * (1.0 + K0[k] + K1[k] * theta * theta)
+        for j in range(hi - lo):
+            d[6, j], d[7, j] = sincos(d[5, j])
+        for j in range(hi - lo):
+            i = lo + j
+            k = cams[i]
+            P0, P1, P2 = p[i, 0], p[i, 1], p[i, 2]
             # the lens mismatch theta' = theta (1 + k0 + k1 theta^2) and its jacobian Jl = dd'/dd
-            rho_d = math.sqrt(d[0] * d[0] + d[1] * d[1])
-            r2 = rho_d * rho_d + d[2] * d[2]
-            theta = atan2(rho_d, d[2])
-            tp = theta * (1.0 + K0[k] + K1[k] * theta * theta)
+            d0, d1, d2, rho_d, theta = d[0, j], d[1, j], d[2, j], d[3, j], d[4, j]
+            r2 = rho_d * rho_d + d2 * d2
             if rho_d > 0.0:
-                e0, e1, inv = d[0] / rho_d, d[1] / rho_d, 1.0 / rho_d
+                e0, e1, inv = d0 / rho_d, d1 / rho_d, 1.0 / rho_d
             else:
                 e0, e1, inv = 1.0, 0.0, 1.0
-            st, ct = sincos(tp)
+            st, ct = d[6, j], d[7, j]
             g = 1.0 + K0[k] + 3.0 * K1[k] * theta * theta
-            dtp0, dtp1, dtp2 = g * d[2] / r2 * e0, g * d[2] / r2 * e1, -g * rho_d / r2
+            dtp0, dtp1, dtp2 = g * d2 / r2 * e0, g * d2 / r2 * e1, -g * rho_d / r2
             dl0, dl1, dl2 = st * e0, st * e1, ct
             Jl[0, 0] = ct * e0 * dtp0 + st * (1.0 - e0 * e0) * inv
             Jl[0, 1] = ct * e0 * dtp1 - st * e0 * e1 * inv
