@@ -225,7 +225,7 @@ def _pose_jacobian_blocks(b0, b1, p, R, T, dR, table, n_lon, n_lat, step, W, H, 
             s0, s1, s2 = v0 + t_at[0], v1 + t_at[1], v2 + t_at[2]
             g0, g1, g2 = S[X0, j] - o_at[0], S[X1, j] - o_at[1], S[X2, j] - o_at[2]
             gn = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-            q[i, 0], q[i, 1] = _pixel(s0, s1, s2, W, H)
+            S[GU0, j], S[GU1, j], S[GU2, j] = s0, s1, s2       # the pixel after the loop (the slopes' rows)
             # A = I + N do/dv, B = N; dv/dp = A^-1 B (Cramer, column by column)
             vv = (v0, v1, v2)
             for r in range(3):
@@ -259,6 +259,10 @@ def _pose_jacobian_blocks(b0, b1, p, R, T, dR, table, n_lon, n_lat, step, W, H, 
                     w1 = dR[1, 0, k] * p[i, 0] + dR[1, 1, k] * p[i, 1] + dR[1, 2, k] * p[i, 2]
                     w2 = dR[2, 0, k] * p[i, 0] + dR[2, 1, k] * p[i, 1] + dR[2, 2, k] * p[i, 2]
                     J[i, row, k] = J[i, row, 3] * w0 + J[i, row, 4] * w1 + J[i, row, 5] * w2
+        for j in range(hi - lo):   # the pixels of s into two rows (a loop that vectorises), then out
+            S[FU, j], S[FV, j] = _pixel(S[GU0, j], S[GU1, j], S[GU2, j], W, H)
+        for j in range(hi - lo):
+            q[lo + j, 0], q[lo + j, 1] = S[FU, j], S[FV, j]
 
 
 def pose_jacobian(p, R, T, dR, table, n_lon, n_lat, step, W, H, tol, max_iterations):
