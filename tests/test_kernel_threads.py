@@ -10,7 +10,7 @@ import pytest
 
 import panok_cv as pk
 from panok_cv.heads import factory_file
-from panok_cv.kernels.threads import run_blocks, MIN_PARALLEL_ITEMS
+from panok_cv.kernels.threads import CHUNKS_PER_THREAD, MIN_PARALLEL_ITEMS, run_blocks
 
 
 @pytest.fixture(scope="module")
@@ -39,8 +39,10 @@ def test_every_block_is_done_once_and_a_failing_run_raises_in_the_caller():
         assert np.all(out == 1), n
         if n < MIN_PARALLEL_ITEMS:
             assert len(seen) == 1 and seen[0][2] == threading.get_ident()     # small calls stay in the caller
-        else:
-            assert len(seen) == min(numba.get_num_threads(), len(out))
+        else:   # contiguous runs, at most CHUNKS_PER_THREAD a thread, each taken by whichever thread is free
+            runs = sorted(seen)
+            assert runs[0][0] == 0 and runs[-1][1] == len(out) and all(a[1] == b[0] for a, b in zip(runs, runs[1:]))
+            assert 1 < len(runs) <= CHUNKS_PER_THREAD * min(numba.get_num_threads(), len(out))
 
     def failing(b0, b1):
         if b1 == -(-100_000 // 256):
@@ -48,6 +50,28 @@ def test_every_block_is_done_once_and_a_failing_run_raises_in_the_caller():
 
     with pytest.raises(ValueError, match="last run"):
         run_blocks(failing, 100_000, 256)
+
+
+def test_a_thread_that_starts_late_leaves_its_runs_to_the_others():
+    """A pool thread held up in its first run (a core busy elsewhere): the calling thread takes every
+    other run instead of waiting for a fixed share."""
+    if numba.get_num_threads() < 2:
+        pytest.skip("one kernel thread")
+    caller, done, lock = threading.get_ident(), [], threading.Lock()
+    released = threading.Event()
+    n_runs = CHUNKS_PER_THREAD * numba.get_num_threads()
+
+    def kernel(b0, b1):
+        if threading.get_ident() != caller:
+            assert released.wait(timeout=30)
+        with lock:
+            done.append((b0, threading.get_ident()))
+            if sum(t == caller for _, t in done) >= n_runs - (numba.get_num_threads() - 1):
+                released.set()
+
+    run_blocks(kernel, n_runs * MIN_PARALLEL_ITEMS, MIN_PARALLEL_ITEMS)   # one block a run
+    assert len(done) == n_runs
+    assert sum(t == caller for _, t in done) >= n_runs - (numba.get_num_threads() - 1)
 
 
 def test_rig_answers_do_not_depend_on_the_thread_count(rig):

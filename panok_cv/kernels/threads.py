@@ -11,11 +11,13 @@ machine code cached like every kernel's, and any number of threads may call them
 Small calls run in the calling thread: handing work to a thread costs tens of microseconds, more than
 MIN_PARALLEL_ITEMS items take. The thread count is numba's (``numba.get_num_threads()``:
 NUMBA_NUM_THREADS, or ``numba.set_num_threads``), so one setting governs every kernel."""
+import itertools
 from concurrent.futures import ThreadPoolExecutor
 
 import numba
 
 MIN_PARALLEL_ITEMS = 4096
+CHUNKS_PER_THREAD = 4
 _pool = None
 
 
@@ -27,10 +29,13 @@ def _executor():
 
 
 def run_blocks(kernel, n_items, block, *args, min_items=MIN_PARALLEL_ITEMS):
-    """kernel(b0, b1, *args) over the blocks 0 .. ceil(n_items / block) - 1 of a call, one contiguous run
-    of blocks per thread (in the calling thread alone for a call of fewer than ``min_items`` items: an
-    item is a point, or for maps a row of cells); returns when all are done, the first exception raised
-    again."""
+    """kernel(b0, b1, *args) over the blocks 0 .. ceil(n_items / block) - 1 of a call (in the calling
+    thread alone for a call of fewer than ``min_items`` items: an item is a point, or for maps a row of
+    cells); returns when all are done, the first exception raised again.
+
+    The blocks go in CHUNKS_PER_THREAD runs a thread, taken in turn by whichever thread is free, the
+    calling thread among them: a thread that starts late (a core busy elsewhere; on a virtual machine,
+    an idle virtual processor woken up) takes fewer runs instead of the call waiting for its half."""
     n_blocks = -(-n_items // block)
     if n_items < min_items:
         kernel(0, n_blocks, *args)
@@ -39,10 +44,19 @@ def run_blocks(kernel, n_items, block, *args, min_items=MIN_PARALLEL_ITEMS):
     if threads <= 1:
         kernel(0, n_blocks, *args)
         return
-    bounds = [t * n_blocks // threads for t in range(threads + 1)]
-    pending = [_executor().submit(kernel, bounds[t], bounds[t + 1], *args) for t in range(1, threads)]
+    per_run = -(-n_blocks // (threads * CHUNKS_PER_THREAD))
+    n_runs = -(-n_blocks // per_run)
+    runs = itertools.count()          # next() on it is atomic (the GIL): each run is taken once
+
+    def work():
+        r = next(runs)
+        while r < n_runs:
+            kernel(r * per_run, min(n_blocks, (r + 1) * per_run), *args)
+            r = next(runs)
+
+    pending = [_executor().submit(work) for _ in range(threads - 1)]
     try:
-        kernel(bounds[0], bounds[1], *args)               # the calling thread takes the first run
+        work()
     finally:
         for f in pending:
             f.result()
