@@ -116,7 +116,7 @@ def _raw_pixel(x0, x1, x2, k, C, A, M, K0, K1, focal, lens_k1, principal):
 def _sees(x0, x1, x2, k, C, A, M, K0, K1, axis, focal, lens_k1, principal, sensor, surely_cos, view_cos):
     """Camera k sees the head-frame point x: within the view limit and on its sensor (through raw_from_head)."""
     c = _cos_axis(x0, x1, x2, k, C, axis)
-    if not c > view_cos:
+    if not c > view_cos[k]:
         return False
     if c >= surely_cos[k]:
         return True
@@ -263,7 +263,7 @@ def _project_general(x0, x1, x2, count_owners, known_gap, cos, score, sc, reach,
         for k in range(n_cam):
             if owner_cam >= 0 and not count_owners:
                 break                   # in the layout's order: the first owner is the one
-            if not cos[k] > view_cos:
+            if not cos[k] > view_cos[k]:
                 continue
             if k != nearest and best - score[k] > reach[k] * lipschitz + 1e-12:
                 continue
@@ -278,7 +278,7 @@ def _project_general(x0, x1, x2, count_owners, known_gap, cos, score, sc, reach,
         # computed once); else the nearest axis
         gap_margin = -np.inf
         for k in range(n_cam):
-            if not cos[k] > view_cos:
+            if not cos[k] > view_cos[k]:
                 continue
             if not _camera_image(x0, x1, x2, k, image, sc, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B,
                                  rho_B_axis, rho2_BB, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H):
@@ -440,7 +440,7 @@ def project_by_owner(p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen
     run_blocks(_project_blocks, n, BLOCK, n, p, R, T, bool(count_owners), int(F), sure_cam, sure_r, cand, cand_seen,
                cand_r, cand_gap, blind_r, int(FD), dir_owner, C, A, EA, M, K0, K1, B, axis, float(rho),
                float(rho_far), rho_B, rho_B_axis, rho2_BB, rot_norm, focal, lens_k1, principal, sensor, surely_cos,
-               float(view_cos), float(W), float(H), chosen, q, consistent)
+               view_cos, float(W), float(H), chosen, q, consistent)
     return chosen, q, consistent
 
 
@@ -832,7 +832,7 @@ def _sight_cap(x0, x1, x2, rad, k, C, A, M, K0, K1, axis, rot_norm, focal, lens_
     per radian)."""
     a = _angle(x0 - C[k, 0], x1 - C[k, 1], x2 - C[k, 2], axis[k, 0], axis[k, 1], axis[k, 2])
     t_max = a + rad + CELL_SAFETY
-    if a - rad - CELL_SAFETY > view_angle:
+    if a - rad - CELL_SAFETY > view_angle[k]:
         return MISSES
     if t_max < surely_angle[k]:
         return SEES
@@ -844,7 +844,7 @@ def _sight_cap(x0, x1, x2, rad, k, C, A, M, K0, K1, axis, rot_norm, focal, lens_
     k1 = abs(lens_k1[k])
     stretch = focal[k] * max(1.0 + 3.0 * k1 * tn * tn, (tn + k1 * tn ** 3) / math.sin(tn) if tn > 0.0 else 1.0)
     move = _lens_lipschitz(t_max, K0[k], K1[k]) * stretch * rad + 1e-6
-    if margin > move and t_max < view_angle:
+    if margin > move and t_max < view_angle[k]:
         return SEES
     if margin < -move:
         return MISSES
@@ -861,7 +861,7 @@ def _owner_cells_blocks(b0, b1, F, depths, C, A, EA, M, K0, K1, B, axis, rho, rh
     # in float32 (LadybugRigModel.CELL_DEPTHS), so a comparison with them is the proof's
     c_norm, gfar, l_hit = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam)
     surely_angle = np.empty(n_cam)
-    view_angle = math.acos(view_cos)
+    view_angle = np.arccos(view_cos)
     b_max = 0.0
     for k in range(n_cam):
         c_norm[k] = math.sqrt(C[k, 0] ** 2 + C[k, 1] ** 2 + C[k, 2] ** 2)
@@ -869,7 +869,7 @@ def _owner_cells_blocks(b0, b1, F, depths, C, A, EA, M, K0, K1, B, axis, rho, rh
         b_max = max(b_max, b)
         l_hit[k] = (1.0 + b) / math.sqrt(max(1e-12, 1.0 - b * b))       # the sphere hit's stretch of angles
         gfar[k] = 1.0 / max(1e-12, 1.0 - rho_far * c_norm[k])            # S -> its sphere point seen from c_k
-        surely_angle[k] = min(math.acos(min(1.0, surely_cos[k])), view_angle)
+        surely_angle[k] = min(math.acos(min(1.0, surely_cos[k])), view_angle[k])
     lipschitz = 2.0 / max(1e-6, 1.0 - b_max)                              # a margin's change per radian of S
     far = 1e12
     for cell in range(b0, b1):
@@ -897,7 +897,7 @@ def _owner_cells_blocks(b0, b1, F, depths, C, A, EA, M, K0, K1, B, axis, rho, rh
                 if blind and _sight_cap(c0 * far, c1 * far, c2 * far, eps + cen, j, C, A, M, K0, K1, axis, rot_norm,
                                         focal, lens_k1, principal, sensor, surely_angle, view_angle) != MISSES:
                     blind = False
-                if theta_c[j] - eps - cen > view_angle + CELL_SAFETY:
+                if theta_c[j] - eps - cen > view_angle[j] + CELL_SAFETY:
                     continue                       # j does not see the cell's points
                 # j's image of any cell point lies within reach[j] of S_j: there a camera that surely sees its
                 # sphere point outscores j (j's image is outside j's region)
@@ -992,12 +992,12 @@ def _direction_cells_blocks(b0, b1, F, C, A, M, K0, K1, axis, rho_far, rho_B, rh
     """direction_cells's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n_cell, n_cam = 6 * F * F, C.shape[0]
     gfar, surely_angle = np.empty(n_cam), np.empty(n_cam)
-    view_angle = math.acos(view_cos)
+    view_angle = np.arccos(view_cos)
     b_max = 0.0
     for k in range(n_cam):
         b_max = max(b_max, math.sqrt(rho2_BB[k]))
         gfar[k] = 1.0 / max(1e-12, 1.0 - rho_far * math.sqrt(C[k, 0] ** 2 + C[k, 1] ** 2 + C[k, 2] ** 2))
-        surely_angle[k] = min(math.acos(min(1.0, surely_cos[k])), view_angle)
+        surely_angle[k] = min(math.acos(min(1.0, surely_cos[k])), view_angle[k])
     lipschitz = 2.0 / max(1e-6, 1.0 - b_max)
     for cell in range(b0, b1):
         c0, c1, c2, eps = _cell_cap(cell, F)

@@ -101,6 +101,14 @@ def lens_mismatch(d, k0, k1):
     return np.column_stack([np.sin(tp)[:, None] * e, np.cos(tp)])
 
 
+def _nominal_angle(r, k1):
+    """The angle theta off a camera's axis with theta + k1 theta^3 = r (its nominal lens; Newton)."""
+    theta = r
+    for _ in range(20):
+        theta -= (theta + k1 * theta ** 3 - r) / (1.0 + 3.0 * k1 * theta ** 2)
+    return theta
+
+
 def _rownorm(x):
     return np.sqrt(np.einsum("ij,ij->i", x, x))
 
@@ -313,7 +321,7 @@ class LadybugRigModel(CameraModel):
                 c(k["C"]), c(k["A"]), c(k["EA"]), c(k["M"]), c(k["K0"]), c(k["K1"]), c(k["B"]), c(k["axis"]), rho,
                 max(rho, 1.0 / FAR_SPHERE_M), c(k["rho_B"]), c(k["rho_B_axis"]), c(k["rho2_BB"]),
                 c(np.linalg.norm(rot, axis=1)), c(k["focal"]), c(k["k1"]), c(k["principal"]), c(k["sensor"]),
-                c(self._surely_seen_cos()), float(np.cos(VIEW_LIMIT)), float(self.image_size[0]),
+                c(self._surely_seen_cos()), c(self._view_cos()), float(self.image_size[0]),
                 float(self.image_size[1]))
             self._cache["kernel_constants_key"] = key
         return self._cache["kernel_constants"]
@@ -377,18 +385,18 @@ class LadybugRigModel(CameraModel):
         the nominal lens' circle inscribed in the sensor."""
         cams = self.layout.cameras
         A = np.asarray(self.frames, dtype=np.float64)
-        inscribed = []
+        inscribed, corner = [], []
         for cam in cams:
             (w, h), (cx, cy) = cam.sensor_size, cam.principal_point
             r_in = min(cx + 0.5, w - 0.5 - cx, cy + 0.5, h - 0.5 - cy) / cam.focal_px
-            theta = r_in
-            for _ in range(20):   # Newton on theta + k1 theta^3 = r_in
-                theta -= (theta + cam.k1 * theta ** 3 - r_in) / (1.0 + 3.0 * cam.k1 * theta ** 2)
-            inscribed.append(theta)
+            r_out = max(np.hypot(x - cx, y - cy) for x in (-0.5, w - 0.5) for y in (-0.5, h - 0.5)) / cam.focal_px
+            inscribed.append(_nominal_angle(r_in, cam.k1))
+            corner.append(_nominal_angle(r_out, cam.k1) if 1.0 + 3.0 * cam.k1 * np.pi ** 2 > 0 else np.inf)
         return {"A": A, "axis": np.ascontiguousarray(A[:, :, 2]),
                 "focal": np.array([c.focal_px for c in cams], float), "k1": np.array([c.k1 for c in cams], float),
                 "principal": np.array([c.principal_point for c in cams], float),
-                "sensor": np.array([c.sensor_size for c in cams], float), "inscribed": np.array(inscribed)}
+                "sensor": np.array([c.sensor_size for c in cams], float), "inscribed": np.array(inscribed),
+                "corner": np.array(corner)}
 
     def _camera_constants(self):
         """Per camera (arrays over cameras): the layout's (_layout_constants), M = A^T E A (its fitted
@@ -416,6 +424,25 @@ class LadybugRigModel(CameraModel):
         theta = self._layout_constants["inscribed"]
         slack = np.linalg.norm(rot, axis=1) + theta * (np.abs(K0) + np.abs(K1) * theta ** 2) + 1e-6
         return np.cos(np.clip(theta - slack, 0.0, np.pi))
+
+    def _view_cos(self):
+        """(n_cam,): cos of the angle off each camera's axis (seen from its centre) beyond which it sees
+        nothing: VIEW_LIMIT, or nearer, the angle whose points land beyond the sensor's farthest corner
+        whatever the rotation and lens mismatch (theta (1 - |k0| - |k1| theta^2) - |rotation| past the
+        corner's angle through the nominal lens, which grows with theta there)."""
+        rot, _, K0, K1, _ = self._unpack()
+        slack_rot, a0, a1 = np.linalg.norm(rot, axis=1), np.abs(K0), np.abs(K1)
+        limit = np.full(len(a0), VIEW_LIMIT)
+        for k, theta_c in enumerate(self._layout_constants["corner"]):
+            if not (np.isfinite(theta_c) and 1.0 - a0[k] - 3.0 * a1[k] * VIEW_LIMIT ** 2 > 0.0):
+                continue
+            theta = theta_c + slack_rot[k]
+            for _ in range(60):   # theta (1 - a0 - a1 theta^2) = theta_c + rotation, from below
+                theta = (theta_c + slack_rot[k]) / (1.0 - a0[k] - a1[k] * min(theta, VIEW_LIMIT) ** 2)
+            theta += 1e-6
+            if theta * (1.0 - a0[k] - a1[k] * theta ** 2) - slack_rot[k] > theta_c:
+                limit[k] = min(VIEW_LIMIT, theta)
+        return np.cos(limit)
 
     def sees(self, p_head, i, cos_axis=None):
         """bool (N,): camera i (an index, or one per point) sees the head-frame points: within VIEW_LIMIT
