@@ -227,6 +227,44 @@ def test_an_eight_camera_head_end_to_end(tmp_path):
 
 
 @pytest.mark.parametrize("head", ["ladybug2", "ladybug5p", "eight"])
+def test_beyond_a_cameras_view_limit_nothing_lands_on_its_sensor(head, tmp_path):
+    """LadybugRigModel._view_cos, the seam rule's shortcut: past each camera's view limit (the nearer of
+    VIEW_LIMIT and its sensor's farthest corner through its lens, widened by the rotation and lens
+    mismatch) no point lands on its sensor, on heads turned and bent well beyond a factory's; and within
+    15 deg inside the limit some point does (the limit is not the 110 deg of the view alone)."""
+    from panok_cv.heads import load_head
+    from panok_cv.models.ladybug_rig import VIEW_LIMIT
+    layout = load_head(eight_camera_layout(tmp_path / "eight.json") if head == "eight" else head)
+    rng = np.random.default_rng(11)
+    m = LadybugRigModel((2048, 1024), layout=layout)
+    x = m.intrinsics.copy()
+    per = x[:8 * len(layout.cameras)].reshape(-1, 8)
+    per[:, 0:3] += rng.normal(0, np.deg2rad(0.5), per[:, 0:3].shape)
+    per[:, 3:6] += rng.normal(0, 0.005, per[:, 3:6].shape)
+    per[:, 6:8] += rng.normal(0, 0.02, per[:, 6:8].shape)
+    m = m.copy_with(intrinsics=x)
+    limit = np.arccos(m._view_cos())
+    k_const = m._camera_constants()
+    assert np.all(limit <= VIEW_LIMIT) and np.any(limit < VIEW_LIMIT - np.deg2rad(10))
+    for k, cam in enumerate(layout.cameras):
+        axis, centre = k_const["axis"][k], k_const["C"][k]
+        e1 = np.cross(axis, [0.0, 0.0, 1.0] if abs(axis[2]) < 0.9 else [1.0, 0.0, 0.0])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(axis, e1)
+        phi = rng.uniform(0, 2 * np.pi, 40000)
+        for lo, hi, expect_on in ((limit[k], limit[k] + np.deg2rad(10), False), (limit[k] - np.deg2rad(15), limit[k], True)):
+            theta = rng.uniform(lo, hi, len(phi))
+            d = np.cos(theta)[:, None] * axis + np.sin(theta)[:, None] * (np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2)
+            raw = m.raw_from_head(centre + d * rng.uniform(0.5, 20.0, (len(d), 1)), k)
+            w, h = cam.sensor_size
+            on = (raw[:, 0] >= -0.5) & (raw[:, 0] <= w - 0.5) & (raw[:, 1] >= -0.5) & (raw[:, 1] <= h - 0.5)
+            if expect_on:
+                assert on.any() or limit[k] == VIEW_LIMIT, (head, k)
+            else:
+                assert not on.any(), (head, k, np.rad2deg(theta[on]).min())
+
+
+@pytest.mark.parametrize("head", ["ladybug2", "ladybug5p", "eight"])
 def test_compiled_full_jacobian_against_central_differences(head, tmp_path):
     """kernels.rig.jacobians: every column (pose, each camera's rotation, centre and lens, the head scale,
     the inverse radius) against central differences of the projection, on heads whose cameras are
