@@ -381,8 +381,9 @@ class LadybugRigModel(CameraModel):
     @functools.cached_property
     def _layout_constants(self):
         """The layout's per-camera constants, which no intrinsic changes (computed once; a model's copies
-        share them): A (its frame), its axis, the nominal lens and sensor, and the angle off the axis of
-        the nominal lens' circle inscribed in the sensor."""
+        share them): A (its frame), its axis, the nominal lens and sensor, and the angles off the axis of
+        the nominal lens' circle inscribed in the sensor and of the sensor's farthest corner (inf where
+        the lens folds back before 180 deg)."""
         cams = self.layout.cameras
         A = np.asarray(self.frames, dtype=np.float64)
         inscribed, corner = [], []
