@@ -432,18 +432,19 @@ class LadybugRigModel(CameraModel):
         whatever the rotation and lens mismatch (theta (1 - |k0| - |k1| theta^2) - |rotation| past the
         corner's angle through the nominal lens, which grows with theta there)."""
         rot, _, K0, K1, _ = self._unpack()
-        slack_rot, a0, a1 = np.linalg.norm(rot, axis=1), np.abs(K0), np.abs(K1)
-        limit = np.full(len(a0), VIEW_LIMIT)
-        for k, theta_c in enumerate(self._layout_constants["corner"]):
-            if not (np.isfinite(theta_c) and 1.0 - a0[k] - 3.0 * a1[k] * VIEW_LIMIT ** 2 > 0.0):
-                continue
-            theta = theta_c + slack_rot[k]
-            for _ in range(60):   # theta (1 - a0 - a1 theta^2) = theta_c + rotation, from below
-                theta = (theta_c + slack_rot[k]) / (1.0 - a0[k] - a1[k] * min(theta, VIEW_LIMIT) ** 2)
-            theta += 1e-6
-            if theta * (1.0 - a0[k] - a1[k] * theta ** 2) - slack_rot[k] > theta_c:
-                limit[k] = min(VIEW_LIMIT, theta)
-        return np.cos(limit)
+        slack, a0, a1 = np.linalg.norm(rot, axis=1), np.abs(K0), np.abs(K1)
+        corner = self._layout_constants["corner"]
+        usable = np.isfinite(corner) & (1.0 - a0 - 3.0 * a1 * VIEW_LIMIT ** 2 > 0.0)
+        target = np.where(usable, corner, 0.0) + slack
+        theta = target.copy()
+        for _ in range(60):   # theta (1 - a0 - a1 theta^2) = corner + rotation, from below (a contraction)
+            new = target / (1.0 - a0 - a1 * np.minimum(theta, VIEW_LIMIT) ** 2)
+            if np.all(np.abs(new - theta) < 1e-12):
+                break
+            theta = new
+        theta = new + 1e-6
+        proven = usable & (theta * (1.0 - a0 - a1 * theta ** 2) - slack > np.where(usable, corner, np.inf))
+        return np.cos(np.where(proven, np.minimum(theta, VIEW_LIMIT), VIEW_LIMIT))
 
     def sees(self, p_head, i, cos_axis=None):
         """bool (N,): camera i (an index, or one per point) sees the head-frame points: within VIEW_LIMIT
