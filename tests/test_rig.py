@@ -228,7 +228,7 @@ def test_an_eight_camera_head_end_to_end(tmp_path):
 
 @pytest.mark.parametrize("head", ["ladybug2", "ladybug5p", "eight"])
 def test_beyond_a_cameras_view_limit_nothing_lands_on_its_sensor(head, tmp_path):
-    """LadybugRigModel._view_cos, the seam rule's shortcut: past each camera's view limit (the nearer of
+    """LadybugRigModel._sight_bounds' view limits, the seam rule's shortcut: past each camera's view limit (the nearer of
     VIEW_LIMIT and its sensor's farthest corner through its lens, widened by the rotation and lens
     mismatch) no point lands on its sensor, on heads turned and bent well beyond a factory's; and within
     15 deg inside the limit some point does (the limit is not the 110 deg of the view alone)."""
@@ -243,7 +243,7 @@ def test_beyond_a_cameras_view_limit_nothing_lands_on_its_sensor(head, tmp_path)
     per[:, 3:6] += rng.normal(0, 0.005, per[:, 3:6].shape)
     per[:, 6:8] += rng.normal(0, 0.02, per[:, 6:8].shape)
     m = m.copy_with(intrinsics=x)
-    limit = np.arccos(m._view_cos())
+    limit = np.arccos(m._sight_bounds()[1])
     k_const = m._camera_constants()
     assert np.all(limit <= VIEW_LIMIT) and np.any(limit < VIEW_LIMIT - np.deg2rad(10))
     for k, cam in enumerate(layout.cameras):

@@ -10,7 +10,7 @@ import numpy as np
 from ..fitting import FitResult, parameter_covariance
 from ..kernels import dlt as dlt_kernel
 from ..photogrammetry import dlt_decompose, dlt_solve
-from .base import CameraModel
+from .base import IDENTITY, ZERO, CameraModel
 from .registry import register
 
 
@@ -30,7 +30,7 @@ class DLTModel(CameraModel):
     def project_head(self, p_head, jacobian=False):
         p = np.ascontiguousarray(p_head, dtype=np.float64)
         if not jacobian:        # the compiled kernel, the head frame being the pose (I, 0)
-            return dlt_kernel.project_world(p, np.eye(3), np.zeros(3), self.K())
+            return dlt_kernel.project_world(p, IDENTITY, ZERO, self.K())
         fx, fy, s, cx, cy = self.intrinsics
         with np.errstate(divide="ignore", invalid="ignore"):
             x = p[:, 0] / p[:, 2]

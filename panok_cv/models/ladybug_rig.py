@@ -317,11 +317,12 @@ class LadybugRigModel(CameraModel):
             rot = self._unpack()[0]
             rho = self.inv_stitch_radius
             c = lambda a: np.ascontiguousarray(a, dtype=np.float64)
+            surely_cos, view_cos = self._sight_bounds()
             self._cache["kernel_constants"] = KernelConstants(
                 c(k["C"]), c(k["A"]), c(k["EA"]), c(k["M"]), c(k["K0"]), c(k["K1"]), c(k["B"]), c(k["axis"]), rho,
                 max(rho, 1.0 / FAR_SPHERE_M), c(k["rho_B"]), c(k["rho_B_axis"]), c(k["rho2_BB"]),
                 c(np.linalg.norm(rot, axis=1)), c(k["focal"]), c(k["k1"]), c(k["principal"]), c(k["sensor"]),
-                c(self._surely_seen_cos()), c(self._view_cos()), float(self.image_size[0]),
+                c(surely_cos), c(view_cos), float(self.image_size[0]),
                 float(self.image_size[1]))
             self._cache["kernel_constants_key"] = key
         return self._cache["kernel_constants"]
@@ -417,34 +418,29 @@ class LadybugRigModel(CameraModel):
             self._cache["camera_constants_key"] = key
         return self._cache["camera_constants"]
 
-    def _surely_seen_cos(self):
-        """(n_cam,): cos of the angle off each camera's axis (seen from its centre) within which every
-        point lands on its sensor: the nominal lens' inscribed circle, less the rotation and lens
-        mismatch there."""
+    def _sight_bounds(self):
+        """(surely_cos, view_cos) (n_cam,) each: cos of the angles off each camera's axis (seen from its
+        centre) within which every point lands on its sensor, and beyond which none does (VIEW_LIMIT or
+        nearer), whatever its rotation and lens mismatch (rotation |r|, lens theta' = theta (1 + k0 +
+        k1 theta^2)): the nominal lens' inscribed circle less |r| + theta (|k0| + |k1| theta^2) there; the
+        angle past which theta (1 - |k0| - |k1| theta^2) - |r| exceeds the sensor's farthest corner's
+        angle (it grows with theta there)."""
         rot, _, K0, K1, _ = self._unpack()
-        theta = self._layout_constants["inscribed"]
-        slack = np.linalg.norm(rot, axis=1) + theta * (np.abs(K0) + np.abs(K1) * theta ** 2) + 1e-6
-        return np.cos(np.clip(theta - slack, 0.0, np.pi))
-
-    def _view_cos(self):
-        """(n_cam,): cos of the angle off each camera's axis (seen from its centre) beyond which it sees
-        nothing: VIEW_LIMIT, or nearer, the angle whose points land beyond the sensor's farthest corner
-        whatever the rotation and lens mismatch (theta (1 - |k0| - |k1| theta^2) - |rotation| past the
-        corner's angle through the nominal lens, which grows with theta there)."""
-        rot, _, K0, K1, _ = self._unpack()
-        slack, a0, a1 = np.linalg.norm(rot, axis=1), np.abs(K0), np.abs(K1)
-        corner = self._layout_constants["corner"]
+        rot_norm, a0, a1 = np.linalg.norm(rot, axis=1), np.abs(K0), np.abs(K1)
+        inscribed, corner = self._layout_constants["inscribed"], self._layout_constants["corner"]
+        surely = inscribed - (rot_norm + inscribed * (a0 + a1 * inscribed ** 2) + 1e-6)
         usable = np.isfinite(corner) & (1.0 - a0 - 3.0 * a1 * VIEW_LIMIT ** 2 > 0.0)
-        target = np.where(usable, corner, 0.0) + slack
+        target = np.where(usable, corner, 0.0) + rot_norm
         theta = target.copy()
-        for _ in range(60):   # theta (1 - a0 - a1 theta^2) = corner + rotation, from below (a contraction)
+        for _ in range(60):   # theta (1 - a0 - a1 theta^2) = corner + |r|, from below (a contraction)
             new = target / (1.0 - a0 - a1 * np.minimum(theta, VIEW_LIMIT) ** 2)
             if np.all(np.abs(new - theta) < 1e-12):
                 break
             theta = new
         theta = new + 1e-6
-        proven = usable & (theta * (1.0 - a0 - a1 * theta ** 2) - slack > np.where(usable, corner, np.inf))
-        return np.cos(np.where(proven, np.minimum(theta, VIEW_LIMIT), VIEW_LIMIT))
+        proven = usable & (theta * (1.0 - a0 - a1 * theta ** 2) - rot_norm > np.where(usable, corner, np.inf))
+        return (np.cos(np.clip(surely, 0.0, np.pi)),
+                np.cos(np.where(proven, np.minimum(theta, VIEW_LIMIT), VIEW_LIMIT)))
 
     def sees(self, p_head, i, cos_axis=None):
         """bool (N,): camera i (an index, or one per point) sees the head-frame points: within VIEW_LIMIT
@@ -457,7 +453,7 @@ class LadybugRigModel(CameraModel):
             d = p - k["C"][cams]
             cos_axis = np.einsum("ij,ij->i", d, k["axis"][cams]) / _rownorm(d)
         seen = cos_axis > np.cos(VIEW_LIMIT)
-        check = np.flatnonzero(seen & (cos_axis < self._surely_seen_cos()[cams]))
+        check = np.flatnonzero(seen & (cos_axis < self._sight_bounds()[0][cams]))
         if len(check):
             raw = self.raw_from_head(p[check], cams[check])
             size = self._camera_constants()["sensor"][cams[check]]
