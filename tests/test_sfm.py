@@ -286,11 +286,14 @@ def _assert_same_sfm_outputs(a, b):
     stages on Dask: the same files; the database's cameras, images, rigs, frames, keypoints and descriptors
     equal (read through pycolmap: SQLite's pages depend on the order rows were written); images/ and
     masks/ byte for byte (runs without the rig refinement: refined, they are rendered through each
-    run's refined rig, which carries the mapping's noise); the head poses within 2e-3 (rotation entries,
-    metres). COLMAP's mapping itself is multi-threaded and not reproducible from one run to the next even
-    on one database in one process: usually the poses differ by ~1e-7, but one fresh-clone run in a few
-    triangulated one point more (1962 against 1961) and the poses moved by 3e-4; so the features are
-    compared exactly, the poses to COLMAP's own repeatability, not the bytes of sparse/."""
+    run's refined rig, which carries the mapping's noise); the head poses relative to the first panorama
+    within 2e-3 (rotation entries, metres). COLMAP's mapping itself is multi-threaded and not reproducible
+    from one run to the next even on one database in one process: usually the poses differ by ~1e-7, but
+    one fresh-clone run in a few triangulated one point more (1962 against 1961) and the poses moved by
+    3e-4, and another started from a different pair (1962 against 1949 points), which puts COLMAP's world
+    frame (its gauge: the first pair's) elsewhere. So the features are compared exactly, the poses
+    relative to each other (what the reconstruction determines) to COLMAP's own repeatability, not the
+    bytes of sparse/."""
     import filecmp
     from pathlib import Path
     a, b = Path(a), Path(b)
@@ -311,10 +314,18 @@ def _assert_same_sfm_outputs(a, b):
             assert np.array_equal(da.read_descriptors(image_id).data, db.read_descriptors(image_id).data)
     (names_a, poses_a), (names_b, poses_b) = read_poses_csv(a / "panoramas.csv"), read_poses_csv(b / "panoramas.csv")
     assert names_a == names_b
-    for pa, pb in zip(poses_a, poses_b):
-        assert (pa is None) == (pb is None)
-        if pa is not None:
-            assert np.allclose(pa[0], pb[0], atol=2e-3) and np.allclose(pa[1], pb[1], atol=2e-3)
+    assert [p is None for p in poses_a] == [p is None for p in poses_b]
+    (ra, ta), (rb, tb) = [_relative_to_first(poses) for poses in (poses_a, poses_b)]
+    assert np.allclose(ra, rb, atol=2e-3) and np.allclose(ta, tb, atol=2e-3)
+
+
+def _relative_to_first(poses):
+    """Each registered panorama's head pose in the first registered one's head frame (head_i_from_head_0):
+    free of the reconstruction's gauge, metric in rig views."""
+    registered = [p for p in poses if p is not None]
+    r0, t0 = registered[0]
+    relative = [(r @ r0.T, t - r @ r0.T @ t0) for r, t in registered]
+    return np.array([r for r, _ in relative]), np.array([t for _, t in relative])
 
 
 def test_a_central_model_goes_through_perspective_views(sequence, tmp_path):
