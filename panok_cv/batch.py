@@ -37,6 +37,11 @@ MANIFEST = ".panok-batch.jsonl"
 # Dask keeps its last messages and transitions for debugging (1000 by default, a few kB each): fewer, so
 # that the driver's memory stops growing after the first hundred images, not the first thousand
 DASK_LOG_LENGTH = 100
+SYSTEM_MONITOR_SAMPLES = 240
+# Dask remembers every task key it has split into its name (dask.utils.key_split, a cache of 100 000 keys,
+# ~270 bytes each with the key): a local cluster's scheduler does it in this process, so the cache is
+# emptied every KEY_CACHE_EVERY images (a pure cache: emptying it changes nothing but memory)
+KEY_CACHE_EVERY = 256
 # a local cluster's workers are one thread each (the kernels', OpenCV's and BLAS's): one image a core
 SINGLE_THREADED = {"NUMBA_NUM_THREADS": "1", "OPENCV_FOR_THREADS_NUM": "1", "OMP_NUM_THREADS": "1"}
 
@@ -133,6 +138,9 @@ def connect(scheduler, workers=None):
     import dask
     import distributed
     with dask.config.set({"distributed.admin.low-level-log-length": DASK_LOG_LENGTH,
+                          # the scheduler's samples of this machine's CPU, memory, disk and network for the
+                          # dashboard (two a second, ~300 bytes each): the last two minutes, not hour
+                          "distributed.admin.system-monitor.log-length": SYSTEM_MONITOR_SAMPLES,
                           # a local cluster's workers do not sample their stacks every 10 ms (the
                           # dashboard's profile page; a few per cent of a core each)
                           "distributed.worker.profile.enabled": False}):
@@ -141,7 +149,8 @@ def connect(scheduler, workers=None):
             n = workers or (os.cpu_count() or 1)
             cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                                dashboard_address=":0", worker_dashboard_address=":0",
-                                               silence_logs=40, env=SINGLE_THREADED)
+                                               silence_logs=40, env=SINGLE_THREADED,
+                                               scheduler_kwargs={"extensions": _scheduler_extensions()})
             client = distributed.Client(cluster)
         else:
             client = distributed.Client(scheduler, timeout="20s")
@@ -153,7 +162,24 @@ def connect(scheduler, workers=None):
                 cluster.close()
 
 
+def _scheduler_extensions():
+    """A local cluster's scheduler extensions (it runs in this process): Dask's defaults, but spans that do
+    not keep every submission's metadata. Dask's spans (the dashboard's per-span metrics) append each
+    ``submit``'s collection metadata to the default span's list and never drop it: 300-400 bytes of the
+    driver's memory an image, for good (distributed 2026.11; the dashboard does not show them per
+    submission). Here each span keeps its groups, code and metrics, and the first submission's metadata."""
+    from distributed.scheduler import DEFAULT_EXTENSIONS
+    from distributed.spans import SpansSchedulerExtension
+
+    class SpansWithoutHistory(SpansSchedulerExtension):
+        def observe_tasks(self, tss, code, span_metadata):
+            return super().observe_tasks(tss, code, {"collections": []} if self.spans else span_metadata)
+
+    return {**DEFAULT_EXTENSIONS, "spans": SpansWithoutHistory}
+
+
 def _run_on(client, task, job, items):
+    from dask.utils import key_split
     from distributed import as_completed
     n_workers = max(1, len(client.scheduler_info(n_workers=-1)["workers"]))
     shared = client.scatter(job, broadcast=True, hash=False)
@@ -171,11 +197,13 @@ def _run_on(client, task, job, items):
     for _ in range(IN_FLIGHT_PER_WORKER * n_workers):
         submit_next()
     try:
-        for f in running:
+        for done, f in enumerate(running, 1):
             item = owner.pop(f.key)
             result = f.result()
             f.release()
             submit_next()
+            if done % KEY_CACHE_EVERY == 0:
+                key_split.cache_clear()
             yield item, result
     finally:
         shared.release()

@@ -124,3 +124,23 @@ def test_scheduler_arguments_are_checked():
     for bad in (("somewhere", None), ("local", 0), ("none", 2), ("tcp://10.0.0.5:8786", 2)):
         with pytest.raises(pk.InputError):
             check_scheduler(*bad)
+
+
+def test_a_local_clusters_scheduler_keeps_nothing_per_image(monkeypatch):
+    """The driver's memory stays flat in the number of images: after 300 tasks on a local cluster (its
+    scheduler in this process) no span keeps more than one submission's metadata (Dask's default span keeps
+    one an image, for good) and Dask's cache of split task keys holds fewer than KEY_CACHE_EVERY keys
+    (100 000 otherwise, one an image). Each task's result comes back with its item."""
+    import operator
+
+    from dask.utils import key_split
+
+    from panok_cv import batch
+    monkeypatch.setattr(batch, "KEY_CACHE_EVERY", 64)
+    with batch.connect("local", 1) as client:
+        results = dict(batch._run_on(client, operator.add, 1000, range(300)))
+        spans = client.cluster.scheduler.extensions["spans"].spans.values()
+        kept = [len(s.metadata["collections"]) for s in spans if s.metadata is not None]
+    assert results == {i: 1000 + i for i in range(300)}
+    assert kept and max(kept) <= 1
+    assert key_split.cache_info().currsize < 64 + 4 * batch.IN_FLIGHT_PER_WORKER
