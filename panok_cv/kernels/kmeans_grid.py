@@ -1,6 +1,7 @@
 """The ``kmeans-grid`` projection, per point, compiled (numba): the ray-origin offset o(v) and the
 direction correction t(v) read bilinearly from the model's lookup table (KMeansGridModel.table:
-TABLE_STEP_DEG in longitude and latitude, longitude wrapping, the poles' rows included), the direction
+TABLE_STEP_DEG in longitude and latitude, longitude wrapping, the poles' rows included), here in its
+cells' form (``cell_table``: each cell's bilinear polynomial per column, one row a cell), the direction
 v = normalize(p - o(v)) (``_directions``), the pixel q = pano(v + t(v)); ``project`` and
 ``pose_jacobian`` take room points and the pose, ``unproject`` pixels. Both fixed points are solved by
 Newton's step in the table's coordinates (``_solve``), stage by stage over blocks of points."""
@@ -14,6 +15,20 @@ from .jit import helper
 from .threads import run_blocks
 
 BLOCK = 256   # points per block: each stage of the fixed point runs over the block's points
+COEFFICIENTS = 4   # a cell's column m is a + b f + c g + d f g: cells[cell, 4 m: 4 m + 4] = (a, b, c, d)
+
+
+def cell_table(table, n_lon, n_lat):
+    """The lookup table (n_lat * n_lon, columns) as its cells ((n_lat - 1) * n_lon, 4 columns): row
+    j * n_lon + i the cell between the nodes (i, j) and (i + 1, j + 1) (longitude wrapping), in it column
+    m's bilinear interpolant as a polynomial of the position (f, g) in [0, 1]^2: a = t00, b = t10 - t00,
+    c = t01 - t00, d = t11 - t10 - t01 + t00. One cell, one row, one index per point and fewer operations
+    than weighting four corners (the same values to rounding)."""
+    t = np.asarray(table, dtype=np.float64).reshape(n_lat, n_lon, -1)
+    east = np.roll(t, -1, axis=1)
+    t00, t10, t01, t11 = t[:-1], east[:-1], t[1:], east[1:]
+    cells = np.stack([t00, t10 - t00, t01 - t00, t11 - t10 - t01 + t00], axis=-1)
+    return np.ascontiguousarray(cells.reshape((n_lat - 1) * n_lon, -1))
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -26,27 +41,29 @@ def _coordinates(g0, g1, g2, n_lat, step):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _corners(fu, fv, n_lon):
-    """The table cell at coordinates (fu, fv): its four rows and the position (f, g) inside it."""
-    i0, j0 = int(math.floor(fu)), int(math.floor(fv))
-    f, g = fu - i0, fv - j0
-    i0 %= n_lon
-    i1 = (i0 + 1) % n_lon
-    return j0 * n_lon + i0, j0 * n_lon + i1, (j0 + 1) * n_lon + i0, (j0 + 1) * n_lon + i1, f, g
+def _cell(fu, fv, n_lon):
+    """The cell at table coordinates (fu, fv) (fu in [-1, n_lon], as _coordinates gives to rounding): its
+    row in cell_table and the position (f, g) inside it. The longitude wraps by a compare, not an integer
+    division (tens of cycles)."""
+    i, j = int(math.floor(fu)), int(math.floor(fv))
+    f, g = fu - i, fv - j
+    i = i - n_lon if i >= n_lon else i + n_lon if i < 0 else i
+    return j * n_lon + i, f, g
 
 
 @helper
-def _read(table, m, a, b, c, d, wa, wb, wc, wd):
-    return wa * table[a, m] + wb * table[b, m] + wc * table[c, m] + wd * table[d, m]
+def _value(cells, m, c, f, g):
+    k = COEFFICIENTS * m
+    return cells[c, k] + cells[c, k + 1] * f + (cells[c, k + 2] + cells[c, k + 3] * f) * g
 
 
 @helper
-def _value_and_slopes(table, m, a, b, c, d, f, g):
-    """Column m's bilinear value in the cell (a, b, c, d) at (f, g) and its d/dfu, d/dfv, each corner
-    read once."""
-    ta, tb, tc, td = table[a, m], table[b, m], table[c, m], table[d, m]
-    return ((1 - f) * (1 - g) * ta + f * (1 - g) * tb + (1 - f) * g * tc + f * g * td,
-            (1 - g) * (tb - ta) + g * (td - tc), (1 - f) * (tc - ta) + f * (td - tb))
+def _value_and_slopes(cells, m, c, f, g):
+    """Column m's bilinear value in cell c at (f, g) and its d/dfu, d/dfv."""
+    k = COEFFICIENTS * m
+    a, b, cc, d = cells[c, k], cells[c, k + 1], cells[c, k + 2], cells[c, k + 3]
+    slope_v = cc + d * f
+    return a + b * f + slope_v * g, b + d * g, slope_v
 
 
 # Rows of a block's scratch (SCRATCH_ROWS x BLOCK, one column a point: the stages' loops run over
@@ -58,27 +75,39 @@ SCRATCH_ROWS = 17
 
 
 @helper
-def _origins(S, m, table, n_lon):
-    """Projection's g: g(z) = x - o(z) (o bilinear in the table cell at z) and its slopes, for m points."""
+def _read_cells(S, m, cells, n_lon, first):
+    """Columns first .. first + 2 of the table at z, bilinear in z's cell, with their slopes d/dzu, d/dzv,
+    into the rows G, GU, GV of m points: a loop that reads the table (gathers: not vectorised), kept
+    apart from the arithmetic after it (_bearings': square root and division, vectorised)."""
     for j in range(m):
-        a, b, c, d, f, g = _corners(S[ZU, j], S[ZV, j], n_lon)
-        o0, ou0, ov0 = _value_and_slopes(table, 3, a, b, c, d, f, g)
-        o1, ou1, ov1 = _value_and_slopes(table, 4, a, b, c, d, f, g)
-        o2, ou2, ov2 = _value_and_slopes(table, 5, a, b, c, d, f, g)
+        c, f, g = _cell(S[ZU, j], S[ZV, j], n_lon)
+        S[G0, j], S[GU0, j], S[GV0, j] = _value_and_slopes(cells, first, c, f, g)
+        S[G1, j], S[GU1, j], S[GV1, j] = _value_and_slopes(cells, first + 1, c, f, g)
+        S[G2, j], S[GU2, j], S[GV2, j] = _value_and_slopes(cells, first + 2, c, f, g)
+
+
+@helper
+def _origins(S, m, cells, n_lon):
+    """Projection's g: g(z) = x - o(z) (o bilinear in the table cell at z) and its slopes, for m points."""
+    for j in range(m):   # (little arithmetic: in the loop that reads the table)
+        c, f, g = _cell(S[ZU, j], S[ZV, j], n_lon)
+        o0, ou0, ov0 = _value_and_slopes(cells, 3, c, f, g)
+        o1, ou1, ov1 = _value_and_slopes(cells, 4, c, f, g)
+        o2, ou2, ov2 = _value_and_slopes(cells, 5, c, f, g)
         S[G0, j], S[G1, j], S[G2, j] = S[X0, j] - o0, S[X1, j] - o1, S[X2, j] - o2
         S[GU0, j], S[GU1, j], S[GU2, j] = -ou0, -ou1, -ou2
         S[GV0, j], S[GV1, j], S[GV2, j] = -ov0, -ov1, -ov2
 
 
 @helper
-def _bearings(S, m, table, n_lon):
+def _bearings(S, m, cells, n_lon):
     """Unprojection's g: the unit g(z) = lam d - t(z) with g + t(z) parallel to the pixel's bearing d
     (lam = d.t + sqrt((d.t)^2 - |t|^2 + 1)), and its slopes, for m pixels."""
+    _read_cells(S, m, cells, n_lon, 0)
     for j in range(m):
-        a, b, c, d, f, g = _corners(S[ZU, j], S[ZV, j], n_lon)
-        t0, tu0, tv0 = _value_and_slopes(table, 0, a, b, c, d, f, g)
-        t1, tu1, tv1 = _value_and_slopes(table, 1, a, b, c, d, f, g)
-        t2, tu2, tv2 = _value_and_slopes(table, 2, a, b, c, d, f, g)
+        t0, t1, t2 = S[G0, j], S[G1, j], S[G2, j]
+        tu0, tu1, tu2 = S[GU0, j], S[GU1, j], S[GU2, j]
+        tv0, tv1, tv2 = S[GV0, j], S[GV1, j], S[GV2, j]
         d0, d1, d2 = S[X0, j], S[X1, j], S[X2, j]
         dt = d0 * t0 + d1 * t1 + d2 * t2
         root = math.sqrt(dt * dt - (t0 * t0 + t1 * t1 + t2 * t2) + 1.0)
@@ -128,7 +157,7 @@ def _newton_step(S, m, n_lon, n_lat, step, tol):
 
 
 @helper
-def _solve(S, m, bearings, table, n_lon, n_lat, step, tol, max_iterations):
+def _solve(S, m, bearings, cells, n_lon, n_lat, step, tol, max_iterations):
     """F(z) = z for the block's m columns from z = the coordinates of X (the projection's g: _origins,
     the unprojection's: _bearings). Newton's step with the cell's slopes: 3-4 evaluations where the plain
     iteration z <- F(z) takes 7-10 (it contracts by |dg/dz| / |g|); the same fixed point. Each column's
@@ -138,22 +167,22 @@ def _solve(S, m, bearings, table, n_lon, n_lat, step, tol, max_iterations):
         S[DONE, j] = 0.0
     for _ in range(max_iterations):
         if bearings:
-            _bearings(S, m, table, n_lon)
+            _bearings(S, m, cells, n_lon)
         else:
-            _origins(S, m, table, n_lon)
+            _origins(S, m, cells, n_lon)
         if _newton_step(S, m, n_lon, n_lat, step, tol) == 0:
             break
 
 
 @helper
-def _directions(p, lo, hi, R, T, S, table, n_lon, n_lat, step, tol, max_iterations):
+def _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iterations):
     """For the points p[lo:hi] (head frame x = R p + T, into S[X0:X2]): the direction v =
     normalize(x - o(v)) to |v_new - v| < tol, as g = x - o(v) (S[G0:G2]: v = g / |g|) and the table
     coordinates of v (S[FU], S[FV]) (_solve)."""
     for j in range(hi - lo):
         for k in range(3):
             S[X0 + k, j] = R[k, 0] * p[lo + j, 0] + R[k, 1] * p[lo + j, 1] + R[k, 2] * p[lo + j, 2] + T[k]
-    _solve(S, hi - lo, False, table, n_lon, n_lat, step, tol, max_iterations)
+    _solve(S, hi - lo, False, cells, n_lon, n_lat, step, tol, max_iterations)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -163,30 +192,29 @@ def _pixel(s0, s1, s2, W, H):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _project_blocks(b0, b1, p, R, T, table, n_lon, n_lat, step, W, H, tol, max_iterations, q):
+def _project_blocks(b0, b1, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations, q):
     """project's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n = p.shape[0]
     S = np.empty((SCRATCH_ROWS, BLOCK))
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
-        _directions(p, lo, hi, R, T, S, table, n_lon, n_lat, step, tol, max_iterations)
+        _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iterations)
         for j in range(hi - lo):   # s = v + t(v) (into S[X0:X2])
-            a, b, c, d, f, g = _corners(S[FU, j], S[FV, j], n_lon)
-            wa, wb, wc, wd = (1 - f) * (1 - g), f * (1 - g), (1 - f) * g, f * g
+            c, f, g = _cell(S[FU, j], S[FV, j], n_lon)
             r = math.sqrt(S[G0, j] * S[G0, j] + S[G1, j] * S[G1, j] + S[G2, j] * S[G2, j])
             for k in range(3):
-                S[X0 + k, j] = S[G0 + k, j] / r + _read(table, k, a, b, c, d, wa, wb, wc, wd)
+                S[X0 + k, j] = S[G0 + k, j] / r + _value(cells, k, c, f, g)
         for j in range(hi - lo):   # the pixels into two rows (a loop that vectorises), then out
             S[FU, j], S[FV, j] = _pixel(S[X0, j], S[X1, j], S[X2, j], W, H)
         for j in range(hi - lo):
             q[lo + j, 0], q[lo + j, 1] = S[FU, j], S[FV, j]
 
 
-def project(p, R, T, table, n_lon, n_lat, step, W, H, tol, max_iterations):
+def project(p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations):
     """(N, 2) pixels of points p (N, 3) whose head-frame points are R p + T, per block of BLOCK points."""
     n = p.shape[0]
     q = np.empty((n, 2))
-    run_blocks(_project_blocks, n, BLOCK, p, R, T, table, n_lon, n_lat, step, W, H, tol, max_iterations, q)
+    run_blocks(_project_blocks, n, BLOCK, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations, q)
     return q
 
 
@@ -196,7 +224,7 @@ def _det3(a00, a01, a02, a10, a11, a12, a20, a21, a22):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _pose_jacobian_blocks(b0, b1, p, R, T, dR, table, n_lon, n_lat, step, W, H, tol, max_iterations, q, J):
+def _pose_jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, q, J):
     """pose_jacobian's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n = p.shape[0]
     S = np.empty((SCRATCH_ROWS, BLOCK))
@@ -205,20 +233,20 @@ def _pose_jacobian_blocks(b0, b1, p, R, T, dR, table, n_lon, n_lat, step, W, H, 
     A, B = np.empty((3, 3)), np.empty((3, 3))
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
-        _directions(p, lo, hi, R, T, S, table, n_lon, n_lat, step, tol, max_iterations)
+        _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iterations)
         for j in range(hi - lo):
             i = lo + j
             r = math.sqrt(S[G0, j] * S[G0, j] + S[G1, j] * S[G1, j] + S[G2, j] * S[G2, j])
             v0, v1, v2 = S[G0, j] / r, S[G1, j] / r, S[G2, j] / r
-            a, b, c, d, f, g = _corners(S[FU, j], S[FV, j], n_lon)
+            c, f, g = _cell(S[FU, j], S[FV, j], n_lon)
             # the cell coordinates' gradients (|v| = 1); t, o and their slopes along them in the cell
             rho2 = v0 * v0 + v2 * v2
             rho = math.sqrt(rho2)
             du = (v2 / (step * rho2), 0.0, -v0 / (step * rho2))
             dv = (-v0 * v1 / (rho * step), rho / step, -v2 * v1 / (rho * step))
             for m in range(3):
-                t_at[m], tu, tvv = _value_and_slopes(table, m, a, b, c, d, f, g)
-                o_at[m], ou, ovv = _value_and_slopes(table, 3 + m, a, b, c, d, f, g)
+                t_at[m], tu, tvv = _value_and_slopes(cells, m, c, f, g)
+                o_at[m], ou, ovv = _value_and_slopes(cells, 3 + m, c, f, g)
                 for k in range(3):
                     tv[m, k] = tu * du[k] + tvv * dv[k]
                     ov[m, k] = ou * du[k] + ovv * dv[k]
@@ -265,7 +293,7 @@ def _pose_jacobian_blocks(b0, b1, p, R, T, dR, table, n_lon, n_lat, step, W, H, 
             q[lo + j, 0], q[lo + j, 1] = S[FU, j], S[FV, j]
 
 
-def pose_jacobian(p, R, T, dR, table, n_lon, n_lat, step, W, H, tol, max_iterations):
+def pose_jacobian(p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations):
     """(q (N, 2), d q / d(rvec, tvec) (N, 2, 6)) of points p (N, 3) (head frame R p + T; dR (3, 3, 3),
     [i, j, k] = dR_ij / dr_k): KMeansGridModel.project_head's analytic chain per point, dq/dp =
     J_pano(v + t) (I + dt/dv) (I + N do/dv)^-1 N, N = (I - v v^T) / |p - o|, with t, o and their slopes
@@ -273,12 +301,12 @@ def pose_jacobian(p, R, T, dR, table, n_lon, n_lat, step, W, H, tol, max_iterati
     n = p.shape[0]
     q = np.empty((n, 2))
     J = np.empty((n, 2, 6))
-    run_blocks(_pose_jacobian_blocks, n, BLOCK, p, R, T, dR, table, n_lon, n_lat, step, W, H, tol, max_iterations, q, J)
+    run_blocks(_pose_jacobian_blocks, n, BLOCK, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, q, J)
     return q, J
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _unproject_blocks(b0, b1, q, table, n_lon, n_lat, step, W, H, tol, max_iterations, origins, dirs):
+def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, origins, dirs):
     """unproject's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n = q.shape[0]
     S = np.empty((SCRATCH_ROWS, BLOCK))
@@ -290,20 +318,19 @@ def _unproject_blocks(b0, b1, q, table, n_lon, n_lat, step, W, H, tol, max_itera
             s_lon, c_lon = sincos(lon)
             s_lat, c_lat = sincos(lat)
             S[X0, j], S[X1, j], S[X2, j] = c_lat * s_lon, s_lat, c_lat * c_lon
-        _solve(S, hi - lo, True, table, n_lon, n_lat, step, tol, max_iterations)
+        _solve(S, hi - lo, True, cells, n_lon, n_lat, step, tol, max_iterations)
         for j in range(hi - lo):
-            a, b, c, d, f, g = _corners(S[FU, j], S[FV, j], n_lon)
-            wa, wb, wc, wd = (1 - f) * (1 - g), f * (1 - g), (1 - f) * g, f * g
+            c, f, g = _cell(S[FU, j], S[FV, j], n_lon)
             for k in range(3):
                 dirs[lo + j, k] = S[G0 + k, j]
-                origins[lo + j, k] = _read(table, 3 + k, a, b, c, d, wa, wb, wc, wd)
+                origins[lo + j, k] = _value(cells, 3 + k, c, f, g)
 
 
-def unproject(q, table, n_lon, n_lat, step, W, H, tol, max_iterations):
+def unproject(q, cells, n_lon, n_lat, step, W, H, tol, max_iterations):
     """(origins (N, 3), unit directions (N, 3)) of panorama pixels q (N, 2): the direction v with
     v + t(v) parallel to the pixel's bearing d (v = lam d - t(v), |v| = 1: _bearings, _solve), and o(v)."""
     n = q.shape[0]
     origins = np.empty((n, 3))
     dirs = np.empty((n, 3))
-    run_blocks(_unproject_blocks, n, BLOCK, q, table, n_lon, n_lat, step, W, H, tol, max_iterations, origins, dirs)
+    run_blocks(_unproject_blocks, n, BLOCK, q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, origins, dirs)
     return origins, dirs

@@ -160,7 +160,8 @@ class KMeansGridModel(CameraModel):
         if not self._table_built():
             A, O = self._values()
             W = self.node_weights(table_directions())
-            self._cache["table"] = np.ascontiguousarray(np.hstack([W @ A, W @ O]))
+            table = np.ascontiguousarray(np.hstack([W @ A, W @ O]))
+            self._cache["table"], self._cache["cells"] = table, grid_kernel.cell_table(table, *table_shape())
             self._cache["table_key"] = self.intrinsics.tobytes()
         return self._cache["table"]
 
@@ -175,9 +176,11 @@ class KMeansGridModel(CameraModel):
         return 1 << 20 if self._table_built() else CameraModel.batch_points
 
     def _kernel_table(self, max_iterations=50):
-        """(table, n_lon, n_lat, step, W, H, tol, max_iterations): the kernels' arguments after the points."""
+        """(the table's cells, n_lon, n_lat, step, W, H, tol, max_iterations): the kernels' arguments after
+        the points."""
         n_lon, n_lat = table_shape()
-        return (self.table(), n_lon, n_lat, np.deg2rad(TABLE_STEP_DEG), float(self.image_size[0]),
+        self.table()
+        return (self._cache["cells"], n_lon, n_lat, np.deg2rad(TABLE_STEP_DEG), float(self.image_size[0]),
                 float(self.image_size[1]), FIXED_POINT_TOL, max_iterations)
 
     def project_world(self, p_world, rvec=None, tvec=None, jacobian=False):
