@@ -230,7 +230,7 @@ def _pose_jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, 
     S = np.empty((SCRATCH_ROWS, BLOCK))
     tv, ov = np.empty((3, 3)), np.empty((3, 3))
     t_at, o_at = np.empty(3), np.empty(3)
-    A, B = np.empty((3, 3)), np.empty((3, 3))
+    A, B, Ai, Wk = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
         _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iterations)
@@ -263,7 +263,16 @@ def _pose_jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, 
                 for k in range(3):
                     A[r, k] = (1.0 if r == k else 0.0) + B[r, 0] * ov[0, k] + B[r, 1] * ov[1, k] + \
                         B[r, 2] * ov[2, k]
+            # A^-1 once (its adjugate over its determinant) for both pixel rows
             det = _det3(A[0, 0], A[0, 1], A[0, 2], A[1, 0], A[1, 1], A[1, 2], A[2, 0], A[2, 1], A[2, 2])
+            for r in range(3):
+                r1, r2 = (r + 1) % 3, (r + 2) % 3
+                for k in range(3):
+                    k1, k2 = (k + 1) % 3, (k + 2) % 3
+                    Ai[k, r] = (A[r1, k1] * A[r2, k2] - A[r1, k2] * A[r2, k1]) / det
+            for k in range(3):   # dR_k p, for dq/dr_k = dq/dp_head (dR_k p)
+                for c in range(3):
+                    Wk[k, c] = dR[c, 0, k] * p[i, 0] + dR[c, 1, k] * p[i, 1] + dR[c, 2, k] * p[i, 2]
             # the panorama pixel's jacobian at s (not unit)
             hxz2 = s0 * s0 + s2 * s2
             hxz = math.sqrt(hxz2)
@@ -276,17 +285,14 @@ def _pose_jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, 
                 jv0 = P[row][0] * (1.0 + tv[0, 0]) + P[row][1] * tv[1, 0] + P[row][2] * tv[2, 0]
                 jv1 = P[row][0] * tv[0, 1] + P[row][1] * (1.0 + tv[1, 1]) + P[row][2] * tv[2, 1]
                 jv2 = P[row][0] * tv[0, 2] + P[row][1] * tv[1, 2] + P[row][2] * (1.0 + tv[2, 2])
-                # y^T = jv^T A^-1 (solve A^T y = jv), then dq/dp = y^T B
-                y0 = _det3(jv0, A[1, 0], A[2, 0], jv1, A[1, 1], A[2, 1], jv2, A[1, 2], A[2, 2]) / det
-                y1 = _det3(A[0, 0], jv0, A[2, 0], A[0, 1], jv1, A[2, 1], A[0, 2], jv2, A[2, 2]) / det
-                y2 = _det3(A[0, 0], A[1, 0], jv0, A[0, 1], A[1, 1], jv1, A[0, 2], A[1, 2], jv2) / det
+                # y^T = jv^T A^-1, then dq/dp = y^T B
+                y0 = jv0 * Ai[0, 0] + jv1 * Ai[1, 0] + jv2 * Ai[2, 0]
+                y1 = jv0 * Ai[0, 1] + jv1 * Ai[1, 1] + jv2 * Ai[2, 1]
+                y2 = jv0 * Ai[0, 2] + jv1 * Ai[1, 2] + jv2 * Ai[2, 2]
                 for k in range(3):
                     J[i, row, 3 + k] = y0 * B[0, k] + y1 * B[1, k] + y2 * B[2, k]
-                for k in range(3):   # dq/dr_k = dq/dp_head (dR_k p)
-                    w0 = dR[0, 0, k] * p[i, 0] + dR[0, 1, k] * p[i, 1] + dR[0, 2, k] * p[i, 2]
-                    w1 = dR[1, 0, k] * p[i, 0] + dR[1, 1, k] * p[i, 1] + dR[1, 2, k] * p[i, 2]
-                    w2 = dR[2, 0, k] * p[i, 0] + dR[2, 1, k] * p[i, 1] + dR[2, 2, k] * p[i, 2]
-                    J[i, row, k] = J[i, row, 3] * w0 + J[i, row, 4] * w1 + J[i, row, 5] * w2
+                for k in range(3):
+                    J[i, row, k] = J[i, row, 3] * Wk[k, 0] + J[i, row, 4] * Wk[k, 1] + J[i, row, 5] * Wk[k, 2]
         for j in range(hi - lo):   # the pixels of s into two rows (a loop that vectorises), then out
             S[FU, j], S[FV, j] = _pixel(S[GU0, j], S[GU1, j], S[GU2, j], W, H)
         for j in range(hi - lo):
