@@ -16,10 +16,11 @@ normalised Gaussian weights,
 are stored at the nodes u of a table of TABLE_STEP_DEG in longitude and latitude (``table``), and a
 direction's t(v) and o(v) are read bilinearly from its table cell (``table_cells``); the table is linear
 in the nodes' values, so fits read the same weights per point (``weights``) and the compiled kernel
-(kernels/kmeans_grid.py) the table itself. Smooth but at the cell edges, continuous everywhere, seam
-and poles included (the pole rows are single directions). A direction v has the ray o(v) + l v and
-the pixel q = pano(v + t(v)). Projection solves v = normalize(p - o(v)) by
-fixed-point iteration; unprojection solves v + t(v) || sphere_from_pano(q). They invert each other.
+(kernels/kmeans_grid.py) the table itself (as its cells' polynomials, ``cell_table``). Smooth but at
+the cell edges, continuous everywhere, seam and poles included (the pole rows are single directions).
+A direction v has the ray o(v) + l v and the pixel q = pano(v + t(v)). Projection solves
+v = normalize(p - o(v)) by fixed-point iteration; unprojection solves v + t(v) || sphere_from_pano(q).
+They invert each other.
 """
 import functools
 
