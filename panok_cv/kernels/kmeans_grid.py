@@ -271,8 +271,8 @@ def _pose_jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, 
                     k1, k2 = (k + 1) % 3, (k + 2) % 3
                     Ai[k, r] = (A[r1, k1] * A[r2, k2] - A[r1, k2] * A[r2, k1]) / det
             for k in range(3):   # dR_k p, for dq/dr_k = dq/dp_head (dR_k p)
-                for c in range(3):
-                    Wk[k, c] = dR[c, 0, k] * p[i, 0] + dR[c, 1, k] * p[i, 1] + dR[c, 2, k] * p[i, 2]
+                for e in range(3):
+                    Wk[k, e] = dR[e, 0, k] * p[i, 0] + dR[e, 1, k] * p[i, 1] + dR[e, 2, k] * p[i, 2]
             # the panorama pixel's jacobian at s (not unit)
             hxz2 = s0 * s0 + s2 * s2
             hxz = math.sqrt(hxz2)
