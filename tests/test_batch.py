@@ -129,8 +129,8 @@ def test_scheduler_arguments_are_checked():
 def test_a_local_clusters_scheduler_keeps_nothing_per_image(monkeypatch):
     """The driver's memory stays flat in the number of images: after 300 tasks on a local cluster (its
     scheduler in this process) no span keeps more than one submission's metadata (Dask's default span keeps
-    one an image, for good) and Dask's cache of split task keys holds fewer than KEY_CACHE_EVERY keys
-    (100 000 otherwise, one an image). Each task's result comes back with its item."""
+    one an image, for good) and Dask's cache of split task keys holds no more than KEY_CACHE_EVERY keys
+    and those in flight (up to 100 000 otherwise, one an image). Each task's result comes back with its item."""
     import operator
 
     from dask.utils import key_split
