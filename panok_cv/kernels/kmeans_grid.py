@@ -165,7 +165,7 @@ def _solve(S, m, bearings, cells, n_lon, n_lat, step, tol, max_iterations):
     for j in range(m):
         S[ZU, j], S[ZV, j] = _coordinates(S[X0, j], S[X1, j], S[X2, j], n_lat, step)
         S[DONE, j] = 0.0
-    for _ in range(max_iterations):
+    for _ in range(max(1, max_iterations)):   # one evaluation at least: it sets G and F
         if bearings:
             _bearings(S, m, cells, n_lon)
         else:
