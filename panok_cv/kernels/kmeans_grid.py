@@ -318,9 +318,11 @@ def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_itera
     S = np.empty((SCRATCH_ROWS, BLOCK))
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
+        for j in range(hi - lo):   # the pixels into two rows, then their bearings (a loop that vectorises)
+            S[FU, j], S[FV, j] = q[lo + j, 0], q[lo + j, 1]
         for j in range(hi - lo):
-            lon = ((q[lo + j, 0] + 0.5) / W - 0.5) * 2.0 * math.pi
-            lat = ((q[lo + j, 1] + 0.5) / H - 0.5) * math.pi
+            lon = ((S[FU, j] + 0.5) / W - 0.5) * 2.0 * math.pi
+            lat = ((S[FV, j] + 0.5) / H - 0.5) * math.pi
             s_lon, c_lon = sincos(lon)
             s_lat, c_lat = sincos(lat)
             S[X0, j], S[X1, j], S[X2, j] = c_lat * s_lon, s_lat, c_lat * c_lon
