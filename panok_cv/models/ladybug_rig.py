@@ -317,12 +317,11 @@ class LadybugRigModel(CameraModel):
             rot = self._unpack()[0]
             rho = self.inv_stitch_radius
             c = lambda a: np.ascontiguousarray(a, dtype=np.float64)
-            surely_cos, view_cos = self._sight_bounds()
             self._cache["kernel_constants"] = KernelConstants(
                 c(k["C"]), c(k["A"]), c(k["EA"]), c(k["M"]), c(k["K0"]), c(k["K1"]), c(k["B"]), c(k["axis"]), rho,
                 max(rho, 1.0 / FAR_SPHERE_M), c(k["rho_B"]), c(k["rho_B_axis"]), c(k["rho2_BB"]),
                 c(np.linalg.norm(rot, axis=1)), c(k["focal"]), c(k["k1"]), c(k["principal"]), c(k["sensor"]),
-                c(surely_cos), c(view_cos), float(self.image_size[0]),
+                c(k["surely_cos"]), c(k["view_cos"]), float(self.image_size[0]),
                 float(self.image_size[1]))
             self._cache["kernel_constants_key"] = key
         return self._cache["kernel_constants"]
@@ -402,8 +401,8 @@ class LadybugRigModel(CameraModel):
 
     def _camera_constants(self):
         """Per camera (arrays over cameras): the layout's (_layout_constants), M = A^T E A (its fitted
-        rotation in its frame), C, the lens mismatch K0, K1, and the seam scores' constants (stitch origins
-        B); cached for the current intrinsics (small calls are many)."""
+        rotation in its frame), C, the lens mismatch K0, K1, the seam scores' constants (stitch origins
+        B) and the sight bounds (_sight_bounds); cached for the current intrinsics (small calls are many)."""
         key = self.intrinsics.tobytes()
         if self._cache.get("camera_constants_key") != key:
             rot, C, K0, K1, _ = self._unpack()
@@ -411,10 +410,11 @@ class LadybugRigModel(CameraModel):
             A, axis = lay["A"], lay["axis"]
             B, rho = self.stitch_origins(), self.inv_stitch_radius
             E = np.array([cv2.Rodrigues(r.reshape(3, 1))[0] for r in rot])
+            surely_cos, view_cos = self._sight_bounds()
             self._cache["camera_constants"] = {
                 **lay, "M": np.einsum("kji,kjl,klm->kim", A, E, A), "EA": E @ A, "C": C, "K0": K0, "K1": K1,
                 "B": B, "rho_B": rho * B, "rho_B_axis": rho * np.einsum("ij,ij->i", B, axis),
-                "rho2_BB": rho * rho * np.einsum("ij,ij->i", B, B)}
+                "rho2_BB": rho * rho * np.einsum("ij,ij->i", B, B), "surely_cos": surely_cos, "view_cos": view_cos}
             self._cache["camera_constants_key"] = key
         return self._cache["camera_constants"]
 
@@ -448,15 +448,15 @@ class LadybugRigModel(CameraModel):
         point it does not see. cos_axis: the points' cosines off that camera's axis, if known."""
         p = np.asarray(p_head, dtype=np.float64)
         cams = np.broadcast_to(np.asarray(i, np.intp), (len(p),))
+        k = self._camera_constants()
         if cos_axis is None:   # only each point's own camera
-            k = self._camera_constants()
             d = p - k["C"][cams]
             cos_axis = np.einsum("ij,ij->i", d, k["axis"][cams]) / _rownorm(d)
         seen = cos_axis > np.cos(VIEW_LIMIT)
-        check = np.flatnonzero(seen & (cos_axis < self._sight_bounds()[0][cams]))
+        check = np.flatnonzero(seen & (cos_axis < k["surely_cos"][cams]))
         if len(check):
             raw = self.raw_from_head(p[check], cams[check])
-            size = self._camera_constants()["sensor"][cams[check]]
+            size = k["sensor"][cams[check]]
             seen[check] = np.all((raw >= -0.5) & (raw <= size - 0.5), axis=1)
         return seen
 
