@@ -83,11 +83,19 @@ def interpolated_map(model, view, depth):
     mapx, mapy = np.empty((h, w), np.float32), np.empty((h, w), np.float32)
     filled = np.empty(cell_ok.shape, np.int8)
     map_kernel.fill(np.ascontiguousarray(samples), xs, ys, cell_ok, W, MAP_TOLERANCE_PX, mapx, mapy, filled)
+    # the other pixels exact, EXACT_BLOCK_PIXELS or more at a time (a call of fewer runs on one thread),
+    # gathered from bands of cell rows
     band = max(1, EXACT_BLOCK_PIXELS // (MAP_CELL_PX * w))      # rows of cells at a time
+    rest, n_rest = [], 0
     for cy in range(0, len(Y) - 1, band):
         rest_x, rest_y = map_kernel.unfilled_pixels(filled[cy:cy + band], xs, ys[2 * cy:], w, h)
-        if len(rest_x):
-            _exact_pixels(model, view, depth, rest_x, rest_y, mapx, mapy)
+        rest.append((rest_x, rest_y))
+        n_rest += len(rest_x)
+        if n_rest >= EXACT_BLOCK_PIXELS or cy + band >= len(Y) - 1:
+            if n_rest:
+                _exact_pixels(model, view, depth, np.concatenate([x for x, _ in rest]),
+                              np.concatenate([y for _, y in rest]), mapx, mapy)
+            rest, n_rest = [], 0
     return mapx, mapy
 
 
