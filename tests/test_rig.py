@@ -304,3 +304,87 @@ def test_compiled_full_jacobian_against_central_differences(head, tmp_path):
 def cv2_rotation(rvec):
     import cv2
     return cv2.Rodrigues(np.asarray(rvec, float).reshape(3, 1))[0]
+
+
+@pytest.mark.parametrize("head", ["ladybug2", "ladybug5p", "eight", "drifted"])
+def test_map_cells_proven_one_camera_go_through_it_at_every_pixel(head, tmp_path):
+    """kernels.rig.cap_owners (the map cells the owner cells leave): every map cell it gives a camera goes
+    through that camera at every pixel, corners included (the seam rule point by point), for panoramas
+    and a perspective view across the top seams, near (0.6 m) to far, on factory-like heads and one
+    turned, moved and bent well beyond a factory's; and of the cells in one camera that the owner cells
+    leave unproven (their coarse cells leave a band of 2-3 deg at each seam) it proves a quarter or more."""
+    from panok_cv.heads import load_head
+    from panok_cv.kernels import maps as map_kernel
+    from panok_cv.maps import MapView, cell_corners
+    from panok_cv.remap import perspective_matrix, view_rotation
+    layout = load_head(eight_camera_layout(tmp_path / "eight.json") if head == "eight" else
+                       "ladybug2" if head == "drifted" else head)
+    m = LadybugRigModel((1024, 512), layout=layout)
+    if head == "drifted":
+        rng = np.random.default_rng(5)
+        x = m.intrinsics.copy()
+        per = x[:8 * len(layout.cameras)].reshape(-1, 8)
+        per[:, 0:3] += rng.normal(0, np.deg2rad(0.5), per[:, 0:3].shape)
+        per[:, 3:6] += rng.normal(0, 0.005, per[:, 3:6].shape)
+        per[:, 6:8] += rng.normal(0, 0.02, per[:, 6:8].shape)
+        m = m.copy_with(intrinsics=x)
+    views = [MapView(1024, 512, None, np.eye(3)),
+             MapView(320, 240, np.linalg.inv(perspective_matrix((320, 240), 100.0)), view_rotation(20.0, 50.0))]
+    proven = []
+    for view in views:
+        X, Y = cell_corners(view.w), cell_corners(view.h)
+        cy, cx = [a.ravel() for a in np.meshgrid(np.arange(len(Y) - 1), np.arange(len(X) - 1), indexing="ij")]
+        caps = map_kernel.cell_caps(X, Y, cx, cy, *view.kernel_arguments[:3], view.w, view.h)
+        uu, vv = np.meshgrid(np.arange(view.w), np.arange(view.h))
+        d = map_kernel.view_directions(uu.ravel(), vv.ravel(), *view.kernel_arguments)
+        for depth in (0.6, 2.0, m.default_depth(), 1000.0):
+            own = m.camera_of_point(depth * d).reshape(view.h, view.w)
+            proof = rig_kernel.cap_owners(caps, depth, *m._kernel_constants())
+            one = m.one_camera_cells(view, depth, X, Y)
+            coarse = map_kernel.one_camera_cells(X, Y, float(depth), *view.kernel_arguments,
+                                                 *m._owner_cells(1 << 20)[:3])
+            single = 0
+            for i in range(len(cx)):
+                pixels = own[Y[cy[i]]:Y[cy[i] + 1] + 1, X[cx[i]]:X[cx[i] + 1] + 1]
+                for k in (proof[i], one[cy[i], cx[i]]):
+                    assert k < 0 or np.all(pixels == k), (head, depth, view.w, cy[i], cx[i], k)
+                single += pixels.min() == pixels.max()
+            # of the cells in one camera, the share proven: by the owner cells alone, and with the caps
+            proven.append((np.mean(coarse >= 0) * len(cx) / single, np.mean(one >= 0) * len(cx) / single))
+    for before, after in proven:
+        assert after > 0.7 and 1.0 - after < 0.75 * (1.0 - before), proven
+
+
+def test_seam_margins_change_no_faster_than_their_bound():
+    """kernels.rig._margin_lipschitz, the rate the owner cells' and map caps' proofs rest on: for unit
+    axes and stitch origins up to a third of the sphere's radius, the margin score_j - score_m (score: cos
+    of the angle between axis a_k and S - rho B_k) changes between nearby directions S by at most
+    L[j, m] times their angle; and the bound is not loose by more than the stitch origins' terms."""
+    rng = np.random.default_rng(8)
+    for trial in range(20):
+        n_cam = 6
+        axis = rng.normal(size=(n_cam, 3))
+        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+        rho_B = rng.normal(size=(n_cam, 3))
+        rho_B *= rng.uniform(0.0, 0.33 if trial % 2 else 0.01, (n_cam, 1)) / np.linalg.norm(rho_B, axis=1, keepdims=True)
+        L = rig_kernel._margin_lipschitz(axis, rho_B)
+        s = rng.normal(size=(20000, 3))
+        s /= np.linalg.norm(s, axis=1, keepdims=True)
+        step = rng.normal(size=s.shape)
+        step -= np.sum(step * s, axis=1, keepdims=True) * s
+        step *= rng.uniform(1e-4, 0.05, (len(s), 1)) / np.linalg.norm(step, axis=1, keepdims=True)
+        t = s + step
+        t /= np.linalg.norm(t, axis=1, keepdims=True)
+        angle = np.arccos(np.clip(np.sum(s * t, axis=1), -1, 1))
+
+        def scores(v):
+            u = v[:, None, :] - rho_B[None]
+            return np.einsum("nkc,kc->nk", u, axis) / np.linalg.norm(u, axis=2)
+        ds = scores(t) - scores(s)
+        for j in range(n_cam):
+            for m in range(n_cam):
+                if j != m:
+                    rate = np.abs(ds[:, j] - ds[:, m]) / angle
+                    assert rate.max() <= L[j, m], (trial, j, m, rate.max(), L[j, m])
+                    if trial % 2 == 0:      # near-zero origins: the bound is |a_j - a_m| and little more
+                        assert rate.max() > 0.9 * np.linalg.norm(axis[j] - axis[m]) - 0.05

@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from .jit import helper
-from .rig import _cube_cell
+from .rig import CELL_SAFETY, _angle, _cube_cell
 from .threads import run_blocks
 
 DIRECTION_BLOCK = 1024
@@ -70,6 +70,42 @@ def one_camera_cells(X, Y, depth, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, 
     run_blocks(_one_camera_rows, len(Y) - 1, 1, X, Y, float(depth), equirect, Kinv, R, cos_lon, sin_lon, cos_lat,
                sin_lat, int(F), sure_cam, sure_r, out, min_items=2)
     return out
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _view_direction_at(x, y, equirect, Kinv, R, w, h):
+    """_view_direction at a point (x, y) between pixels (the trigonometry itself, not the pixels' tables)."""
+    if equirect:
+        lon, lat = ((x + 0.5) / w - 0.5) * (2.0 * math.pi), ((y + 0.5) / h - 0.5) * math.pi
+        d0, d1, d2 = math.cos(lat) * math.sin(lon), math.sin(lat), math.cos(lat) * math.cos(lon)
+    else:
+        d0 = Kinv[0, 0] * x + Kinv[0, 1] * y + Kinv[0, 2]
+        d1 = Kinv[1, 0] * x + Kinv[1, 1] * y + Kinv[1, 2]
+        d2 = Kinv[2, 0] * x + Kinv[2, 1] * y + Kinv[2, 2]
+        n = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        d0, d1, d2 = d0 / n, d1 / n, d2 / n
+    return (R[0, 0] * d0 + R[1, 0] * d1 + R[2, 0] * d2, R[0, 1] * d0 + R[1, 1] * d1 + R[2, 1] * d2,
+            R[0, 2] * d0 + R[1, 2] * d1 + R[2, 2] * d2)
+
+
+@njit(cache=True, error_model="numpy")
+def cell_caps(X, Y, cx, cy, equirect, Kinv, R, w, h):
+    """(M, 4): per map cell (cx, cy) (M,), a cap holding the head-frame directions of all its points: the
+    unit direction of its middle and the largest angle to its corners, plus CELL_SAFETY. (The largest
+    angle from the middle over a cell of the equirectangular view, a longitude-latitude rectangle, is at a
+    corner: along a meridian and along a parallel the angle to a fixed direction has no inner maximum; a
+    perspective view's cell is a spherical quadrilateral of great-circle arcs, the same.)"""
+    caps = np.empty((len(cx), 4))
+    for i in range(len(cx)):
+        xa, xb, ya, yb = float(X[cx[i]]), float(X[cx[i] + 1]), float(Y[cy[i]]), float(Y[cy[i] + 1])
+        c0, c1, c2 = _view_direction_at(0.5 * (xa + xb), 0.5 * (ya + yb), equirect, Kinv, R, w, h)
+        eps = 0.0
+        for y in (ya, yb):
+            for x in (xa, xb):
+                e0, e1, e2 = _view_direction_at(x, y, equirect, Kinv, R, w, h)
+                eps = max(eps, _angle(c0, c1, c2, e0, e1, e2))
+        caps[i, 0], caps[i, 1], caps[i, 2], caps[i, 3] = c0, c1, c2, eps + CELL_SAFETY
+    return caps
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -819,7 +819,26 @@ def _lens_lipschitz(theta_max, k0, k1):
     return max(radial, 1.0 + tc * (abs(k0) + abs(k1) * theta_max * theta_max))
 
 
-SEES, MISSES, UNSURE = 1, -1, 0
+@njit(cache=True, error_model="numpy")
+def _margin_lipschitz(axis, rho_B):
+    """(n_cam, n_cam): L[j, m] bounds how fast the seam margin score_j - score_m changes per radian of the
+    unit stitched direction S (docs/kernels.md, "Owner cells"): min(|a_j - a_m| + e_j + e_m, 2 / (1 - b)),
+    e_k = b_k / (1 - b_k) + 2 asin(b_k), b_k = |rho B_k| (unit axes a_k)."""
+    n_cam = axis.shape[0]
+    b, e = np.empty(n_cam), np.empty(n_cam)
+    for k in range(n_cam):
+        b[k] = min(1.0 - 1e-6, math.sqrt(rho_B[k, 0] ** 2 + rho_B[k, 1] ** 2 + rho_B[k, 2] ** 2))
+        e[k] = b[k] / (1.0 - b[k]) + 2.0 * math.asin(b[k])
+    L = np.empty((n_cam, n_cam))
+    for j in range(n_cam):
+        for m in range(n_cam):
+            gap = math.sqrt((axis[j, 0] - axis[m, 0]) ** 2 + (axis[j, 1] - axis[m, 1]) ** 2 +
+                            (axis[j, 2] - axis[m, 2]) ** 2)
+            L[j, m] = min(gap + e[j] + e[m], 1.0 / (1.0 - b[j]) + 1.0 / (1.0 - b[m]))
+    return L
+
+
+SEES, MISSES, UNSURE, UNKNOWN = 1, -1, 0, 2
 
 
 @helper
@@ -862,15 +881,13 @@ def _owner_cells_blocks(b0, b1, F, depths, C, A, EA, M, K0, K1, B, axis, rho, rh
     c_norm, gfar, l_hit = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam)
     surely_angle = np.empty(n_cam)
     view_angle = np.arccos(view_cos)
-    b_max = 0.0
     for k in range(n_cam):
         c_norm[k] = math.sqrt(C[k, 0] ** 2 + C[k, 1] ** 2 + C[k, 2] ** 2)
         b = rho * math.sqrt(B[k, 0] ** 2 + B[k, 1] ** 2 + B[k, 2] ** 2)
-        b_max = max(b_max, b)
         l_hit[k] = (1.0 + b) / math.sqrt(max(1e-12, 1.0 - b * b))       # the sphere hit's stretch of angles
         gfar[k] = 1.0 / max(1e-12, 1.0 - rho_far * c_norm[k])            # S -> its sphere point seen from c_k
         surely_angle[k] = min(math.acos(min(1.0, surely_cos[k])), view_angle[k])
-    lipschitz = 2.0 / max(1e-6, 1.0 - b_max)                              # a margin's change per radian of S
+    L = _margin_lipschitz(axis, rho_B)                                  # a margin's change per radian of S
     far = 1e12
     for cell in range(b0, b1):
         c0, c1, c2, eps = _cell_cap(cell, F)
@@ -901,18 +918,19 @@ def _owner_cells_blocks(b0, b1, F, depths, C, A, EA, M, K0, K1, B, axis, rho, rh
                     continue                       # j does not see the cell's points
                 # j's image of any cell point lies within reach[j] of S_j: there a camera that surely sees its
                 # sphere point outscores j (j's image is outside j's region)
-                # (its margin there is then at most score_at[j, j] - score_at[j, m] + lipschitz reach[j]: the
+                # (its margin there is then at most score_at[j, j] - score_at[j, m] + L[j, m] reach[j]: the
                 # bound a gap's candidates must beat, the least over such m)
                 outside, bound = False, np.inf
                 for m in range(n_cam):
                     lead = score_at[j, m] - score_at[j, j]
-                    if m != j and lead > lipschitz * reach[j] + CELL_SAFETY and -lead < bound and \
+                    slack = L[j, m] * reach[j] + CELL_SAFETY
+                    if m != j and lead > slack and slack - lead < bound and \
                             _sight_cap(S[j, 0] / rho_far, S[j, 1] / rho_far, S[j, 2] / rho_far, reach[j] * gfar[m], m,
                                        C, A, M, K0, K1, axis, rot_norm, focal, lens_k1, principal, sensor,
                                        surely_angle, view_angle) == SEES:
-                        outside, bound = True, -lead
+                        outside, bound = True, slack - lead
                 if outside:
-                    gap = max(gap, bound + lipschitz * reach[j] + CELL_SAFETY)
+                    gap = max(gap, bound)
                 else:
                     mask |= 1 << j
                     n_mask += 1
@@ -943,11 +961,11 @@ def _owner_cells_blocks(b0, b1, F, depths, C, A, EA, M, K0, K1, B, axis, rho, rh
                 # the one candidate owns the points: its image lies in its region (it outscores every other
                 # camera within reach of S_k, and surely sees the sphere points there)
                 k = only
-                other = -np.inf
+                leads = True
                 for m in range(n_cam):
-                    if m != k:
-                        other = max(other, score_at[k, m])
-                if score_at[k, k] - other > lipschitz * reach[k] + CELL_SAFETY and \
+                    if m != k and not score_at[k, k] - score_at[k, m] > L[k, m] * reach[k] + CELL_SAFETY:
+                        leads = False
+                if leads and \
                         _sight_cap(S[k, 0] / rho_far, S[k, 1] / rho_far, S[k, 2] / rho_far, reach[k] * gfar[k], k, C,
                                    A, M, K0, K1, axis, rot_norm, focal, lens_k1, principal, sensor, surely_angle,
                                    view_angle) == SEES:
@@ -993,22 +1011,20 @@ def _direction_cells_blocks(b0, b1, F, C, A, M, K0, K1, axis, rho_far, rho_B, rh
     n_cell, n_cam = 6 * F * F, C.shape[0]
     gfar, surely_angle = np.empty(n_cam), np.empty(n_cam)
     view_angle = np.arccos(view_cos)
-    b_max = 0.0
     for k in range(n_cam):
-        b_max = max(b_max, math.sqrt(rho2_BB[k]))
         gfar[k] = 1.0 / max(1e-12, 1.0 - rho_far * math.sqrt(C[k, 0] ** 2 + C[k, 1] ** 2 + C[k, 2] ** 2))
         surely_angle[k] = min(math.acos(min(1.0, surely_cos[k])), view_angle[k])
-    lipschitz = 2.0 / max(1e-6, 1.0 - b_max)
+    L = _margin_lipschitz(axis, rho_B)
     for cell in range(b0, b1):
         c0, c1, c2, eps = _cell_cap(cell, F)
         sc = np.empty(n_cam)
         _scores(c0, c1, c2, axis, rho_B, rho_B_axis, rho2_BB, sc)
         k = np.argmax(sc)
-        other = -np.inf
+        leads = True
         for j in range(n_cam):
-            if j != k:
-                other = max(other, sc[j])
-        if not sc[k] - other > lipschitz * eps + CELL_SAFETY:
+            if j != k and not sc[k] - sc[j] > L[k, j] * eps + CELL_SAFETY:
+                leads = False
+        if not leads:
             continue
         X0, X1, X2 = c0 / rho_far, c1 / rho_far, c2 / rho_far
         sight = _sight_cap(X0, X1, X2, eps * gfar[k], k, C, A, M, K0, K1, axis, rot_norm, focal, lens_k1, principal,
@@ -1034,4 +1050,111 @@ def direction_cells(F, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_B
     owner = np.full(n_cell, -1, np.int8)
     run_blocks(_direction_cells_blocks, n_cell, 1, F, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB,
                rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, owner)
+    return owner
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _cap_owners_blocks(b0, b1, caps, depth, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB,
+                       rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, owner):
+    """cap_owners's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
+    n_cam = C.shape[0]
+    gfar, l_hit, surely_angle = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam)
+    view_angle = np.arccos(view_cos)
+    for k in range(n_cam):
+        b = math.sqrt(rho2_BB[k])
+        l_hit[k] = (1.0 + b) / math.sqrt(max(1e-12, 1.0 - b * b))
+        gfar[k] = 1.0 / max(1e-12, 1.0 - rho_far * math.sqrt(C[k, 0] ** 2 + C[k, 1] ** 2 + C[k, 2] ** 2))
+        surely_angle[k] = min(math.acos(min(1.0, surely_cos[k])), view_angle[k])
+    L = _margin_lipschitz(axis, rho_B)
+    sc = np.empty(n_cam)
+    rad, theta, sight = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam, np.int64)
+    for i in range(b0, b1):
+        x0, x1, x2, eps = depth * caps[i, 0], depth * caps[i, 1], depth * caps[i, 2], caps[i, 3]
+        owner[i] = -1
+        near = True
+        for j in range(n_cam):
+            # the cap's points p (|p - x| <= depth eps) seen from camera j's centre: within rad of x's direction
+            a0, a1, a2 = x0 - C[j, 0], x1 - C[j, 1], x2 - C[j, 2]
+            dist = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+            if not depth * eps < dist:
+                near = False
+                break
+            rad[j] = math.asin(depth * eps / dist) + CELL_SAFETY
+            theta[j] = _angle(a0, a1, a2, axis[j, 0], axis[j, 1], axis[j, 2])
+            sight[j] = UNKNOWN
+        if not near:
+            continue
+        k, owns_seen = -1, False
+        for j in range(n_cam):
+            sight[j] = _sight_cap(x0, x1, x2, rad[j], j, C, A, M, K0, K1, axis, rot_norm, focal, lens_k1, principal,
+                                  sensor, surely_angle, view_angle)
+            if sight[j] == MISSES:
+                continue
+            # j owns none of the points where a camera that surely sees the sphere points within reach of S_j
+            # outscores j there by more than the margin can move; else j is the first that may own one
+            reach = _lens_lipschitz(theta[j] + rad[j], K0[j], K1[j]) * l_hit[j] * rad[j]
+            s0, s1, s2, _, _ = _through(x0, x1, x2, j, C, A, EA, K0, K1, B, rho, W, H)
+            _scores(s0, s1, s2, axis, rho_B, rho_B_axis, rho2_BB, sc)
+            X0, X1, X2 = s0 / rho_far, s1 / rho_far, s2 / rho_far
+            excluded, leads = False, True
+            for m in range(n_cam):
+                if m == j:
+                    continue
+                if sc[m] - sc[j] > L[j, m] * reach + CELL_SAFETY and \
+                        _sight_cap(X0, X1, X2, reach * gfar[m], m, C, A, M, K0, K1, axis, rot_norm, focal, lens_k1,
+                                   principal, sensor, surely_angle, view_angle) == SEES:
+                    excluded = True
+                    break
+                if not sc[j] - sc[m] > L[j, m] * reach + CELL_SAFETY:
+                    leads = False
+            if excluded:
+                continue
+            # j's image of every point it sees lies in its region: j outscores every other camera there, and
+            # either surely sees those sphere points or no other camera sees any of them
+            k = j
+            if leads:
+                owns_seen = _sight_cap(X0, X1, X2, reach * gfar[j], j, C, A, M, K0, K1, axis, rot_norm, focal,
+                                       lens_k1, principal, sensor, surely_angle, view_angle) == SEES
+                for m in range(n_cam):
+                    if not owns_seen and m != j and _sight_cap(X0, X1, X2, reach * gfar[m], m, C, A, M, K0, K1, axis,
+                                                               rot_norm, focal, lens_k1, principal, sensor,
+                                                               surely_angle, view_angle) != MISSES:
+                        break
+                else:
+                    owns_seen = True
+            break
+        if k >= 0 and not owns_seen:
+            continue
+        if k >= 0 and sight[k] == SEES:
+            owner[i] = k            # k owns every point
+            continue
+        # the points k (if any) does not see go through the camera whose axis is the nearest from the centres
+        # where no camera sees them: k's, for every point, and no other camera sees any
+        nearest = np.argmin(theta)
+        for j in range(n_cam):
+            if j != nearest and not theta[nearest] + rad[nearest] < theta[j] - rad[j]:
+                nearest = -1
+                break
+        if nearest < 0 or (k >= 0 and nearest != k) or (k < 0 and sight[nearest] != MISSES):
+            continue
+        for j in range(n_cam):
+            if j != nearest and sight[j] == UNKNOWN:
+                sight[j] = _sight_cap(x0, x1, x2, rad[j], j, C, A, M, K0, K1, axis, rot_norm, focal, lens_k1,
+                                      principal, sensor, surely_angle, view_angle)
+            if j != nearest and sight[j] != MISSES:
+                break
+        else:
+            owner[i] = nearest
+
+
+def cap_owners(caps, depth, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal,
+               lens_k1, principal, sensor, surely_cos, view_cos, W, H):
+    """(N,) int64: per cap of directions (N, 4: unit centre, angular radius), the camera through which the
+    seam rule sends every head-frame point at distance ``depth`` in those directions, proven from bounds as
+    the owner cells' sure tier (docs/kernels.md, "Maps"), or -1. The first camera in the layout's order that
+    may own such a point must own them all (a camera after it may own some too: the first owner wins)."""
+    owner = np.empty(len(caps), np.int64)
+    run_blocks(_cap_owners_blocks, len(caps), 1, np.ascontiguousarray(caps, dtype=np.float64), float(depth), C, A,
+               EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal, lens_k1, principal,
+               sensor, surely_cos, view_cos, W, H, owner)
     return owner

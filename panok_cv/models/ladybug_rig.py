@@ -328,12 +328,20 @@ class LadybugRigModel(CameraModel):
 
     # ---- maps ---------------------------------------------------------------------------------------
     def one_camera_cells(self, view, depth, X, Y):
-        """For maps: the camera through which every pixel of each map cell goes at ``depth``, proven by the
-        owner cells' sure tier (kernels.maps.one_camera_cells), -1 where not."""
+        """For maps: the camera through which every pixel of each map cell goes at ``depth``, -1 where that
+        is not proven: per pixel by the owner cells' sure tier (kernels.maps.one_camera_cells), then for the
+        cells left by a cap holding their directions, at that very depth (kernels.rig.cap_owners)."""
+        out = np.full((len(Y) - 1, len(X) - 1), -1, np.int64)
+        if depth is None:
+            return out
         cells = self._owner_cells(view.w * view.h)
-        if cells[0] == 0 or depth is None:
-            return np.full((len(Y) - 1, len(X) - 1), -1, np.int64)
-        return map_kernel.one_camera_cells(X, Y, float(depth), *view.kernel_arguments, *cells[:3])
+        if cells[0]:
+            out = map_kernel.one_camera_cells(X, Y, float(depth), *view.kernel_arguments, *cells[:3])
+        cy, cx = np.nonzero(out < 0)
+        if len(cx):
+            caps = map_kernel.cell_caps(X, Y, cx, cy, *view.kernel_arguments[:3], view.w, view.h)
+            out[cy, cx] = rig_kernel.cap_owners(caps, depth, *self._kernel_constants())
+        return out
 
     # ---- the raw cameras (for exports) ------------------------------------------------------------
     def head_from_sensor(self, i):
