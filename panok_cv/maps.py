@@ -3,7 +3,7 @@
 The output view (MapView: the ideal equirectangular panorama or a perspective view, rotated) is cut into
 cells of MAP_CELL_PX pixels; the model's exact map is sampled at the cells' corners, edge midpoints and
 centres. A cell is filled by bilinear interpolation of its corners where every pixel of it goes through
-one camera (the model's ``one_camera_cells``: proven from the rig's owner cells; models without seams:
+one camera (the model's ``one_camera_cells``: proven per cell for the rig; models without seams:
 everywhere) and the interpolation is within MAP_TOLERANCE_PX / 2 of the exact map at the five inner
 samples (kernels.maps.fill); every other pixel is the exact map (the model's projection). docs/kernels.md
 ("Maps") gives the error bound and how it is tested.

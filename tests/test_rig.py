@@ -308,11 +308,13 @@ def cv2_rotation(rvec):
 
 @pytest.mark.parametrize("head", ["ladybug2", "ladybug5p", "eight", "drifted"])
 def test_map_cells_proven_one_camera_go_through_it_at_every_pixel(head, tmp_path):
-    """kernels.rig.cap_owners (the map cells the owner cells leave): every map cell it gives a camera goes
-    through that camera at every pixel, corners included (the seam rule point by point), for panoramas
-    and a perspective view across the top seams, near (0.6 m) to far, on factory-like heads and one
-    turned, moved and bent well beyond a factory's; and of the cells in one camera that the owner cells
-    leave unproven (their coarse cells leave a band of 2-3 deg at each seam) it proves a quarter or more."""
+    """The maps' proofs of one camera per cell (LadybugRigModel.one_camera_cells): the owner cells' sure
+    tier under each cell's cap (kernels.rig.sure_cap_cameras) and the caps proven at the map's depth
+    (kernels.rig.cap_owners), each on every cell: every map cell either gives a camera goes through that
+    camera at every pixel, corners included (the seam rule point by point), for panoramas and a
+    perspective view across the top seams, near (0.6 m) to far, on factory-like heads and one turned,
+    moved and bent well beyond a factory's; and of the cells in one camera that the owner cells leave
+    unproven (their coarse cells leave a band of 2-3 deg at each seam) the caps prove a quarter or more."""
     from panok_cv.heads import load_head
     from panok_cv.kernels import maps as map_kernel
     from panok_cv.maps import MapView, cell_corners
@@ -341,12 +343,11 @@ def test_map_cells_proven_one_camera_go_through_it_at_every_pixel(head, tmp_path
             own = m.camera_of_point(depth * d).reshape(view.h, view.w)
             proof = rig_kernel.cap_owners(caps, depth, *m._kernel_constants())
             one = m.one_camera_cells(view, depth, X, Y)
-            coarse = map_kernel.one_camera_cells(X, Y, float(depth), *view.kernel_arguments,
-                                                 *m._owner_cells(1 << 20)[:3])
+            coarse = rig_kernel.sure_cap_cameras(caps, depth, *m._owner_cells(1 << 20)[:3])
             single = 0
             for i in range(len(cx)):
                 pixels = own[Y[cy[i]]:Y[cy[i] + 1] + 1, X[cx[i]]:X[cx[i] + 1] + 1]
-                for k in (proof[i], one[cy[i], cx[i]]):
+                for k in (proof[i], coarse[i], one[cy[i], cx[i]]):
                     assert k < 0 or np.all(pixels == k), (head, depth, view.w, cy[i], cx[i], k)
                 single += pixels.min() == pixels.max()
             # of the cells in one camera, the share proven: by the owner cells alone, and with the caps

@@ -1,5 +1,6 @@
-"""initUndistortRectifyMap's one interpolation path, compiled (numba): which map cells lie inside one
-camera's region, and the bilinear fill of the cells whose exact samples allow it (docs/kernels.md, "Maps").
+"""initUndistortRectifyMap's one interpolation path, compiled (numba): caps of the map cells' directions
+(for the models that prove which cells lie inside one camera's region), and the bilinear fill of the
+cells whose exact samples allow it (docs/kernels.md, "Maps").
 
 A map cell spans the pixels between two corner columns and two corner rows of a grid (MAP_CELL_PX
 apart); the model is sampled exactly at the corners, at the edges' midpoints and at the centre (a grid at
@@ -14,7 +15,7 @@ import numpy as np
 from numba import njit
 
 from .jit import helper
-from .rig import CELL_SAFETY, _angle, _cube_cell
+from .rig import CELL_SAFETY, _angle
 from .threads import run_blocks
 
 DIRECTION_BLOCK = 1024
@@ -36,42 +37,6 @@ def _view_direction(x, y, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat)
             R[0, 2] * d0 + R[1, 2] * d1 + R[2, 2] * d2)
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
-def _one_camera_rows(b0, b1, X, Y, depth, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat, F, sure_cam, sure_r,
-                     out):
-    ncx, ncy = len(X) - 1, len(Y) - 1
-    for cy in range(b0, b1):
-        y_end = Y[cy + 1] + 1 if cy == ncy - 1 else Y[cy + 1]
-        for cx in range(ncx):
-            x_end = X[cx + 1] + 1 if cx == ncx - 1 else X[cx + 1]
-            cam = -2
-            for y in range(Y[cy], y_end):
-                for x in range(X[cx], x_end):
-                    d0, d1, d2 = _view_direction(x, y, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat)
-                    cell = _cube_cell(d0, d1, d2, F)
-                    k = sure_cam[cell] if depth >= sure_r[cell] else -1
-                    if k <= -2:                 # seen by no camera, taken by one
-                        k = -2 - k
-                    if k < 0 or (cam >= 0 and k != cam):
-                        cam = -1
-                        break
-                    cam = k
-                if cam == -1:
-                    break
-            out[cy, cx] = cam
-
-
-def one_camera_cells(X, Y, depth, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat, F, sure_cam, sure_r):
-    """(ncy, ncx) int64: the camera through which every pixel of each map cell goes, by the owner cells'
-    sure tier (kernels.rig.owner_cells: the owner, or the camera that takes points none sees) at the
-    map's depth, or -1 where that is not proven for every pixel. X (ncx + 1,), Y (ncy + 1,): the cells'
-    corner columns and rows."""
-    out = np.full((len(Y) - 1, len(X) - 1), -1, np.int64)
-    run_blocks(_one_camera_rows, len(Y) - 1, 1, X, Y, float(depth), equirect, Kinv, R, cos_lon, sin_lon, cos_lat,
-               sin_lat, int(F), sure_cam, sure_r, out, min_items=2)
-    return out
-
-
 @njit(cache=True, error_model="numpy", inline="always")
 def _view_direction_at(x, y, equirect, Kinv, R, w, h):
     """_view_direction at a point (x, y) between pixels (the trigonometry itself, not the pixels' tables)."""
@@ -88,7 +53,23 @@ def _view_direction_at(x, y, equirect, Kinv, R, w, h):
             R[0, 2] * d0 + R[1, 2] * d1 + R[2, 2] * d2)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
+def _cell_caps_blocks(b0, b1, X, Y, cx, cy, equirect, Kinv, R, w, h, caps):
+    """cell_caps's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
+    row, width, eps = -1, -1.0, 0.0
+    for i in range(b0, b1):
+        xa, xb, ya, yb = float(X[cx[i]]), float(X[cx[i] + 1]), float(Y[cy[i]]), float(Y[cy[i] + 1])
+        c0, c1, c2 = _view_direction_at(0.5 * (xa + xb), 0.5 * (ya + yb), equirect, Kinv, R, w, h)
+        # an equirectangular view's cells of one row and width are one cap turned about the pole
+        if not (equirect and cy[i] == row and xb - xa == width):
+            row, width, eps = cy[i], xb - xa, 0.0
+            for y in (ya, yb):
+                for x in (xa, xb):
+                    e0, e1, e2 = _view_direction_at(x, y, equirect, Kinv, R, w, h)
+                    eps = max(eps, _angle(c0, c1, c2, e0, e1, e2))
+        caps[i, 0], caps[i, 1], caps[i, 2], caps[i, 3] = c0, c1, c2, eps + CELL_SAFETY
+
+
 def cell_caps(X, Y, cx, cy, equirect, Kinv, R, w, h):
     """(M, 4): per map cell (cx, cy) (M,), a cap holding the head-frame directions of all its points: the
     unit direction of its middle and the largest angle to its corners, plus CELL_SAFETY. (The largest
@@ -96,15 +77,8 @@ def cell_caps(X, Y, cx, cy, equirect, Kinv, R, w, h):
     corner: along a meridian and along a parallel the angle to a fixed direction has no inner maximum; a
     perspective view's cell is a spherical quadrilateral of great-circle arcs, the same.)"""
     caps = np.empty((len(cx), 4))
-    for i in range(len(cx)):
-        xa, xb, ya, yb = float(X[cx[i]]), float(X[cx[i] + 1]), float(Y[cy[i]]), float(Y[cy[i] + 1])
-        c0, c1, c2 = _view_direction_at(0.5 * (xa + xb), 0.5 * (ya + yb), equirect, Kinv, R, w, h)
-        eps = 0.0
-        for y in (ya, yb):
-            for x in (xa, xb):
-                e0, e1, e2 = _view_direction_at(x, y, equirect, Kinv, R, w, h)
-                eps = max(eps, _angle(c0, c1, c2, e0, e1, e2))
-        caps[i, 0], caps[i, 1], caps[i, 2], caps[i, 3] = c0, c1, c2, eps + CELL_SAFETY
+    run_blocks(_cell_caps_blocks, len(cx), 1, X, Y, np.ascontiguousarray(cx, dtype=np.int64),
+               np.ascontiguousarray(cy, dtype=np.int64), equirect, Kinv, R, float(w), float(h), caps)
     return caps
 
 

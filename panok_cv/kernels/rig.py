@@ -1158,3 +1158,55 @@ def cap_owners(caps, depth, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, r
                EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal, lens_k1, principal,
                sensor, surely_cos, view_cos, W, H, owner)
     return owner
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _sure_cap_blocks(b0, b1, caps, depth, F, sure_cam, sure_r, owner):
+    """sure_cap_cameras's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
+    for i in range(b0, b1):
+        c0, c1, c2, eps = caps[i, 0], caps[i, 1], caps[i, 2], caps[i, 3]
+        owner[i] = -1
+        a0, a1, a2 = abs(c0), abs(c1), abs(c2)
+        # the face of the middle's largest component (_cube_cell's numbering), its gnomonic coordinates
+        if a0 >= a1 and a0 >= a2:
+            face, m, s, t, rest = (0 if c0 > 0 else 1), a0, c1, c2, max(a1, a2)
+        elif a1 >= a2:
+            face, m, s, t, rest = (2 if c1 > 0 else 3), a1, c0, c2, max(a0, a2)
+        else:
+            face, m, s, t, rest = (4 if c2 > 0 else 5), a2, c0, c1, max(a0, a1)
+        # every direction d of the cap (|d - c| <= eps) has the same largest component (else: not decided
+        # here), and its coordinates d_s / |d_m| within eps sqrt(c_m^2 + c_s^2) / (|c_m| (|c_m| - eps))
+        # of the middle's (|d_s c_m - c_s d_m| <= |d - c| |(c_m, c_s)|)
+        if not m - eps > rest + eps:
+            continue
+        ds = eps * math.sqrt(m * m + s * s) / (m * (m - eps))
+        dt = eps * math.sqrt(m * m + t * t) / (m * (m - eps))
+        i0 = min(max(int((s / m - ds + 1.0) * 0.5 * F), 0), F - 1)
+        i1 = min(max(int((s / m + ds + 1.0) * 0.5 * F), 0), F - 1)
+        j0 = min(max(int((t / m - dt + 1.0) * 0.5 * F), 0), F - 1)
+        j1 = min(max(int((t / m + dt + 1.0) * 0.5 * F), 0), F - 1)
+        cam = -1
+        for ci in range(i0, i1 + 1):
+            for cj in range(j0, j1 + 1):
+                cell = (face * F + ci) * F + cj
+                k = sure_cam[cell] if depth >= sure_r[cell] else -1
+                if k <= -2:                 # seen by no camera, taken by one
+                    k = -2 - k
+                if k < 0 or (cam >= 0 and k != cam):
+                    cam = -2
+                    break
+                cam = k
+            if cam == -2:
+                break
+        owner[i] = max(cam, -1)
+
+
+def sure_cap_cameras(caps, depth, F, sure_cam, sure_r):
+    """(N,) int64: per cap of directions (N, 4: unit centre, angular radius), the camera the owner cells'
+    sure tier (``owner_cells``) gives every cube cell the cap overlaps at distance ``depth`` (the owner, or
+    the camera that takes points none sees), or -1 where they are not one camera or the cap crosses a
+    cube face's edge."""
+    owner = np.empty(len(caps), np.int64)
+    run_blocks(_sure_cap_blocks, len(caps), 1, np.ascontiguousarray(caps, dtype=np.float64), float(depth), int(F),
+               sure_cam, sure_r, owner)
+    return owner

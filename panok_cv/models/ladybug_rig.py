@@ -329,19 +329,18 @@ class LadybugRigModel(CameraModel):
     # ---- maps ---------------------------------------------------------------------------------------
     def one_camera_cells(self, view, depth, X, Y):
         """For maps: the camera through which every pixel of each map cell goes at ``depth``, -1 where that
-        is not proven: per pixel by the owner cells' sure tier (kernels.maps.one_camera_cells), then for the
-        cells left by a cap holding their directions, at that very depth (kernels.rig.cap_owners)."""
-        out = np.full((len(Y) - 1, len(X) - 1), -1, np.int64)
+        is not proven. Per cell, a cap holding the directions of its points (kernels.maps.cell_caps) is
+        looked up in the owner cells' sure tier (kernels.rig.sure_cap_cameras), and the caps that leaves
+        are proven at that very depth (kernels.rig.cap_owners)."""
         if depth is None:
-            return out
+            return np.full((len(Y) - 1, len(X) - 1), -1, np.int64)
+        cy, cx = (a.ravel() for a in np.meshgrid(np.arange(len(Y) - 1), np.arange(len(X) - 1), indexing="ij"))
+        caps = map_kernel.cell_caps(X, Y, cx, cy, *view.kernel_arguments[:3], view.w, view.h)
         cells = self._owner_cells(view.w * view.h)
-        if cells[0]:
-            out = map_kernel.one_camera_cells(X, Y, float(depth), *view.kernel_arguments, *cells[:3])
-        cy, cx = np.nonzero(out < 0)
-        if len(cx):
-            caps = map_kernel.cell_caps(X, Y, cx, cy, *view.kernel_arguments[:3], view.w, view.h)
-            out[cy, cx] = rig_kernel.cap_owners(caps, depth, *self._kernel_constants())
-        return out
+        own = rig_kernel.sure_cap_cameras(caps, depth, *cells[:3]) if cells[0] else np.full(len(caps), -1, np.int64)
+        left = np.flatnonzero(own < 0)
+        own[left] = rig_kernel.cap_owners(caps[left], depth, *self._kernel_constants())
+        return own.reshape(len(Y) - 1, len(X) - 1)
 
     # ---- the raw cameras (for exports) ------------------------------------------------------------
     def head_from_sensor(self, i):
