@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit
 
 from .jit import helper
-from .rig import CELL_SAFETY, _angle
+from .rig import CELL_SAFETY
 from .threads import run_blocks
 
 DIRECTION_BLOCK = 1024
@@ -62,11 +62,12 @@ def _cell_caps_blocks(b0, b1, X, Y, cx, cy, equirect, Kinv, R, w, h, caps):
         c0, c1, c2 = _view_direction_at(0.5 * (xa + xb), 0.5 * (ya + yb), equirect, Kinv, R, w, h)
         # an equirectangular view's cells of one row and width are one cap turned about the pole
         if not (equirect and cy[i] == row and xb - xa == width):
-            row, width, eps = cy[i], xb - xa, 0.0
+            row, width, chord2 = cy[i], xb - xa, 0.0
             for y in (ya, yb):
                 for x in (xa, xb):
                     e0, e1, e2 = _view_direction_at(x, y, equirect, Kinv, R, w, h)
-                    eps = max(eps, _angle(c0, c1, c2, e0, e1, e2))
+                    chord2 = max(chord2, (e0 - c0) ** 2 + (e1 - c1) ** 2 + (e2 - c2) ** 2)
+            eps = 2.0 * math.asin(min(1.0, 0.5 * math.sqrt(chord2)))     # the angle of the longest chord
         caps[i, 0], caps[i, 1], caps[i, 2], caps[i, 3] = c0, c1, c2, eps + CELL_SAFETY
 
 

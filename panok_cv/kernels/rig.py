@@ -1147,6 +1147,9 @@ def _cap_owners_blocks(b0, b1, caps, depth, C, A, EA, M, K0, K1, B, axis, rho, r
             owner[i] = nearest
 
 
+CAPS_PER_THREAD = 64     # a cap's proof takes about a microsecond: a second thread pays from a few dozen
+
+
 def cap_owners(caps, depth, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal,
                lens_k1, principal, sensor, surely_cos, view_cos, W, H):
     """(N,) int64: per cap of directions (N, 4: unit centre, angular radius), the camera through which the
@@ -1156,7 +1159,7 @@ def cap_owners(caps, depth, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, r
     owner = np.empty(len(caps), np.int64)
     run_blocks(_cap_owners_blocks, len(caps), 1, np.ascontiguousarray(caps, dtype=np.float64), float(depth), C, A,
                EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal, lens_k1, principal,
-               sensor, surely_cos, view_cos, W, H, owner)
+               sensor, surely_cos, view_cos, W, H, owner, min_items=CAPS_PER_THREAD)
     return owner
 
 
