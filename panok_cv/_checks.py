@@ -9,7 +9,7 @@ from .errors import InputError, ShapeError
 def as_points(x, dim, name):
     """``x`` as float64 (N, dim), accepting (N, dim), (N, 1, dim) and (1, N, dim) like OpenCV."""
     a = np.asarray(x)
-    if a.dtype == object or not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+    if a.dtype.kind not in "fiu":        # floats, signed and unsigned integers (a kind, not issubdtype: 2 us)
         raise ShapeError(f"{name}: expected a numeric array, got dtype {a.dtype}")
     if a.ndim == 3 and a.shape[1] == 1 and a.shape[2] == dim:
         a = a[:, 0, :]
