@@ -160,8 +160,15 @@ def test_equirect_kernel_is_the_equirectangular_projection(n):
     q = m.projectPoints(p, jacobian=False)[0].reshape(-1, 2)
     ref = CameraModel.project_world(m, p)                   # numpy: pose, then geometry.pano
     assert np.max(np.abs(q - ref)) < 1e-9
+    # the jacobian's kernel against the numpy chain (geometry.pano's dq/dp_head, rotation.chain_pose)
+    qj, J = m.project_world(p, jacobian=True)
+    ref_q, ref_J = CameraModel.project_world(m, p, jacobian=True)
+    assert np.max(np.abs(qj - ref_q)) < 1e-9
+    np.testing.assert_allclose(J, ref_J, rtol=1e-10, atol=1e-10 * np.abs(ref_J).max())
     at_centre = EquirectModel((2048, 1024), tvec=(1.0, -2.0, 0.5))
     assert np.all(np.isnan(at_centre.projectPoints(np.array([[-1.0, 2.0, -0.5]]), jacobian=False)[0]))
+    on_axis = at_centre.projectPoints(np.array([[-1.0, 0.0, -0.5], [-1.0, 2.0, -0.5]]), jacobian="pose")[1]
+    assert np.all(np.isnan(on_axis))                        # the polar axis and the centre: NaN, as numpy
 
 
 @pytest.mark.parametrize("n", [5, 5000])   # one thread, and the parallel blocks
@@ -179,6 +186,14 @@ def test_dlt_kernel_is_the_perspective_projection(n):
     np.testing.assert_allclose(m.projectPoints(p, jacobian=False)[0].reshape(-1, 2), ref, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(m.project_head(p_head), ref, rtol=1e-9, atol=1e-9)
     assert (p_head[:, 2] < 0).any()
+    # the jacobian's kernel (pose and full) against the numpy chain (project_head's, rotation.chain_pose)
+    from panok_cv.models.base import CameraModel
+    for jacobian, cols in (("pose", 6), (True, 11)):
+        qj, J = m.project_world(p, jacobian=jacobian)
+        ref_q, ref_J = CameraModel.project_world(m, p, jacobian=jacobian)
+        assert J.shape == (n, 2, cols)
+        np.testing.assert_allclose(qj, ref_q, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(J, ref_J, rtol=1e-10, atol=1e-10 * np.abs(ref_J).max())
     on_plane = DLTModel((2048, 1024), params=[900.0, 880.0, 3.0, 1030.0, 500.0])   # the head pose: Z = 0 below
     p0 = np.array([[1.0, 2.0, 0.0], [0.0, 0.0, 0.0]])
     q0 = on_plane.projectPoints(p0, jacobian=False)[0].reshape(-1, 2)

@@ -1,9 +1,11 @@
 """The ``dlt`` projection, per point, compiled (numba): room point -> head frame (the pose) -> the
 perspective pixel (fx x + skew y + cx, fy y + cy), x = X / Z, y = Y / Z (models/dlt.py; a point behind
-the principal plane projects through its mirror point, one on it to infinity, as the numpy path)."""
+the principal plane projects through its mirror point, one on it to infinity, as the numpy path), and
+its jacobian: the pose's six columns, and with them the intrinsics' (fx, fy, skew, cx, cy)."""
 import numpy as np
 from numba import njit
 
+from .pose import chain_pose
 from .threads import run_blocks
 
 BLOCK = 1024
@@ -28,3 +30,30 @@ def project_world(p, R, t, K):
     run_blocks(_project_blocks, p.shape[0], BLOCK, p, R, t, float(K[0, 0]), float(K[1, 1]), float(K[0, 1]),
                float(K[0, 2]), float(K[1, 2]), q)
     return q
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _jacobian_blocks(b0, b1, p, R, t, dR, fx, fy, skew, cx, cy, full, q, J):
+    for i in range(b0 * BLOCK, min(p.shape[0], b1 * BLOCK)):
+        p0, p1, p2 = p[i, 0], p[i, 1], p[i, 2]
+        X = R[0, 0] * p0 + R[0, 1] * p1 + R[0, 2] * p2 + t[0]
+        Y = R[1, 0] * p0 + R[1, 1] * p1 + R[1, 2] * p2 + t[1]
+        Z = R[2, 0] * p0 + R[2, 1] * p1 + R[2, 2] * p2 + t[2]
+        x, y, iz = X / Z, Y / Z, 1.0 / Z
+        q[i, 0] = fx * x + skew * y + cx
+        q[i, 1] = fy * y + cy
+        chain_pose(J, i, fx * iz, skew * iz, -(fx * x + skew * y) * iz, 0.0, fy * iz, -fy * y * iz, dR, p0, p1, p2)
+        if full:
+            J[i, 0, 6], J[i, 0, 7], J[i, 0, 8], J[i, 0, 9], J[i, 0, 10] = x, 0.0, y, 1.0, 0.0
+            J[i, 1, 6], J[i, 1, 7], J[i, 1, 8], J[i, 1, 9], J[i, 1, 10] = 0.0, y, 0.0, 0.0, 1.0
+
+
+def jacobian(p, R, t, dR, K, full):
+    """(q (N, 2), J (N, 2, 6) or, full, (N, 2, 11)): the pixels of room points p (N, 3, float64, C order)
+    for the pose p_head = R p + t and the intrinsics K (3, 3, upper triangular), with dq/d[rvec, tvec]
+    (dR (3, 3, 3): dR/dr_k in [:, :, k]) and, full, dq/d[fx, fy, skew, cx, cy] after it."""
+    q = np.empty((p.shape[0], 2))
+    J = np.empty((p.shape[0], 2, 11 if full else 6))
+    run_blocks(_jacobian_blocks, p.shape[0], BLOCK, p, R, t, np.ascontiguousarray(dR), float(K[0, 0]),
+               float(K[1, 1]), float(K[0, 1]), float(K[0, 2]), float(K[1, 2]), bool(full), q, J)
+    return q, J

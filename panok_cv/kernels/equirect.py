@@ -1,12 +1,14 @@
 """The ``equirect`` projection, per point, compiled (numba): room point -> head frame (the pose) ->
-longitude, latitude -> pixel (docs/conventions.md, "The equirectangular panorama"). NaN for a point at
-the head centre, as geometry.pano.pano_from_sphere."""
+longitude, latitude -> pixel (docs/conventions.md, "The equirectangular panorama"), and its jacobian
+(the pose's six columns: the model has no intrinsics). NaN for a point at the head centre, as
+geometry.pano.pano_from_sphere; a NaN jacobian on the polar axis, as geometry.pano.pano_from_head."""
 import math
 
 import numpy as np
 from numba import njit
 
 from .elementary import atan2
+from .pose import chain_pose
 from .threads import run_blocks
 
 BLOCK = 1024
@@ -41,3 +43,31 @@ def project_world(p, R, t, W, H):
     q = np.empty((p.shape[0], 2))
     run_blocks(_project_blocks, p.shape[0], BLOCK, p, R, t, float(W), float(H), q)
     return q
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _pose_jacobian_blocks(b0, b1, p, R, t, dR, W, H, J):
+    """dq/d[rvec, tvec] per point: dq/dp_head (geometry.pano.pano_from_head's), chained through the pose."""
+    ku0, kv0 = W / (2.0 * math.pi), H / math.pi
+    for i in range(b0 * BLOCK, min(p.shape[0], b1 * BLOCK)):
+        p0, p1, p2 = p[i, 0], p[i, 1], p[i, 2]
+        x = R[0, 0] * p0 + R[0, 1] * p1 + R[0, 2] * p2 + t[0]
+        y = R[1, 0] * p0 + R[1, 1] * p1 + R[1, 2] * p2 + t[1]
+        z = R[2, 0] * p0 + R[2, 1] * p1 + R[2, 2] * p2 + t[2]
+        rho2 = x * x + z * z
+        if rho2 == 0.0:
+            for a in range(2):
+                for k in range(6):
+                    J[i, a, k] = np.nan
+            continue
+        rho = math.sqrt(rho2)
+        ku, kv = ku0 / rho2, kv0 / (rho * (rho2 + y * y))
+        chain_pose(J, i, ku * z, 0.0, -ku * x, -kv * x * y, kv * rho2, -kv * z * y, dR, p0, p1, p2)
+
+
+def pose_jacobian(p, R, t, dR, W, H):
+    """(q (N, 2), dq/d[rvec, tvec] (N, 2, 6)) of room points p (N, 3, float64, C order) for the pose
+    p_head = R p + t (dR (3, 3, 3): dR/dr_k in [:, :, k]), panorama W x H."""
+    J = np.empty((p.shape[0], 2, 6))
+    run_blocks(_pose_jacobian_blocks, p.shape[0], BLOCK, p, R, t, np.ascontiguousarray(dR), float(W), float(H), J)
+    return project_world(p, R, t, W, H), J

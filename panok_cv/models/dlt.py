@@ -51,12 +51,12 @@ class DLTModel(CameraModel):
         return q, Jp, Ji
 
     def project_world(self, p_world, rvec=None, tvec=None, jacobian=False):
-        """Without a jacobian in the compiled kernel (kernels/dlt.py); with one, the base class's."""
+        """In the compiled kernel (kernels/dlt.py), with the pose's jacobian or the full one."""
+        R, dR, t = self._pose(rvec, tvec)
+        p = np.ascontiguousarray(p_world, dtype=np.float64).reshape(-1, 3)
         if jacobian:
-            return super().project_world(p_world, rvec, tvec, jacobian)
-        R, _, t = self._pose(rvec, tvec)
-        return dlt_kernel.project_world(np.ascontiguousarray(p_world, dtype=np.float64).reshape(-1, 3), R, t,
-                                        self.K())
+            return dlt_kernel.jacobian(p, R, t, dR, self.K(), jacobian is True)
+        return dlt_kernel.project_world(p, R, t, self.K())
 
     def unproject_head(self, q):
         q = np.asarray(q, dtype=np.float64)

@@ -25,12 +25,13 @@ class EquirectModel(CameraModel):
         return q, J, np.zeros(q.shape[:-1] + (2, 0))
 
     def project_world(self, p_world, rvec=None, tvec=None, jacobian=False):
-        """Without a jacobian in the compiled kernel (kernels/equirect.py); with one, the base class's."""
+        """In the compiled kernel (kernels/equirect.py), the jacobian too (the pose's columns: all there are)."""
+        R, dR, t = self._pose(rvec, tvec)
+        p = np.ascontiguousarray(p_world, dtype=np.float64).reshape(-1, 3)
+        W, H = float(self.image_size[0]), float(self.image_size[1])
         if jacobian:
-            return super().project_world(p_world, rvec, tvec, jacobian)
-        R, _, t = self._pose(rvec, tvec)
-        return equirect_kernel.project_world(np.ascontiguousarray(p_world, dtype=np.float64).reshape(-1, 3), R, t,
-                                             float(self.image_size[0]), float(self.image_size[1]))
+            return equirect_kernel.pose_jacobian(p, R, t, dR, W, H)
+        return equirect_kernel.project_world(p, R, t, W, H)
 
     def unproject_head(self, q):
         d = pano.sphere_from_pano(q, self.image_size, radius=1.0)
