@@ -169,6 +169,11 @@ def test_equirect_kernel_is_the_equirectangular_projection(n):
     assert np.all(np.isnan(at_centre.projectPoints(np.array([[-1.0, 2.0, -0.5]]), jacobian=False)[0]))
     on_axis = at_centre.projectPoints(np.array([[-1.0, 0.0, -0.5], [-1.0, 2.0, -0.5]]), jacobian="pose")[1]
     assert np.all(np.isnan(on_axis))                        # the polar axis and the centre: NaN, as numpy
+    # the unprojection's kernel: geometry.pano's bearings (the poles and the seam's edges included)
+    from panok_cv.geometry import pano
+    qq = np.vstack([rng.uniform([-0.5, -0.5], [2047.5, 1023.5], (n, 2)), [[-0.5, -0.5], [2047.5, 1023.5]]])
+    o, d = m.unprojectPoints(qq)
+    assert not o.any() and np.max(np.abs(d - pano.sphere_from_pano(qq, m.image_size, radius=1.0))) < 1e-15
 
 
 @pytest.mark.parametrize("n", [5, 5000])   # one thread, and the parallel blocks
@@ -194,6 +199,12 @@ def test_dlt_kernel_is_the_perspective_projection(n):
         assert J.shape == (n, 2, cols)
         np.testing.assert_allclose(qj, ref_q, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(J, ref_J, rtol=1e-10, atol=1e-10 * np.abs(ref_J).max())
+    # the unprojection's kernel: K^-1 (u, v, 1), normalised, and back through the projection
+    qq = rng.uniform([-0.5, -0.5], [2047.5, 1023.5], (n, 2))
+    o, d = m.unprojectPoints(qq)
+    ref_d = np.column_stack([qq, np.ones(n)]) @ np.linalg.inv(m.K()).T
+    assert not o.any() and np.max(np.abs(d - ref_d / np.linalg.norm(ref_d, axis=1, keepdims=True))) < 1e-15
+    np.testing.assert_allclose(m.project_head(d), qq, atol=1e-9)
     on_plane = DLTModel((2048, 1024), params=[900.0, 880.0, 3.0, 1030.0, 500.0])   # the head pose: Z = 0 below
     p0 = np.array([[1.0, 2.0, 0.0], [0.0, 0.0, 0.0]])
     q0 = on_plane.projectPoints(p0, jacobian=False)[0].reshape(-1, 2)

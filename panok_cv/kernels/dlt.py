@@ -1,7 +1,10 @@
 """The ``dlt`` projection, per point, compiled (numba): room point -> head frame (the pose) -> the
 perspective pixel (fx x + skew y + cx, fy y + cy), x = X / Z, y = Y / Z (models/dlt.py; a point behind
 the principal plane projects through its mirror point, one on it to infinity, as the numpy path), and
-its jacobian: the pose's six columns, and with them the intrinsics' (fx, fy, skew, cx, cy)."""
+its jacobian: the pose's six columns, and with them the intrinsics' (fx, fy, skew, cx, cy); and the
+pixels' unit rays K^-1 (u, v, 1) / |K^-1 (u, v, 1)|."""
+import math
+
 import numpy as np
 from numba import njit
 
@@ -57,3 +60,21 @@ def jacobian(p, R, t, dR, K, full):
     run_blocks(_jacobian_blocks, p.shape[0], BLOCK, p, R, t, np.ascontiguousarray(dR), float(K[0, 0]),
                float(K[1, 1]), float(K[0, 1]), float(K[0, 2]), float(K[1, 2]), bool(full), q, J)
     return q, J
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _unproject_blocks(b0, b1, q, Kinv, d):
+    for i in range(b0 * BLOCK, min(q.shape[0], b1 * BLOCK)):
+        u, v = q[i, 0], q[i, 1]
+        d0 = Kinv[0, 0] * u + Kinv[0, 1] * v + Kinv[0, 2]
+        d1 = Kinv[1, 0] * u + Kinv[1, 1] * v + Kinv[1, 2]
+        d2 = Kinv[2, 0] * u + Kinv[2, 1] * v + Kinv[2, 2]
+        n = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        d[i, 0], d[i, 1], d[i, 2] = d0 / n, d1 / n, d2 / n
+
+
+def unproject(q, K):
+    """(N, 3) unit head-frame rays of pixels q (N, 2, float64, C order) through the intrinsics K (3, 3)."""
+    d = np.empty((q.shape[0], 3))
+    run_blocks(_unproject_blocks, q.shape[0], BLOCK, q, np.ascontiguousarray(np.linalg.inv(K)), d)
+    return d

@@ -1,13 +1,13 @@
 """The ``equirect`` projection, per point, compiled (numba): room point -> head frame (the pose) ->
 longitude, latitude -> pixel (docs/conventions.md, "The equirectangular panorama"), and its jacobian
-(the pose's six columns: the model has no intrinsics). NaN for a point at the head centre, as
+(the pose's six columns: the model has no intrinsics), and the pixels' unit bearings. NaN for a point at the head centre, as
 geometry.pano.pano_from_sphere; a NaN jacobian on the polar axis, as geometry.pano.pano_from_head."""
 import math
 
 import numpy as np
 from numba import njit
 
-from .elementary import atan2
+from .elementary import atan2, sincos
 from .pose import chain_pose
 from .threads import run_blocks
 
@@ -71,3 +71,19 @@ def pose_jacobian(p, R, t, dR, W, H):
     J = np.empty((p.shape[0], 2, 6))
     run_blocks(_pose_jacobian_blocks, p.shape[0], BLOCK, p, R, t, np.ascontiguousarray(dR), float(W), float(H), J)
     return project_world(p, R, t, W, H), J
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _unproject_blocks(b0, b1, q, W, H, d):
+    for i in range(b0 * BLOCK, min(q.shape[0], b1 * BLOCK)):
+        s_lon, c_lon = sincos(((q[i, 0] + 0.5) / W - 0.5) * (2.0 * math.pi))
+        s_lat, c_lat = sincos(((q[i, 1] + 0.5) / H - 0.5) * math.pi)
+        d[i, 0], d[i, 1], d[i, 2] = c_lat * s_lon, s_lat, c_lat * c_lon
+
+
+def unproject(q, W, H):
+    """(N, 3) unit head-frame bearings of panorama pixels q (N, 2, float64, C order) of a W x H panorama
+    (geometry.pano.sphere_from_pano's)."""
+    d = np.empty((q.shape[0], 3))
+    run_blocks(_unproject_blocks, q.shape[0], BLOCK, q, float(W), float(H), d)
+    return d

@@ -59,9 +59,7 @@ class DLTModel(CameraModel):
         return dlt_kernel.project_world(p, R, t, self.K())
 
     def unproject_head(self, q):
-        q = np.asarray(q, dtype=np.float64)
-        d = np.column_stack([q, np.ones(len(q))]) @ np.linalg.inv(self.K()).T
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        d = dlt_kernel.unproject(np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 2), self.K())
         return np.zeros_like(d), d
 
     def in_domain(self, p_head):

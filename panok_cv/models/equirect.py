@@ -34,7 +34,7 @@ class EquirectModel(CameraModel):
         return equirect_kernel.project_world(p, R, t, W, H)
 
     def unproject_head(self, q):
-        d = pano.sphere_from_pano(q, self.image_size, radius=1.0)
+        d = equirect_kernel.unproject(np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 2), *self.image_size)
         return np.zeros_like(d), d
 
     @classmethod
