@@ -152,25 +152,29 @@ def test_the_registry_names_its_builtin_models_without_importing_them():
 
 @pytest.mark.parametrize("n", [5, 5000])   # one thread, and the parallel blocks
 def test_equirect_kernel_is_the_equirectangular_projection(n):
-    from panok_cv.models.base import CameraModel
+    """kernels/equirect.py (projection, its jacobian, unprojection; projectPoints and project_head)
+    against geometry.pano's numpy functions and rotation.chain_pose, the head centre and the polar axis
+    included."""
+    from panok_cv.geometry import pano, rotation
     from panok_cv.models.equirect import EquirectModel
     rng = np.random.default_rng(n)
     m = EquirectModel((2048, 1024), rvec=rng.normal(size=3), tvec=rng.normal(size=3))
     p = rng.normal(size=(n, 3)) * 3
-    q = m.projectPoints(p, jacobian=False)[0].reshape(-1, 2)
-    ref = CameraModel.project_world(m, p)                   # numpy: pose, then geometry.pano
-    assert np.max(np.abs(q - ref)) < 1e-9
-    # the jacobian's kernel against the numpy chain (geometry.pano's dq/dp_head, rotation.chain_pose)
+    p_head = m.head_from_world(p)
+    ref_q, ref_Jp = pano.pano_from_head(p_head, m.image_size, jacobian=True)
+    ref_J = rotation.chain_pose(ref_Jp, rotation.rotation_and_jacobian(m.rvec)[1], p)
+    assert np.max(np.abs(m.projectPoints(p, jacobian=False)[0].reshape(-1, 2) - ref_q)) < 1e-9
+    assert np.max(np.abs(m.project_head(p_head) - ref_q)) < 1e-9
     qj, J = m.project_world(p, jacobian=True)
-    ref_q, ref_J = CameraModel.project_world(m, p, jacobian=True)
     assert np.max(np.abs(qj - ref_q)) < 1e-9
     np.testing.assert_allclose(J, ref_J, rtol=1e-10, atol=1e-10 * np.abs(ref_J).max())
+    np.testing.assert_allclose(m.project_head(p_head, jacobian=True)[1], ref_Jp, rtol=1e-10,
+                               atol=1e-10 * np.abs(ref_Jp).max())
     at_centre = EquirectModel((2048, 1024), tvec=(1.0, -2.0, 0.5))
     assert np.all(np.isnan(at_centre.projectPoints(np.array([[-1.0, 2.0, -0.5]]), jacobian=False)[0]))
     on_axis = at_centre.projectPoints(np.array([[-1.0, 0.0, -0.5], [-1.0, 2.0, -0.5]]), jacobian="pose")[1]
     assert np.all(np.isnan(on_axis))                        # the polar axis and the centre: NaN, as numpy
     # the unprojection's kernel: geometry.pano's bearings (the poles and the seam's edges included)
-    from panok_cv.geometry import pano
     qq = np.vstack([rng.uniform([-0.5, -0.5], [2047.5, 1023.5], (n, 2)), [[-0.5, -0.5], [2047.5, 1023.5]]])
     o, d = m.unprojectPoints(qq)
     assert not o.any() and np.max(np.abs(d - pano.sphere_from_pano(qq, m.image_size, radius=1.0))) < 1e-15
@@ -178,39 +182,46 @@ def test_equirect_kernel_is_the_equirectangular_projection(n):
 
 @pytest.mark.parametrize("n", [5, 5000])   # one thread, and the parallel blocks
 def test_dlt_kernel_is_the_perspective_projection(n):
-    """kernels/dlt.py (projectPoints, and project_head of head-frame points) against the numpy path
-    (the pose, then the jacobian branch of models/dlt.project_head), points behind the principal plane
-    (the mirror point) and on it (infinite) included."""
+    """kernels/dlt.py (projection, pose and full jacobians, unprojection; projectPoints and project_head)
+    against the perspective camera written out here and rotation.chain_pose, points behind the principal
+    plane (the mirror point) and on it (infinite) included."""
+    from panok_cv.geometry import rotation
     from panok_cv.models.dlt import DLTModel
     rng = np.random.default_rng(n)
-    m = DLTModel((2048, 1024), rvec=rng.normal(size=3), tvec=rng.normal(size=3),
-                 params=[900.0, 880.0, 3.0, 1030.0, 500.0])
+    fx, fy, s, cx, cy = 900.0, 880.0, 3.0, 1030.0, 500.0
+    m = DLTModel((2048, 1024), rvec=rng.normal(size=3), tvec=rng.normal(size=3), params=[fx, fy, s, cx, cy])
     p = rng.normal(size=(n, 3)) * 3
     p_head = m.head_from_world(p)
-    ref = m.project_head(p_head, jacobian=True)[0]
+    X, Y, Z = p_head.T
+    x, y = X / Z, Y / Z
+    ref = np.column_stack([fx * x + s * y + cx, fy * y + cy])
+    ref_Jp = np.zeros((n, 2, 3))
+    ref_Jp[:, 0] = np.column_stack([fx / Z, s / Z, -(fx * x + s * y) / Z])
+    ref_Jp[:, 1] = np.column_stack([np.zeros(n), fy / Z, -fy * y / Z])
+    ref_Ji = np.zeros((n, 2, 5))
+    ref_Ji[:, 0] = np.column_stack([x, np.zeros(n), y, np.ones(n), np.zeros(n)])
+    ref_Ji[:, 1] = np.column_stack([np.zeros(n), y, np.zeros(n), np.zeros(n), np.ones(n)])
+    ref_J = np.concatenate([rotation.chain_pose(ref_Jp, rotation.rotation_and_jacobian(m.rvec)[1], p), ref_Ji], axis=2)
     np.testing.assert_allclose(m.projectPoints(p, jacobian=False)[0].reshape(-1, 2), ref, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(m.project_head(p_head), ref, rtol=1e-9, atol=1e-9)
     assert (p_head[:, 2] < 0).any()
-    # the jacobian's kernel (pose and full) against the numpy chain (project_head's, rotation.chain_pose)
-    from panok_cv.models.base import CameraModel
     for jacobian, cols in (("pose", 6), (True, 11)):
         qj, J = m.project_world(p, jacobian=jacobian)
-        ref_q, ref_J = CameraModel.project_world(m, p, jacobian=jacobian)
         assert J.shape == (n, 2, cols)
-        np.testing.assert_allclose(qj, ref_q, rtol=1e-9, atol=1e-9)
-        np.testing.assert_allclose(J, ref_J, rtol=1e-10, atol=1e-10 * np.abs(ref_J).max())
+        np.testing.assert_allclose(qj, ref, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(J, ref_J[:, :, :cols], rtol=1e-10, atol=1e-10 * np.abs(ref_J).max())
+    _, Jp, Ji = m.project_head(p_head, jacobian=True)
+    np.testing.assert_allclose(np.concatenate([Jp, Ji], axis=2), np.concatenate([ref_Jp, ref_Ji], axis=2),
+                               rtol=1e-10, atol=1e-10 * np.abs(ref_J).max())
     # the unprojection's kernel: K^-1 (u, v, 1), normalised, and back through the projection
     qq = rng.uniform([-0.5, -0.5], [2047.5, 1023.5], (n, 2))
     o, d = m.unprojectPoints(qq)
     ref_d = np.column_stack([qq, np.ones(n)]) @ np.linalg.inv(m.K()).T
     assert not o.any() and np.max(np.abs(d - ref_d / np.linalg.norm(ref_d, axis=1, keepdims=True))) < 1e-15
     np.testing.assert_allclose(m.project_head(d), qq, atol=1e-9)
-    on_plane = DLTModel((2048, 1024), params=[900.0, 880.0, 3.0, 1030.0, 500.0])   # the head pose: Z = 0 below
-    p0 = np.array([[1.0, 2.0, 0.0], [0.0, 0.0, 0.0]])
-    q0 = on_plane.projectPoints(p0, jacobian=False)[0].reshape(-1, 2)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ref0 = on_plane.project_head(p0, jacobian=True)[0]
-    assert np.array_equal(q0, ref0, equal_nan=True) and not np.isfinite(q0).any()
+    on_plane = DLTModel((2048, 1024), params=[fx, fy, s, cx, cy])   # the head pose: Z = 0 below
+    q0 = on_plane.projectPoints(np.array([[1.0, 2.0, 0.0], [0.0, 0.0, 0.0]]), jacobian=False)[0].reshape(-1, 2)
+    assert np.isinf(q0[0]).all() and np.isnan(q0[1]).all()        # on the plane: infinite; the centre: 0/0
 
 
 def test_kmeans_grid_kernel_reads_the_same_table_as_the_fits(fitted, rng):

@@ -16,6 +16,7 @@ from ..geometry import pano, rotation, point_on_ray_at_distance
 from ..maps import MapView, interpolated_map
 
 IDENTITY, ZERO = np.eye(3), np.zeros(3)   # the pose of head-frame points, for kernels that take one
+NO_TURN = np.zeros((3, 3, 3))             # ... and its rotation's derivatives (unused: the tvec columns are d/dp_head)
 BUILD_AFTER_POINTS = 4096   # a model's derived kernel data is built once its calls with the same values reach this
 
 

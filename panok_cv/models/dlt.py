@@ -10,7 +10,7 @@ import numpy as np
 from ..fitting import FitResult, parameter_covariance
 from ..kernels import dlt as dlt_kernel
 from ..photogrammetry import dlt_decompose, dlt_solve
-from .base import IDENTITY, ZERO, CameraModel
+from .base import IDENTITY, NO_TURN, ZERO, CameraModel
 from .registry import register
 
 
@@ -28,27 +28,12 @@ class DLTModel(CameraModel):
         return np.array([[fx, s, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
     def project_head(self, p_head, jacobian=False):
-        p = np.ascontiguousarray(p_head, dtype=np.float64)
-        if not jacobian:        # the compiled kernel, the head frame being the pose (I, 0)
+        """The compiled kernel with the head frame as the pose (I, 0): its tvec columns are d/dp_head."""
+        p = np.ascontiguousarray(p_head, dtype=np.float64).reshape(-1, 3)
+        if not jacobian:
             return dlt_kernel.project_world(p, IDENTITY, ZERO, self.K())
-        fx, fy, s, cx, cy = self.intrinsics
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x = p[:, 0] / p[:, 2]
-            y = p[:, 1] / p[:, 2]
-        q = np.column_stack([fx * x + s * y + cx, fy * y + cy])
-        n = len(p)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            iz = 1.0 / p[:, 2]
-        Jp = np.zeros((n, 2, 3))
-        Jp[:, 0, 0] = fx * iz
-        Jp[:, 0, 1] = s * iz
-        Jp[:, 0, 2] = -(fx * x + s * y) * iz
-        Jp[:, 1, 1] = fy * iz
-        Jp[:, 1, 2] = -fy * y * iz
-        Ji = np.zeros((n, 2, 5))
-        Ji[:, 0, 0], Ji[:, 0, 2], Ji[:, 0, 3] = x, y, 1.0
-        Ji[:, 1, 1], Ji[:, 1, 4] = y, 1.0
-        return q, Jp, Ji
+        q, J = dlt_kernel.jacobian(p, IDENTITY, ZERO, NO_TURN, self.K(), True)
+        return q, J[:, :, 3:6], J[:, :, 6:]
 
     def project_world(self, p_world, rvec=None, tvec=None, jacobian=False):
         """In the compiled kernel (kernels/dlt.py), with the pose's jacobian or the full one."""

@@ -5,7 +5,7 @@ import numpy as np
 from ..fitting import refine, spherical_pose
 from ..geometry import pano
 from ..kernels import equirect as equirect_kernel
-from .base import CameraModel
+from .base import IDENTITY, NO_TURN, ZERO, CameraModel
 from .registry import register
 
 
@@ -19,10 +19,13 @@ class EquirectModel(CameraModel):
         return []
 
     def project_head(self, p_head, jacobian=False):
+        """The compiled kernel with the head frame as the pose (I, 0): its tvec columns are d/dp_head."""
+        p = np.ascontiguousarray(p_head, dtype=np.float64).reshape(-1, 3)
+        W, H = float(self.image_size[0]), float(self.image_size[1])
         if not jacobian:
-            return pano.pano_from_head(p_head, self.image_size)
-        q, J = pano.pano_from_head(p_head, self.image_size, jacobian=True)
-        return q, J, np.zeros(q.shape[:-1] + (2, 0))
+            return equirect_kernel.project_world(p, IDENTITY, ZERO, W, H)
+        q, J = equirect_kernel.pose_jacobian(p, IDENTITY, ZERO, NO_TURN, W, H)
+        return q, J[:, :, 3:6], np.zeros((len(p), 2, 0))
 
     def project_world(self, p_world, rvec=None, tvec=None, jacobian=False):
         """In the compiled kernel (kernels/equirect.py), the jacobian too (the pose's columns: all there are)."""
