@@ -178,6 +178,16 @@ def test_sensor_margin_is_positive_exactly_where_the_camera_sees(head):
         np.testing.assert_allclose(margin[seen][left], raw[left, 0] + 0.5, atol=1e-9)
 
 
+def drifted(m, rng):
+    """The model m with its cameras turned, moved and bent well beyond a factory's (0.5 deg, 5 mm, 2 %)."""
+    x = m.intrinsics.copy()
+    per = x[:8 * len(m.layout.cameras)].reshape(-1, 8)
+    per[:, 0:3] += rng.normal(0, np.deg2rad(0.5), per[:, 0:3].shape)
+    per[:, 3:6] += rng.normal(0, 0.005, per[:, 3:6].shape)
+    per[:, 6:8] += rng.normal(0, 0.02, per[:, 6:8].shape)
+    return m.copy_with(intrinsics=x)
+
+
 def eight_camera_layout(path):
     """Seven side cameras on a 5 cm ring and a top camera: more cameras than the table holds."""
     import json
@@ -236,13 +246,7 @@ def test_beyond_a_cameras_view_limit_nothing_lands_on_its_sensor(head, tmp_path)
     from panok_cv.models.ladybug_rig import VIEW_LIMIT
     layout = load_head(eight_camera_layout(tmp_path / "eight.json") if head == "eight" else head)
     rng = np.random.default_rng(11)
-    m = LadybugRigModel((2048, 1024), layout=layout)
-    x = m.intrinsics.copy()
-    per = x[:8 * len(layout.cameras)].reshape(-1, 8)
-    per[:, 0:3] += rng.normal(0, np.deg2rad(0.5), per[:, 0:3].shape)
-    per[:, 3:6] += rng.normal(0, 0.005, per[:, 3:6].shape)
-    per[:, 6:8] += rng.normal(0, 0.02, per[:, 6:8].shape)
-    m = m.copy_with(intrinsics=x)
+    m = drifted(LadybugRigModel((2048, 1024), layout=layout), rng)
     limit = np.arccos(m._sight_bounds()[1])
     k_const = m._camera_constants()
     assert np.all(limit <= VIEW_LIMIT) and np.any(limit < VIEW_LIMIT - np.deg2rad(10))
@@ -273,12 +277,9 @@ def test_compiled_full_jacobian_against_central_differences(head, tmp_path):
     from panok_cv.heads import load_head
     layout = load_head(eight_camera_layout(tmp_path / "eight.json") if head == "eight" else head)
     rng = np.random.default_rng(7)
-    m = LadybugRigModel((2048, 1024), rvec=rng.normal(0, 0.2, 3), tvec=rng.normal(0, 0.3, 3), layout=layout)
+    m = drifted(LadybugRigModel((2048, 1024), rvec=rng.normal(0, 0.2, 3), tvec=rng.normal(0, 0.3, 3), layout=layout),
+                rng)
     x = m.intrinsics.copy()
-    per = x[:8 * len(layout.cameras)].reshape(-1, 8)
-    per[:, 0:3] += rng.normal(0, np.deg2rad(0.5), per[:, 0:3].shape)
-    per[:, 3:6] += rng.normal(0, 0.005, per[:, 3:6].shape)
-    per[:, 6:8] += rng.normal(0, 0.02, per[:, 6:8].shape)
     x[-1] = 1.0 / 4.0
     m = m.copy_with(intrinsics=x)
     d = rng.normal(size=(300, 3))
@@ -323,13 +324,7 @@ def test_map_cells_proven_one_camera_go_through_it_at_every_pixel(head, tmp_path
                        "ladybug2" if head == "drifted" else head)
     m = LadybugRigModel((1024, 512), layout=layout)
     if head == "drifted":
-        rng = np.random.default_rng(5)
-        x = m.intrinsics.copy()
-        per = x[:8 * len(layout.cameras)].reshape(-1, 8)
-        per[:, 0:3] += rng.normal(0, np.deg2rad(0.5), per[:, 0:3].shape)
-        per[:, 3:6] += rng.normal(0, 0.005, per[:, 3:6].shape)
-        per[:, 6:8] += rng.normal(0, 0.02, per[:, 6:8].shape)
-        m = m.copy_with(intrinsics=x)
+        m = drifted(m, np.random.default_rng(5))
     views = [MapView(1024, 512, None, np.eye(3)),
              MapView(320, 240, np.linalg.inv(perspective_matrix((320, 240), 100.0)), view_rotation(20.0, 50.0))]
     proven = []

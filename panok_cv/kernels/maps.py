@@ -22,35 +22,42 @@ DIRECTION_BLOCK = 1024
 
 
 @helper
+def _perspective_ray(Kinv, x, y):
+    """K^-1 (x, y, 1), normalised."""
+    d0 = Kinv[0, 0] * x + Kinv[0, 1] * y + Kinv[0, 2]
+    d1 = Kinv[1, 0] * x + Kinv[1, 1] * y + Kinv[1, 2]
+    d2 = Kinv[2, 0] * x + Kinv[2, 1] * y + Kinv[2, 2]
+    n = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    return d0 / n, d1 / n, d2 / n
+
+
+@helper
+def _head_from_view(R, d0, d1, d2):
+    """R^T d: a view direction in the head frame."""
+    return (R[0, 0] * d0 + R[1, 0] * d1 + R[2, 0] * d2, R[0, 1] * d0 + R[1, 1] * d1 + R[2, 1] * d2,
+            R[0, 2] * d0 + R[1, 2] * d1 + R[2, 2] * d2)
+
+
+@helper
 def _view_direction(x, y, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat):
     """The head-frame unit direction R^T d of the view's pixel (x, y): d from the ideal panorama's
     longitude and latitude tables (equirect) or K^-1 (x, y, 1) normalised."""
     if equirect:
         d0, d1, d2 = cos_lat[y] * sin_lon[x], sin_lat[y], cos_lat[y] * cos_lon[x]
     else:
-        d0 = Kinv[0, 0] * x + Kinv[0, 1] * y + Kinv[0, 2]
-        d1 = Kinv[1, 0] * x + Kinv[1, 1] * y + Kinv[1, 2]
-        d2 = Kinv[2, 0] * x + Kinv[2, 1] * y + Kinv[2, 2]
-        n = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        d0, d1, d2 = d0 / n, d1 / n, d2 / n
-    return (R[0, 0] * d0 + R[1, 0] * d1 + R[2, 0] * d2, R[0, 1] * d0 + R[1, 1] * d1 + R[2, 1] * d2,
-            R[0, 2] * d0 + R[1, 2] * d1 + R[2, 2] * d2)
+        d0, d1, d2 = _perspective_ray(Kinv, x, y)
+    return _head_from_view(R, d0, d1, d2)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@helper
 def _view_direction_at(x, y, equirect, Kinv, R, w, h):
     """_view_direction at a point (x, y) between pixels (the trigonometry itself, not the pixels' tables)."""
     if equirect:
         lon, lat = ((x + 0.5) / w - 0.5) * (2.0 * math.pi), ((y + 0.5) / h - 0.5) * math.pi
         d0, d1, d2 = math.cos(lat) * math.sin(lon), math.sin(lat), math.cos(lat) * math.cos(lon)
     else:
-        d0 = Kinv[0, 0] * x + Kinv[0, 1] * y + Kinv[0, 2]
-        d1 = Kinv[1, 0] * x + Kinv[1, 1] * y + Kinv[1, 2]
-        d2 = Kinv[2, 0] * x + Kinv[2, 1] * y + Kinv[2, 2]
-        n = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        d0, d1, d2 = d0 / n, d1 / n, d2 / n
-    return (R[0, 0] * d0 + R[1, 0] * d1 + R[2, 0] * d2, R[0, 1] * d0 + R[1, 1] * d1 + R[2, 1] * d2,
-            R[0, 2] * d0 + R[1, 2] * d1 + R[2, 2] * d2)
+        d0, d1, d2 = _perspective_ray(Kinv, x, y)
+    return _head_from_view(R, d0, d1, d2)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
