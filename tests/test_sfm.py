@@ -287,13 +287,15 @@ def _assert_same_sfm_outputs(a, b):
     equal (read through pycolmap: SQLite's pages depend on the order rows were written); images/ and
     masks/ byte for byte (runs without the rig refinement: refined, they are rendered through each
     run's refined rig, which carries the mapping's noise); the head poses relative to the first panorama
-    within 2e-3 (rotation entries, metres). COLMAP's mapping itself is multi-threaded and not reproducible
+    within 2e-3 (rotation entries; metres, after the scales' ratio). COLMAP's mapping itself is multi-threaded and not reproducible
     from one run to the next even on one database in one process: usually the poses differ by ~1e-7, but
     one fresh-clone run in a few triangulated one point more (1962 against 1961) and the poses moved by
     3e-4, and another started from a different pair (1962 against 1949 points), which puts COLMAP's world
-    frame (its gauge: the first pair's) elsewhere. So the features are compared exactly, the poses
-    relative to each other (what the reconstruction determines) to COLMAP's own repeatability, not the
-    bytes of sparse/."""
+    frame (its gauge: the first pair's) elsewhere; and a fresh-clone run's two mappings found metric
+    scales 1 % apart (the rig views' centimetre baselines set the scale: the rig accuracy test allows
+    5 %). So the features are compared exactly, the poses relative to each other (what the
+    reconstruction determines) to COLMAP's own repeatability, their translations after the two
+    scales' ratio (within the 5 %), not the bytes of sparse/."""
     import filecmp
     from pathlib import Path
     a, b = Path(a), Path(b)
@@ -316,7 +318,9 @@ def _assert_same_sfm_outputs(a, b):
     assert names_a == names_b
     assert [p is None for p in poses_a] == [p is None for p in poses_b]
     (ra, ta), (rb, tb) = [_relative_to_first(poses) for poses in (poses_a, poses_b)]
-    assert np.allclose(ra, rb, atol=2e-3) and np.allclose(ta, tb, atol=2e-3)
+    scale = np.sum(ta * tb) / np.sum(tb * tb)          # the metric scale each mapping found, relative
+    assert np.allclose(ra, rb, atol=2e-3) and abs(scale - 1.0) < 0.05, scale
+    assert np.allclose(ta, scale * tb, atol=2e-3)
 
 
 def _relative_to_first(poses):
