@@ -82,7 +82,14 @@ def interpolated_map(model, view, depth):
     cell_ok = model.one_camera_cells(view, depth, X, Y) >= 0
     mapx, mapy = np.empty((h, w), np.float32), np.empty((h, w), np.float32)
     filled = np.empty(cell_ok.shape, np.int8)
-    map_kernel.fill(np.ascontiguousarray(samples), xs, ys, cell_ok, W, MAP_TOLERANCE_PX, mapx, mapy, filled)
+    samples = np.ascontiguousarray(samples)
+    map_kernel.fill(samples, xs, ys, cell_ok, W, MAP_TOLERANCE_PX, model.smooth_map, mapx, mapy, filled)
+    # a map whose slopes jump (kmeans-grid's table): cells beyond their 3 x 3 samples' rule judged again as
+    # half cells on their own samples
+    cy, cx, ex, ey = map_kernel.refine_pixels(filled, xs, ys)
+    if len(cy):
+        extra = _samples(model, depth, map_kernel.view_directions(ex, ey, *view.kernel_arguments))
+        map_kernel.fill_refined(cy, cx, samples, extra, xs, ys, W, MAP_TOLERANCE_PX, mapx, mapy, filled)
     # the other pixels exact, EXACT_BLOCK_PIXELS or more at a time (a call of fewer runs on one thread),
     # gathered from bands of cell rows
     band = max(1, EXACT_BLOCK_PIXELS // (MAP_CELL_PX * w))      # rows of cells at a time

@@ -21,7 +21,7 @@ def models():
     out = {}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", pk.PanokWarning)
-        for name in ("equirect", "ladybug-rig"):
+        for name in ("equirect", "ladybug-rig", "kmeans-grid"):
             out[name] = pk.calibrate(room.control.p_world, room.control.q, room.image_size, model=name)[0]
     return out
 
@@ -177,7 +177,7 @@ def _assert_map_equals_exact(m, R, P, size, depth):
     return fast
 
 
-@pytest.mark.parametrize("name", ["equirect", "ladybug-rig"])
+@pytest.mark.parametrize("name", ["equirect", "ladybug-rig", "kmeans-grid"])
 def test_maps_equal_exact_maps(name, models):
     m = models[name]
     K = perspective_matrix((640, 480), 100.0)

@@ -19,6 +19,8 @@ from .rig import CELL_SAFETY
 from .threads import run_blocks
 
 DIRECTION_BLOCK = 1024
+HALVES_BELOW = 2.0   # a cell whose error is at most this many tolerances may pass as its half cells (a
+                     # smooth map's error a quarter of the cell's; others': sampled and judged on their own)
 
 
 @helper
@@ -128,8 +130,51 @@ def _fill_rect(mapx, mapy, x0, x1, x_end, y0, y1, y_end, u00, u10, u01, u11, v00
                 mapy[y, x] = v_left + dv * (x - x0)
 
 
+@helper
+def _cell_error(u, v, r0, c0, xs, ys, i0, j0):
+    """The bilinear interpolation's error, at the five inner samples, of the cell whose 3 x 3 samples are
+    u, v[r0:r0 + 3, c0:c0 + 3], at the pixels xs[i0:i0 + 3] x ys[j0:j0 + 3] (NaN if one is not finite)."""
+    x0, x1, y0, y1 = xs[i0], xs[i0 + 2], ys[j0], ys[j0 + 2]
+    err = 0.0
+    for a in range(3):
+        for b in range(3):
+            if not (math.isfinite(u[r0 + a, c0 + b]) and math.isfinite(v[r0 + a, c0 + b])):
+                return np.nan
+            if a == 1 or b == 1:        # an inner sample: the interpolation's error there
+                fx, fy = (xs[i0 + b] - x0) / (x1 - x0), (ys[j0 + a] - y0) / (y1 - y0)
+                err = max(err, abs(_bilinear(fx, fy, u[r0, c0], u[r0, c0 + 2], u[r0 + 2, c0], u[r0 + 2, c0 + 2]) -
+                                   u[r0 + a, c0 + b]),
+                          abs(_bilinear(fx, fy, v[r0, c0], v[r0, c0 + 2], v[r0 + 2, c0], v[r0 + 2, c0 + 2]) -
+                              v[r0 + a, c0 + b]))
+    return err
+
+
+@helper
+def _fill_cell(u, v, r0, c0, xs, ys, i0, j0, W, last_x, last_y, mapx, mapy):
+    """Fill the cell of _cell_error's arguments bilinearly from its corners. last_x, last_y: the cell is
+    the view's last along x (y): its right (bottom) edge's pixels are its own."""
+    x0, x1, y0, y1 = xs[i0], xs[i0 + 2], ys[j0], ys[j0 + 2]
+    _fill_rect(mapx, mapy, x0, x1, x1 + 1 if last_x else x1, y0, y1, y1 + 1 if last_y else y1,
+               u[r0, c0], u[r0, c0 + 2], u[r0 + 2, c0], u[r0 + 2, c0 + 2], v[r0, c0], v[r0, c0 + 2],
+               v[r0 + 2, c0], v[r0 + 2, c0 + 2], W)
+
+
+@helper
+def _fill_halves(u, v, xs, ys, ix, iy, W, last_x, last_y, mapx, mapy):
+    """Fill a cell as its four half cells, each bilinearly from its own corners among the cell's 3 x 3
+    samples u, v at the pixels xs[ix:ix + 3] x ys[iy:iy + 3]."""
+    for a in range(2):
+        for b in range(2):
+            hx0, hx1, hy0, hy1 = xs[ix + b], xs[ix + b + 1], ys[iy + a], ys[iy + a + 1]
+            if hx1 == hx0 or hy1 == hy0:
+                continue
+            _fill_rect(mapx, mapy, hx0, hx1, hx1 + 1 if last_x and b == 1 else hx1, hy0, hy1,
+                       hy1 + 1 if last_y and a == 1 else hy1, u[a, b], u[a, b + 1], u[a + 1, b], u[a + 1, b + 1],
+                       v[a, b], v[a, b + 1], v[a + 1, b], v[a + 1, b + 1], W)
+
+
 @njit(cache=True, error_model="numpy", nogil=True)
-def _fill_rows(b0, b1, samples, xs, ys, cell_ok, W, tolerance, mapx, mapy, filled, whole, halves):
+def _fill_rows(b0, b1, samples, xs, ys, cell_ok, W, tolerance, smooth, mapx, mapy, filled):
     ncx, ncy = (len(xs) - 1) // 2, (len(ys) - 1) // 2
     for cy in range(b0, b1):
         u = np.empty((3, 3))
@@ -140,58 +185,102 @@ def _fill_rows(b0, b1, samples, xs, ys, cell_ok, W, tolerance, mapx, mapy, fille
                 continue
             iy, ix = 2 * cy, 2 * cx
             ref = samples[iy, ix, 0]
-            finite = True
             for a in range(3):
                 for b in range(3):
                     u[a, b] = _near(samples[iy + a, ix + b, 0], ref, W)
                     v[a, b] = samples[iy + a, ix + b, 1]
-                    if not (math.isfinite(u[a, b]) and math.isfinite(v[a, b])):
-                        finite = False
-            if not finite:
-                continue
-            x0, x1, y0, y1 = xs[ix], xs[ix + 2], ys[iy], ys[iy + 2]
-            err = 0.0
-            for a in range(3):
-                for b in range(3):
-                    if a == 1 or b == 1:        # an inner sample: the interpolation's error there
-                        fx, fy = (xs[ix + b] - x0) / (x1 - x0), (ys[iy + a] - y0) / (y1 - y0)
-                        err = max(err, abs(_bilinear(fx, fy, u[0, 0], u[0, 2], u[2, 0], u[2, 2]) - u[a, b]),
-                                  abs(_bilinear(fx, fy, v[0, 0], v[0, 2], v[2, 0], v[2, 2]) - v[a, b]))
-            last_x, last_y = cx == ncx - 1, cy == ncy - 1
+            err = _cell_error(u, v, 0, 0, xs, ys, ix, iy)
             if err <= 0.5 * tolerance:
-                whole[cy] += 1
+                _fill_cell(u, v, 0, 0, xs, ys, ix, iy, W, cx == ncx - 1, cy == ncy - 1, mapx, mapy)
                 filled[cy, cx] = 1
-                _fill_rect(mapx, mapy, x0, x1, x1 + 1 if last_x else x1, y0, y1, y1 + 1 if last_y else y1,
-                           u[0, 0], u[0, 2], u[2, 0], u[2, 2], v[0, 0], v[0, 2], v[2, 0], v[2, 2], W)
-            elif err <= 2.0 * tolerance:
-                halves[cy] += 1
+            elif err <= HALVES_BELOW * tolerance and smooth:
+                # a smooth map's error scales with the square of the cell: its half cells' is err / 4
+                _fill_halves(u, v, xs, ys, ix, iy, W, cx == ncx - 1, cy == ncy - 1, mapx, mapy)
                 filled[cy, cx] = 1
-                for a in range(2):
-                    for b in range(2):
-                        hx0, hx1, hy0, hy1 = xs[ix + b], xs[ix + b + 1], ys[iy + a], ys[iy + a + 1]
-                        if hx1 == hx0 or hy1 == hy0:
-                            continue
-                        _fill_rect(mapx, mapy, hx0, hx1, hx1 + 1 if last_x and b == 1 else hx1, hy0, hy1,
-                                   hy1 + 1 if last_y and a == 1 else hy1, u[a, b], u[a, b + 1], u[a + 1, b],
-                                   u[a + 1, b + 1], v[a, b], v[a, b + 1], v[a + 1, b], v[a + 1, b + 1], W)
+            elif err <= HALVES_BELOW * tolerance and xs[ix + 2] - xs[ix] >= 4 and ys[iy + 2] - ys[iy] >= 4:
+                filled[cy, cx] = 2          # its half cells may pass on their own samples (fill_refined)
 
 
-def fill(samples, xs, ys, cell_ok, W, tolerance, mapx, mapy, filled):
-    """Fill mapx, mapy (h, w) float32 in the cells that allow it (filled[cy, cx] = 1, else 0 and the cell's
-    pixels untouched: ``unfilled_pixels``).
+def fill(samples, xs, ys, cell_ok, W, tolerance, smooth, mapx, mapy, filled):
+    """Fill mapx, mapy (h, w) float32 in the cells that allow it: filled[cy, cx] = 1; 2 where the cell's
+    error is at most HALVES_BELOW tolerances and the map is not smooth (its half cells may pass on their
+    own samples: fill_refined); else 0 and the cell's pixels untouched (``unfilled_pixels``).
 
     samples (2 ncy + 1, 2 ncx + 1, 2): the exact map at the pixels xs (2 ncx + 1,) x ys (2 ncy + 1,): the
     cells' corners (even indices), edge midpoints and centres (odd); cell_ok (ncy, ncx): the cells that
     may be interpolated (one camera). The bilinear interpolation of a cell's four corners (u taken across
     the panorama's seam, W its width) errs at its five inner samples by e: a cell with e <= tolerance / 2
-    is filled from its corners; one with e <= 2 tolerance as four half cells, each from its own corners
-    (the 3 x 3 samples), whose error is e / 4 (a bilinear interpolation's error scales with the square
-    of the cell). Returns the number of cells filled whole and as half cells."""
+    is filled from its corners; with e <= HALVES_BELOW tolerances, if the map is smooth inside one camera
+    (``smooth``: its slopes continuous), as four half cells, each from its own corners among the 3 x 3
+    samples, their error e / 4."""
     ncy = (len(ys) - 1) // 2
-    whole, halves = np.zeros(ncy, np.int64), np.zeros(ncy, np.int64)
-    run_blocks(_fill_rows, ncy, 1, samples, xs, ys, cell_ok, float(W), float(tolerance), mapx, mapy, filled, whole,
-               halves, min_items=2)
-    return int(whole.sum()), int(halves.sum())
+    run_blocks(_fill_rows, ncy, 1, samples, xs, ys, cell_ok, float(W), float(tolerance), bool(smooth), mapx, mapy,
+               filled, min_items=2)
+
+
+@helper
+def _grid5(X0, X1):
+    """The five pixels of a cell's half cells' corners and midpoints along an axis (cell X0 .. X1)."""
+    Xm = (X0 + X1) // 2
+    return X0, (X0 + Xm) // 2, Xm, (Xm + X1) // 2, X1
+
+
+@njit(cache=True, error_model="numpy")
+def refine_pixels(filled, xs, ys):
+    """The cells ``fill`` marked 2: (cy, cx) (M,), and their half cells' samples not on the cells' own
+    3 x 3 grid: (x, y) (16 M,), per cell row by row of its 5 x 5 grid (``fill_refined`` reads them so)."""
+    cy, cx = np.nonzero(filled == 2)
+    x, y = np.empty(16 * len(cy), np.int64), np.empty(16 * len(cy), np.int64)
+    k = 0
+    for c in range(len(cy)):
+        x5 = _grid5(xs[2 * cx[c]], xs[2 * cx[c] + 2])
+        y5 = _grid5(ys[2 * cy[c]], ys[2 * cy[c] + 2])
+        for a in range(5):
+            for b in range(5):
+                if a % 2 == 1 or b % 2 == 1:
+                    x[k], y[k] = x5[b], y5[a]
+                    k += 1
+    return cy.astype(np.int64), cx.astype(np.int64), x, y
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def _fill_refined_blocks(b0, b1, cy, cx, samples, extra, xs, ys, W, tolerance, mapx, mapy, filled):
+    ncy, ncx = filled.shape
+    u, v = np.empty((5, 5)), np.empty((5, 5))
+    x5, y5 = np.empty(5, np.int64), np.empty(5, np.int64)
+    for c in range(b0, b1):
+        iy, ix = 2 * cy[c], 2 * cx[c]
+        x5[0], x5[1], x5[2], x5[3], x5[4] = _grid5(xs[ix], xs[ix + 2])
+        y5[0], y5[1], y5[2], y5[3], y5[4] = _grid5(ys[iy], ys[iy + 2])
+        ref = samples[iy, ix, 0]
+        k = 16 * c
+        for a in range(5):
+            for b in range(5):
+                if a % 2 == 1 or b % 2 == 1:
+                    u[a, b], v[a, b] = _near(extra[k, 0], ref, W), extra[k, 1]
+                    k += 1
+                else:
+                    u[a, b], v[a, b] = _near(samples[iy + a // 2, ix + b // 2, 0], ref, W), \
+                        samples[iy + a // 2, ix + b // 2, 1]
+        ok = True
+        for a in range(2):
+            for b in range(2):
+                ok = ok and _cell_error(u, v, 2 * a, 2 * b, x5, y5, 2 * b, 2 * a) <= 0.5 * tolerance  # (NaN: no)
+        filled[cy[c], cx[c]] = 1 if ok else 0
+        if ok:
+            for a in range(2):
+                for b in range(2):
+                    _fill_cell(u, v, 2 * a, 2 * b, x5, y5, 2 * b, 2 * a, W, cx[c] == ncx - 1 and b == 1,
+                               cy[c] == ncy - 1 and a == 1, mapx, mapy)
+
+
+def fill_refined(cy, cx, samples, extra, xs, ys, W, tolerance, mapx, mapy, filled):
+    """The cells (cy, cx) ``fill`` marked 2, on their 5 x 5 grids (``samples`` and their 16 more samples
+    each, ``extra`` (16 M, 2), in refine_pixels' order): each half cell judged by the same rule on its own
+    3 x 3 samples (its error at its edges' midpoints and centre at most tolerance / 2: filled from its
+    corners); a cell is filled (filled 1) when all four half cells pass, else left to the exact pixels (0)."""
+    run_blocks(_fill_refined_blocks, len(cy), 1, cy, cx, samples, np.ascontiguousarray(extra, dtype=np.float64), xs,
+               ys, float(W), float(tolerance), mapx, mapy, filled, min_items=256)
 
 
 @helper

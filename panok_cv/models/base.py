@@ -73,6 +73,11 @@ class CameraModel:
         seams), or None for a model without physical cameras."""
         return None
 
+    # maps (maps.interpolated_map): within one camera the projection's slopes are continuous, so a map
+    # cell's bilinear error scales with the square of its size (False: they jump somewhere, as at a lookup
+    # table's cell edges, and half cells are judged on samples of their own)
+    smooth_map = True
+
     def one_camera_cells(self, view, depth, X, Y):
         """For maps (maps.interpolated_map): (ncy, ncx) the camera through which every pixel of each map
         cell (corners X, Y) goes, -1 where that is not proven. Models without seams: camera 0 everywhere."""

@@ -48,7 +48,7 @@ GRIDS = ("lines", "clusters")
 MERGE_ANGLE = 0.05          # rad: grid-line crossings nearer than this to a kept node are dropped
 BACKGROUND_WIDTHS = 2.0    # the correction fades beyond this many kernel widths from every node
 FIXED_POINT_TOL = 1e-13    # rad: projection and unprojection iterate to this (3e-11 px)
-TABLE_STEP_DEG = 2.0        # the lookup table's spacing in longitude and latitude (poles included)
+TABLE_STEP_DEG = 1.0        # the lookup table's spacing in longitude and latitude (poles included)
 
 
 def table_shape():
@@ -82,6 +82,7 @@ class KMeansGridModel(CameraModel):
     name = "kmeans-grid"
     central = False
     description = "the paper's K-Means non-uniform grid: per-node pixel corrections and ray offsets (depth)"
+    smooth_map = False          # the table's bilinear cells: the slopes jump at their edges
 
     def __init__(self, image_size, rvec=(0, 0, 0), tvec=(0, 0, 0), params=None, nodes=None, kernel_width=0.3,
                  node_depth=None, default_depth_m=3.0, segmentation=None):
