@@ -838,6 +838,24 @@ def _margin_lipschitz(axis, rho_B):
     return L
 
 
+
+@njit(cache=True, error_model="numpy")
+def _proof_bounds(C, axis, rho_B, rho_far, surely_cos, view_cos):
+    """The per-camera bounds the cell and cap proofs share: |c_k|; the sphere hit's stretch of angles
+    (1 + b) / sqrt(1 - b^2), b = |rho B_k|; gfar_k, which turns an angle of S into one seen from c_k at the
+    far sphere; the angles within which k surely sees and beyond which it sees nothing; the margins' rates
+    (_margin_lipschitz)."""
+    n_cam = C.shape[0]
+    c_norm, l_hit, gfar, surely_angle = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam), np.empty(n_cam)
+    view_angle = np.arccos(view_cos)
+    for k in range(n_cam):
+        c_norm[k] = math.sqrt(C[k, 0] ** 2 + C[k, 1] ** 2 + C[k, 2] ** 2)
+        b = math.sqrt(rho_B[k, 0] ** 2 + rho_B[k, 1] ** 2 + rho_B[k, 2] ** 2)
+        l_hit[k] = (1.0 + b) / math.sqrt(max(1e-12, 1.0 - b * b))
+        gfar[k] = 1.0 / max(1e-12, 1.0 - rho_far * c_norm[k])
+        surely_angle[k] = min(math.acos(min(1.0, surely_cos[k])), view_angle[k])
+    return c_norm, l_hit, gfar, surely_angle, view_angle, _margin_lipschitz(axis, rho_B)
+
 SEES, MISSES, UNSURE, UNKNOWN = 1, -1, 0, 2
 
 
@@ -870,6 +888,24 @@ def _sight_cap(x0, x1, x2, rad, k, C, A, M, K0, K1, axis, rot_norm, focal, lens_
     return UNSURE
 
 
+@helper
+def _outscored(j, sc, reach, X0, X1, X2, L, gfar, C, A, M, K0, K1, axis, rot_norm, focal, lens_k1, principal, sensor,
+               surely_angle, view_angle):
+    """Camera j's image S_j of some points lies within reach of S (its far sphere point X), the seam scores
+    at S being sc: the least bound on j's seam margin at those images, over the cameras m that surely see
+    the sphere points within reach of S and outscore j there by more than the margin can move (so j owns
+    none of the points): score_j - score_m + L[j, m] reach; inf if no camera does."""
+    bound = np.inf
+    for m in range(sc.shape[0]):
+        lead = sc[m] - sc[j]
+        slack = L[j, m] * reach + CELL_SAFETY
+        if m != j and lead > slack and slack - lead < bound and \
+                _sight_cap(X0, X1, X2, reach * gfar[m], m, C, A, M, K0, K1, axis, rot_norm, focal, lens_k1, principal,
+                           sensor, surely_angle, view_angle) == SEES:
+            bound = slack - lead
+    return bound
+
+
 @njit(cache=True, error_model="numpy", nogil=True)
 def _owner_cells_blocks(b0, b1, F, depths, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB,
                         rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, sure_cam, sure_r,
@@ -878,16 +914,7 @@ def _owner_cells_blocks(b0, b1, F, depths, C, A, EA, M, K0, K1, B, axis, rho, rh
     n_cell, n_cam = 6 * F * F, C.shape[0]
     # small types (the sure tier's two arrays stay in a core's cache: 5 bytes a cell); the depths are exact
     # in float32 (LadybugRigModel.CELL_DEPTHS), so a comparison with them is the proof's
-    c_norm, gfar, l_hit = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam)
-    surely_angle = np.empty(n_cam)
-    view_angle = np.arccos(view_cos)
-    for k in range(n_cam):
-        c_norm[k] = math.sqrt(C[k, 0] ** 2 + C[k, 1] ** 2 + C[k, 2] ** 2)
-        b = rho * math.sqrt(B[k, 0] ** 2 + B[k, 1] ** 2 + B[k, 2] ** 2)
-        l_hit[k] = (1.0 + b) / math.sqrt(max(1e-12, 1.0 - b * b))       # the sphere hit's stretch of angles
-        gfar[k] = 1.0 / max(1e-12, 1.0 - rho_far * c_norm[k])            # S -> its sphere point seen from c_k
-        surely_angle[k] = min(math.acos(min(1.0, surely_cos[k])), view_angle[k])
-    L = _margin_lipschitz(axis, rho_B)                                  # a margin's change per radian of S
+    c_norm, l_hit, gfar, surely_angle, view_angle, L = _proof_bounds(C, axis, rho_B, rho_far, surely_cos, view_cos)
     far = 1e12
     for cell in range(b0, b1):
         c0, c1, c2, eps = _cell_cap(cell, F)
@@ -920,16 +947,10 @@ def _owner_cells_blocks(b0, b1, F, depths, C, A, EA, M, K0, K1, B, axis, rho, rh
                 # sphere point outscores j (j's image is outside j's region)
                 # (its margin there is then at most score_at[j, j] - score_at[j, m] + L[j, m] reach[j]: the
                 # bound a gap's candidates must beat, the least over such m)
-                outside, bound = False, np.inf
-                for m in range(n_cam):
-                    lead = score_at[j, m] - score_at[j, j]
-                    slack = L[j, m] * reach[j] + CELL_SAFETY
-                    if m != j and lead > slack and slack - lead < bound and \
-                            _sight_cap(S[j, 0] / rho_far, S[j, 1] / rho_far, S[j, 2] / rho_far, reach[j] * gfar[m], m,
-                                       C, A, M, K0, K1, axis, rot_norm, focal, lens_k1, principal, sensor,
-                                       surely_angle, view_angle) == SEES:
-                        outside, bound = True, slack - lead
-                if outside:
+                bound = _outscored(j, score_at[j], reach[j], S[j, 0] / rho_far, S[j, 1] / rho_far, S[j, 2] / rho_far,
+                                   L, gfar, C, A, M, K0, K1, axis, rot_norm, focal, lens_k1, principal, sensor,
+                                   surely_angle, view_angle)
+                if bound < np.inf:
                     gap = max(gap, bound)
                 else:
                     mask |= 1 << j
@@ -1009,12 +1030,7 @@ def _direction_cells_blocks(b0, b1, F, C, A, M, K0, K1, axis, rho_far, rho_B, rh
                             lens_k1, principal, sensor, surely_cos, view_cos, owner):
     """direction_cells's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n_cell, n_cam = 6 * F * F, C.shape[0]
-    gfar, surely_angle = np.empty(n_cam), np.empty(n_cam)
-    view_angle = np.arccos(view_cos)
-    for k in range(n_cam):
-        gfar[k] = 1.0 / max(1e-12, 1.0 - rho_far * math.sqrt(C[k, 0] ** 2 + C[k, 1] ** 2 + C[k, 2] ** 2))
-        surely_angle[k] = min(math.acos(min(1.0, surely_cos[k])), view_angle[k])
-    L = _margin_lipschitz(axis, rho_B)
+    _, _, gfar, surely_angle, view_angle, L = _proof_bounds(C, axis, rho_B, rho_far, surely_cos, view_cos)
     for cell in range(b0, b1):
         c0, c1, c2, eps = _cell_cap(cell, F)
         sc = np.empty(n_cam)
@@ -1058,14 +1074,7 @@ def _cap_owners_blocks(b0, b1, caps, depth, C, A, EA, M, K0, K1, B, axis, rho, r
                        rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, owner):
     """cap_owners's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n_cam = C.shape[0]
-    gfar, l_hit, surely_angle = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam)
-    view_angle = np.arccos(view_cos)
-    for k in range(n_cam):
-        b = math.sqrt(rho2_BB[k])
-        l_hit[k] = (1.0 + b) / math.sqrt(max(1e-12, 1.0 - b * b))
-        gfar[k] = 1.0 / max(1e-12, 1.0 - rho_far * math.sqrt(C[k, 0] ** 2 + C[k, 1] ** 2 + C[k, 2] ** 2))
-        surely_angle[k] = min(math.acos(min(1.0, surely_cos[k])), view_angle[k])
-    L = _margin_lipschitz(axis, rho_B)
+    _, l_hit, gfar, surely_angle, view_angle, L = _proof_bounds(C, axis, rho_B, rho_far, surely_cos, view_cos)
     sc = np.empty(n_cam)
     rad, theta, sight = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam, np.int64)
     for i in range(b0, b1):
@@ -1096,19 +1105,13 @@ def _cap_owners_blocks(b0, b1, caps, depth, C, A, EA, M, K0, K1, B, axis, rho, r
             s0, s1, s2, _, _ = _through(x0, x1, x2, j, C, A, EA, K0, K1, B, rho, W, H)
             _scores(s0, s1, s2, axis, rho_B, rho_B_axis, rho2_BB, sc)
             X0, X1, X2 = s0 / rho_far, s1 / rho_far, s2 / rho_far
-            excluded, leads = False, True
-            for m in range(n_cam):
-                if m == j:
-                    continue
-                if sc[m] - sc[j] > L[j, m] * reach + CELL_SAFETY and \
-                        _sight_cap(X0, X1, X2, reach * gfar[m], m, C, A, M, K0, K1, axis, rot_norm, focal, lens_k1,
-                                   principal, sensor, surely_angle, view_angle) == SEES:
-                    excluded = True
-                    break
-                if not sc[j] - sc[m] > L[j, m] * reach + CELL_SAFETY:
-                    leads = False
-            if excluded:
+            if _outscored(j, sc, reach, X0, X1, X2, L, gfar, C, A, M, K0, K1, axis, rot_norm, focal, lens_k1,
+                          principal, sensor, surely_angle, view_angle) < np.inf:
                 continue
+            leads = True
+            for m in range(n_cam):
+                if m != j and not sc[j] - sc[m] > L[j, m] * reach + CELL_SAFETY:
+                    leads = False
             # j's image of every point it sees lies in its region: j outscores every other camera there, and
             # either surely sees those sphere points or no other camera sees any of them
             k = j
