@@ -62,9 +62,9 @@ def steady_throughput(model, paths, work, scheduler, workers):
         for attempt in range(2):
             out = Path(work) / f"out_{workers}_{attempt}"
             t0 = time.perf_counter()
-            written, failed, _ = remap_files(model, paths, out, scheduler=scheduler, progress=False)
+            result = remap_files(model, paths, out, scheduler=scheduler, progress=False)
             best = min(best, time.perf_counter() - t0)
-            assert not failed and len(written) == len(paths)
+            assert not result.failed and result.done == len(paths)
     finally:
         if cluster is not None:
             cluster.close()
@@ -74,9 +74,9 @@ def steady_throughput(model, paths, work, scheduler, workers):
 def end_to_end(model, paths, work, scheduler, workers=None):
     """Panoramas per second of one whole run as a user starts it (a local cluster started inside)."""
     t0 = time.perf_counter()
-    written, failed, _ = remap_files(model, paths, Path(work) / f"e2e_{scheduler}_{len(paths)}", scheduler=scheduler,
-                                     workers=workers, progress=False)
-    assert not failed and len(written) == len(paths)
+    result = remap_files(model, paths, Path(work) / f"e2e_{scheduler}_{len(paths)}", scheduler=scheduler,
+                         workers=workers, progress=False)
+    assert not result.failed and result.done == len(paths)
     return len(paths) / (time.perf_counter() - t0)
 
 
@@ -168,9 +168,9 @@ def main():
     lines += ["", "| target | measured | met |", "|---|---|---|",
               f"| 2 single-threaded workers >= 1.6x one | {two / one:.2f}x | {'yes' if two / one >= 1.6 else 'no'} |",
               f"| the default no slower than in-process | worst {worst:.2f}x | {'yes' if worst >= 0.95 else 'no'} |",
-              f"| driver memory flat in the number of images (peak, 2 workers, 128x64 panoramas; met: 12x the "
-              f"images, under 1.5x the memory) | {memory[250]:.1f} MB for 250, {memory[1000]:.1f} MB for 1000, "
-              f"{memory[3000]:.1f} MB for 3000 | {'yes' if memory[3000] < 1.5 * memory[250] else 'no'} |", ""]
+              f"| driver memory flat in the number of images (peak, 2 workers, 128x64 panoramas; met: 3000 images "
+              f"within 10 % of 1000's) | {memory[250]:.2f} MB for 250, {memory[1000]:.2f} MB for 1000, "
+              f"{memory[3000]:.2f} MB for 3000 | {'yes' if memory[3000] <= 1.1 * memory[1000] else 'no'} |", ""]
     lines += ["## panok sfm's per-panorama stages", "",
               f"Rig views, masks and SIFT (8192 features a panorama) of {a.sequence} rendered 2048x1024 panoramas "
               "of a Ladybug2 head; in-process COLMAP's extractor runs one image a core; a cluster started and warmed "

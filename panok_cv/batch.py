@@ -22,8 +22,10 @@ others, so an interrupted run loses nothing and does nothing twice.
 """
 import contextlib
 import hashlib
+import itertools
 import json
 import os
+import uuid
 from pathlib import Path
 
 from tqdm.auto import tqdm
@@ -44,6 +46,7 @@ SYSTEM_MONITOR_SAMPLES = 240
 KEY_CACHE_EVERY = 256
 # a local cluster's workers are one thread each (the kernels', OpenCV's and BLAS's): one image a core
 SINGLE_THREADED = {"NUMBA_NUM_THREADS": "1", "OPENCV_FOR_THREADS_NUM": "1", "OMP_NUM_THREADS": "1"}
+_NOTHING = object()
 
 
 def job_key(*parts):
@@ -55,8 +58,10 @@ def job_key(*parts):
 
 
 class Manifest:
-    """The log of a batch folder's completed images: ``done(name)`` if ``name`` was done under ``key``,
-    ``record(name, outputs)`` appends one line (flushed: a killed driver keeps every line written)."""
+    """The log of a batch folder's completed images: ``done(name)`` if the log had ``name`` done under
+    ``key`` when it was opened (what a run skips), ``record(name, outputs)`` appends one line (flushed: a
+    killed driver keeps every line written; the names recorded are not held: a run's memory does not grow
+    with its images)."""
 
     def __init__(self, folder, key):
         self.path, self.key = Path(folder) / MANIFEST, key
@@ -78,7 +83,6 @@ class Manifest:
             f.write(json.dumps({"image": name, "key": self.key, "outputs": [Path(o).name for o in outputs]}) + "\n")
             f.flush()
             os.fsync(f.fileno())
-        self._done.add(name)
 
 
 def check_scheduler(scheduler, workers):
@@ -98,22 +102,28 @@ def check_scheduler(scheduler, workers):
 
 
 def where(scheduler, n_tasks):
-    """The scheduler a batch of n_tasks runs on: the given one, or by default a local cluster for a large
-    batch on a machine of CLUSTER_FROM_CORES cores or more, else in-process."""
+    """The scheduler a batch of n_tasks (None: not known) runs on: the given one, or by default a local
+    cluster for a large batch on a machine of CLUSTER_FROM_CORES cores or more, else in-process."""
     if scheduler is not None:
         return scheduler
-    return "local" if n_tasks >= CLUSTER_FROM_IMAGES and (os.cpu_count() or 1) >= CLUSTER_FROM_CORES else "none"
+    return "local" if (n_tasks is None or n_tasks >= CLUSTER_FROM_IMAGES) and (os.cpu_count() or 1) >= CLUSTER_FROM_CORES else "none"
 
 
-def run(task, job, items, scheduler=None, workers=None, label="images", progress=True, client=None):
-    """task(job, item) for every item; yields (item, result) as they complete (any order). One progress
-    bar for the batch (done / total, rate, time left), the same on every scheduler. ``client``: a Dask
-    client from :func:`connect` to run on (several batches, one cluster); else the batch opens its own."""
-    items = list(items)
-    if not items:
+def run(task, job, items, scheduler=None, workers=None, label="images", progress=True, client=None, total=None):
+    """task(job, item) for every item; yields (item, result) as they complete (any order). ``items``: any
+    iterable, read as the tasks are submitted (a generator of a survey's paths is never held whole);
+    ``total``: how many it holds (len(items) when it has one), for the default scheduler and the progress
+    bar (done / total, rate, time left; the same on every scheduler). ``client``: a Dask client from
+    :func:`connect` to run on (several batches, one cluster); else the batch opens its own."""
+    if total is None and hasattr(items, "__len__"):
+        total = len(items)
+    items = iter(items)
+    first = next(items, _NOTHING)
+    if first is _NOTHING:
         return
-    scheduler = "dask" if client is not None else where(scheduler, len(items))
-    bar = tqdm(total=len(items), unit=label, desc="panok", disable=not progress, leave=False)
+    items = itertools.chain([first], items)
+    scheduler = "dask" if client is not None else where(scheduler, total)
+    bar = tqdm(total=total, unit=label, desc="panok", disable=not progress, leave=False)
     try:
         if scheduler == "none":
             for item in items:
@@ -186,11 +196,15 @@ def _run_on(client, task, job, items):
     pending = iter(items)
     running = as_completed()
     owner = {}
+    # task keys (name, k): one string a batch. Dask's messages carry maps keyed by task keys, and msgpack
+    # interns a map's string keys, which Python 3.12 then keeps for good (~130 bytes a task in the
+    # scheduler's process: the driver's, for a local cluster); a tuple key's number is not interned
+    name, number = f"{getattr(task, '__name__', 'task')}-{uuid.uuid4().hex}", itertools.count()
 
     def submit_next():
         item = next(pending, None)
         if item is not None:
-            f = client.submit(task, shared, item, pure=False, retries=2)
+            f = client.submit(task, shared, item, key=(name, next(number)), retries=2)
             owner[f.key] = item
             running.add(f)
 

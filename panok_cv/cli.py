@@ -323,14 +323,13 @@ def cmd_remap(a):
     if a.seams and m.camera_of_pixel(np.zeros((1, 2))) is None:
         raise InputError(f"--seams: the {m.name} model has no physical cameras, so its panoramas have no seams")
     out = a.output        # remap_files checks every option before it creates the folder
-    written, failed, skipped = remap_files(m, a.images, out, view=a.view, size=size, yaw=a.yaw, pitch=a.pitch,
-                                           fov=a.fov, depth=a.depth, seams=a.seams, scheduler=a.scheduler,
-                                           workers=a.workers)
-    for path, why in failed:
+    result = remap_files(m, a.images, out, view=a.view, size=size, yaw=a.yaw, pitch=a.pitch, fov=a.fov,
+                         depth=a.depth, seams=a.seams, scheduler=a.scheduler, workers=a.workers)
+    for path, why in result.failed:
         print(f"panok: skipped {path}: {why}", file=sys.stderr)
-    print(f"wrote {len(written)} image(s) to {out}; {len(failed)} of {len(a.images)} input(s) failed" +
-          (f"; {len(skipped)} already done (kept)" if skipped else ""))
-    return 0 if not failed else EXIT_BAD_INPUT
+    print(f"wrote {result.written} image(s) to {out}; {len(result.failed)} of {len(a.images)} input(s) failed" +
+          (f"; {result.skipped} already done (kept)" if result.skipped else ""))
+    return 0 if not result.failed else EXIT_BAD_INPUT
 
 
 def cmd_head_import(a):

@@ -5,7 +5,9 @@ cv2.remap does the resampling (BORDER_WRAP on panoramas, so the seam is continuo
 """
 import json
 import os
-from collections import OrderedDict
+from collections import Counter, OrderedDict
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -168,48 +170,73 @@ def remap_one(job, path):
     return written, None
 
 
+@dataclass
+class RemapSummary:
+    """What a remap batch did: ``done`` images remapped (``written`` files), ``skipped`` images the
+    folder's log had done for the same model and options, ``failed`` the (path, reason) of the images that
+    could not be read or written, in the inputs' order. Counts, not names: a survey's run holds no list
+    that grows with its images (the outputs are named from the inputs, the log lists them)."""
+    done: int
+    written: int
+    skipped: int
+    failed: list
+
+
 def remap_files(model, images, out_dir, view="equirect", seams=False, scheduler=None, workers=None, progress=True,
                 **view_options):
     """Remap each image file into out_dir (same names, a suffix per cube face; with seams also
     NAME_seams.png, the input with the model's camera regions outlined), one task per image on
     ``scheduler`` (batch.run: none, local or an address; default by the batch's size). Images the
-    folder's manifest lists as done for the same model and options are skipped. Returns (written,
-    failed, skipped): failed lists (path, reason) of the images that could not be read or written
-    (the others are done), skipped the images already done."""
+    folder's manifest lists as done for the same model and options are skipped. ``images``: a sequence of
+    paths (read twice: once to check the names, once as the tasks go out). Returns a RemapSummary."""
     from .batch import Manifest, check_scheduler, run
     scheduler, workers = check_scheduler(scheduler, workers)
     job = RemapJob(model, out_dir, view=view, seams=seams, **view_options)
     out_dir = check_output_folder(out_dir)
+    images = images if isinstance(images, Sequence) else list(images)
+    repeated = repeated_names(images)
+    if repeated:
+        raise InputError(f"remap: input names must be unique in one output folder: {', '.join(repeated)} repeats")
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise FileFormatError(f"{out_dir}: cannot create the output folder ({e.strerror})") from None
     manifest = Manifest(out_dir, job.key)
-    names = [Path(p).name for p in images]
-    if len(set(names)) < len(names):
-        dup = sorted({n for n in names if names.count(n) > 1})
-        raise InputError(f"remap: input names must be unique in one output folder: {', '.join(dup)} repeats")
-    todo = [str(p) for p in images if not manifest.done(Path(p).name)]
-    skipped = [str(p) for p in images if manifest.done(Path(p).name)]
-    written, failed = [], []
-    for path, (out, why) in run(remap_one, job, todo, scheduler, workers, progress=progress):
+    skipped = sum(manifest.done(Path(p).name) for p in images)
+    todo = (str(p) for p in images if not manifest.done(Path(p).name))
+    done, written, failed = 0, 0, []
+    for path, (out, why) in run(remap_one, job, todo, scheduler, workers, progress=progress,
+                                total=len(images) - skipped):
         if why is not None:
             failed.append((path, why))
             continue
         manifest.record(Path(path).name, out)
-        written += out
-    _remove_leftovers(out_dir, written)
-    order = {str(p): k for k, p in enumerate(images)}
-    failed.sort(key=lambda f: order[f[0]])
-    return sorted(written), failed, skipped
+        done, written = done + 1, written + len(out)
+    _remove_leftovers(out_dir)
+    if failed:
+        bad = {path for path, _ in failed}
+        order = {p: k for k, p in enumerate(map(str, images)) if p in bad}
+        failed.sort(key=lambda f: order[f[0]])
+    return RemapSummary(done, written, skipped, failed)
 
 
-def _remove_leftovers(out_dir, written):
-    """Remove the temporary files (io.atomic_write_bytes' .NAME.XXXX.tmp) that a worker killed mid-write
-    left beside outputs that were then written whole elsewhere."""
-    done = {Path(p).name for p in written}
+def repeated_names(paths):
+    """The file names that occur more than once among ``paths``, sorted. Found by the names' hashes (8
+    bytes a path held, not the names); only names whose hash repeats are then compared themselves."""
+    hashes = np.fromiter((hash(Path(p).name) for p in paths), dtype=np.int64, count=len(paths))
+    hashes.sort()
+    twice = set(hashes[1:][hashes[1:] == hashes[:-1]].tolist())
+    if not twice:
+        return []
+    counts = Counter(Path(p).name for p in paths if hash(Path(p).name) in twice)
+    return sorted(name for name, k in counts.items() if k > 1)
+
+
+def _remove_leftovers(out_dir):
+    """Remove the temporary files (io.atomic_write_bytes' .NAME.XXXX.tmp) beside a whole NAME: what a
+    worker killed mid-write left when its image was then written elsewhere (or by an earlier run)."""
     with os.scandir(out_dir) as entries:
         for entry in entries:
             name = entry.name
-            if name.startswith(".") and name.endswith(".tmp") and name[1:].rsplit(".", 2)[0] in done:
+            if name.startswith(".") and name.endswith(".tmp") and (Path(out_dir) / name[1:].rsplit(".", 2)[0]).is_file():
                 Path(entry.path).unlink(missing_ok=True)

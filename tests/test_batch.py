@@ -1,6 +1,7 @@
 """Batches on Dask (panok_cv/batch.py, panok remap --scheduler): the same files from every execution
 mode, a worker killed mid-run, a corrupt image among good ones, and reruns that skip what is done. Real
 LocalClusters (worker processes, loopback only)."""
+import json
 import os
 import signal
 import threading
@@ -15,7 +16,8 @@ import panok_cv as pk
 from panok_cv.batch import MANIFEST, check_scheduler
 from panok_cv.cli import main
 from panok_cv.model_io import save_model
-from panok_cv.remap import remap_files
+from panok_cv import remap
+from panok_cv.remap import RemapSummary, remap_files, repeated_names
 
 SIZE = (512, 256)
 
@@ -44,9 +46,9 @@ def _files(folder):
 def test_every_execution_mode_writes_the_same_files(model, images, tmp_path):
     out = {}
     for label, scheduler, workers in (("none", "none", None), ("one", "local", 1), ("two", "local", 2)):
-        written, failed, skipped = remap_files(model, images[:12], tmp_path / label, view="cube", size=(128, 128),
-                                               seams=True, scheduler=scheduler, workers=workers, progress=False)
-        assert not failed and not skipped and len(written) == 12 * 7
+        result = remap_files(model, images[:12], tmp_path / label, view="cube", size=(128, 128), seams=True,
+                             scheduler=scheduler, workers=workers, progress=False)
+        assert result == RemapSummary(done=12, written=12 * 7, skipped=0, failed=[])
         out[label] = _files(tmp_path / label)
     assert len(out["none"]) == 12 * 7
     assert out["none"] == out["one"] == out["two"]
@@ -74,10 +76,10 @@ def test_a_worker_killed_mid_run_loses_nothing(model, images, tmp_path):
         deadline = time.monotonic() + 120
         watcher = threading.Thread(target=kill_one_when_started)
         watcher.start()
-        written, failed, _ = remap_files(model, images, out, scheduler=cluster.scheduler_address, progress=False)
+        result = remap_files(model, images, out, scheduler=cluster.scheduler_address, progress=False)
         watcher.join()
     assert killed and killed["at"] < len(images), "the worker was not killed mid-run"
-    assert not failed and len(written) == len(images)
+    assert not result.failed and result.done == len(images)
     assert _files(out) == _files(reference)
 
 
@@ -99,22 +101,28 @@ def test_a_corrupt_image_is_named_the_others_written_exit_2(model, images, tmp_p
 
 def test_a_rerun_skips_what_is_done_and_redoes_what_changed(model, images, tmp_path):
     out = tmp_path / "out"
-    first, _, skipped = remap_files(model, images[:8], out, scheduler="none", progress=False)
-    assert len(first) == 8 and not skipped
-    stamps = {p: Path(p).stat().st_mtime_ns for p in first}
-    written, _, skipped = remap_files(model, images[:8], out, scheduler="none", progress=False)
-    assert not written and len(skipped) == 8
-    assert all(Path(p).stat().st_mtime_ns == t for p, t in stamps.items())
-    # an interrupted run: two images' outputs gone, the log's last line cut short
+    first = remap_files(model, images[:8], out, scheduler="none", progress=False)
+    assert (first.done, first.skipped) == (8, 0)
+    stamps = {p.name: p.stat().st_ino for p in out.glob("pano_*.png")}
+    assert len(stamps) == 8
+    again = remap_files(model, images[:8], out, scheduler="none", progress=False)
+    assert (again.done, again.skipped) == (0, 8)
+    assert {p.name: p.stat().st_ino for p in out.glob("pano_*.png")} == stamps
+    # an interrupted run: one image's output gone, the log's last line cut short, a worker's temporary
+    # file left beside a whole output
     lines = (out / MANIFEST).read_text().splitlines()
     (out / MANIFEST).write_text("\n".join(lines[:-1]) + "\n" + lines[-1][:17])
-    Path(first[0]).unlink()
-    written, _, skipped = remap_files(model, images[:8], out, scheduler="none", progress=False)
-    redone = {Path(p).name for p in written}
-    assert Path(first[0]).name in redone and len(redone) == 2 and len(skipped) == 6
+    (out / "pano_00.png").unlink()
+    (out / ".pano_03.png.k2x9a1zq.tmp").write_bytes(b"half an imag")
+    redo = remap_files(model, images[:8], out, scheduler="none", progress=False)
+    assert (redo.done, redo.skipped) == (2, 6)
+    cut = json.loads(lines[-1])["image"]
+    rewritten = {n for n, t in stamps.items() if n != "pano_00.png" and (out / n).stat().st_ino != t}
+    assert rewritten == {cut} and (out / "pano_00.png").is_file()
+    assert not list(out.glob(".*.tmp"))
     # other options are other work: everything again
-    written, _, skipped = remap_files(model, images[:8], out, yaw=30.0, scheduler="none", progress=False)
-    assert len(written) == 8 and not skipped
+    other = remap_files(model, images[:8], out, yaw=30.0, scheduler="none", progress=False)
+    assert (other.done, other.skipped) == (8, 0)
 
 
 def test_scheduler_arguments_are_checked():
@@ -130,7 +138,9 @@ def test_a_local_clusters_scheduler_keeps_nothing_per_image(monkeypatch):
     """The driver's memory stays flat in the number of images: after 300 tasks on a local cluster (its
     scheduler in this process) no span keeps more than one submission's metadata (Dask's default span keeps
     one an image, for good) and Dask's cache of split task keys holds no more than KEY_CACHE_EVERY keys
-    and those in flight (up to 100 000 otherwise, one an image). Each task's result comes back with its item."""
+    and those in flight (up to 100 000 otherwise, one an image). The task keys share one string (msgpack
+    interns the string keys of the maps Dask's messages carry, for good on Python 3.12: a string a task
+    would stay). Each task's result comes back with its item."""
     import operator
 
     from dask.utils import key_split
@@ -138,9 +148,27 @@ def test_a_local_clusters_scheduler_keeps_nothing_per_image(monkeypatch):
     from panok_cv import batch
     monkeypatch.setattr(batch, "KEY_CACHE_EVERY", 64)
     with batch.connect("local", 1) as client:
+        keys, submit = [], client.submit
+        monkeypatch.setattr(client, "submit", lambda *a, **k: keys.append(k["key"]) or submit(*a, **k))
         results = dict(batch._run_on(client, operator.add, 1000, range(300)))
         spans = client.cluster.scheduler.extensions["spans"].spans.values()
         kept = [len(s.metadata["collections"]) for s in spans if s.metadata is not None]
     assert results == {i: 1000 + i for i in range(300)}
     assert kept and max(kept) <= 1
     assert key_split.cache_info().currsize < 64 + 4 * batch.IN_FLIGHT_PER_WORKER
+    assert len(keys) == 300 and len({name for name, _ in keys}) == 1 and len(set(keys)) == 300
+
+
+def test_repeated_input_names_are_refused_before_anything_is_written(model, images, tmp_path, monkeypatch):
+    twin = tmp_path / "elsewhere" / images[3].name
+    twin.parent.mkdir()
+    twin.write_bytes(images[3].read_bytes())
+    with pytest.raises(pk.InputError, match="pano_03.png repeats"):
+        remap_files(model, [*images[:5], twin], tmp_path / "out", scheduler="none", progress=False)
+    assert not (tmp_path / "out").exists()
+    paths = [*images[:6], twin, images[5]]
+    assert repeated_names(paths) == ["pano_03.png", "pano_05.png"]
+    assert repeated_names(images) == []
+    # the names are held as hashes: names whose hashes collide are told apart by the names themselves
+    monkeypatch.setattr(remap, "hash", lambda name: 7, raising=False)
+    assert repeated_names(paths) == ["pano_03.png", "pano_05.png"] and repeated_names(images) == []
