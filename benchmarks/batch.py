@@ -45,19 +45,18 @@ def panoramas(folder, n, size, seed=0):
 
 
 def steady_throughput(model, paths, work, scheduler, workers):
-    """Panoramas per second once running: for a cluster, started once and warmed up (each worker has its
-    maps) before the clock starts; the best of two runs. Returns (rate, the cluster's start-up seconds)."""
-    from distributed import LocalCluster
-    from panok_cv.batch import SINGLE_THREADED
-    cluster, start = None, 0.0
-    if scheduler == "local":
-        t0 = time.perf_counter()
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                               silence_logs=40, env=SINGLE_THREADED)
-        scheduler = cluster.scheduler_address
-        remap_files(model, paths[:2 * workers], Path(work) / f"warm{workers}", scheduler=scheduler, progress=False)
-        start = time.perf_counter() - t0
-    try:
+    """Panoramas per second once running: for a cluster (the one `--scheduler local` starts:
+    batch.connect), started once and warmed up (each worker has its maps) before the clock starts; the
+    best of two runs. Returns (rate, the cluster's start-up seconds)."""
+    from panok_cv.batch import connect
+    start = 0.0
+    with contextlib.ExitStack() as stack:
+        if scheduler == "local":
+            t0 = time.perf_counter()
+            scheduler = stack.enter_context(connect("local", workers)).scheduler.address
+            remap_files(model, paths[:2 * workers], Path(work) / f"warm{workers}", scheduler=scheduler,
+                        progress=False)
+            start = time.perf_counter() - t0
         best = np.inf
         for attempt in range(2):
             out = Path(work) / f"out_{workers}_{attempt}"
@@ -65,9 +64,6 @@ def steady_throughput(model, paths, work, scheduler, workers):
             result = remap_files(model, paths, out, scheduler=scheduler, progress=False)
             best = min(best, time.perf_counter() - t0)
             assert not result.failed and result.done == len(paths)
-    finally:
-        if cluster is not None:
-            cluster.close()
     return len(paths) / best, start
 
 
