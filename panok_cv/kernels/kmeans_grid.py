@@ -218,85 +218,111 @@ def project(p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations):
     return q
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _det3(a00, a01, a02, a10, a11, a12, a20, a21, a22):
-    return a00 * (a11 * a22 - a12 * a21) - a01 * (a10 * a22 - a12 * a20) + a02 * (a10 * a21 - a11 * a20)
+# Rows of the pose jacobian's second scratch (CHAIN_ROWS x BLOCK, one column a point): what its chain
+# reads (t, o and their slopes in the cell at the fixed point, the room point, g = x - o) and what it
+# writes (s = v + t, dq/d(rvec, tvec)). The chain's loop reads and writes this one array only: so the
+# compiler vectorises it (with the room points or the first scratch in it too, it cannot prove the
+# accesses apart and runs the ~350 operations a point one by one: 1.6x the whole kernel's time).
+TABLE_AT = 0            # 18 rows: table column c's value, d/dfu, d/dfv at 3 c .. 3 c + 2 (t: c = 0..2, o: 3..5)
+POINT_AT = 18           # 3 rows: the room point p
+GAP_AT = 21             # 3 rows: g = x - o(v)
+SUM_AT = 24             # 3 rows: s = v + t(v)
+JAC_AT = 27             # 12 rows: dq/d(rvec, tvec), row u then row v
+CHAIN_ROWS = 39
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
 def _pose_jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, q, J):
-    """pose_jacobian's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
+    """pose_jacobian's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks), stage by
+    stage over each block's points: the fixed point, the table at it (gathers), the chain (vectorised),
+    the pixels."""
     n = p.shape[0]
     S = np.empty((SCRATCH_ROWS, BLOCK))
-    tv, ov = np.empty((3, 3)), np.empty((3, 3))
-    t_at, o_at = np.empty(3), np.empty(3)
-    A, B, Ai, Wk = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    D = np.empty((CHAIN_ROWS, BLOCK))
+    fu, fv = W / (2.0 * math.pi), H / math.pi
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
+        m = hi - lo
         _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iterations)
-        for j in range(hi - lo):
-            i = lo + j
-            r = math.sqrt(S[G0, j] * S[G0, j] + S[G1, j] * S[G1, j] + S[G2, j] * S[G2, j])
-            v0, v1, v2 = S[G0, j] / r, S[G1, j] / r, S[G2, j] / r
+        for j in range(m):
             c, f, g = _cell(S[FU, j], S[FV, j], n_lon)
-            # the cell coordinates' gradients (|v| = 1); t, o and their slopes along them in the cell
+            for col in range(6):
+                k = TABLE_AT + 3 * col
+                D[k, j], D[k + 1, j], D[k + 2, j] = _value_and_slopes(cells, col, c, f, g)
+            for e in range(3):
+                D[POINT_AT + e, j], D[GAP_AT + e, j] = p[lo + j, e], S[G0 + e, j]
+        # point j's chain, written in the loop (a helper call, not inlined, would keep it point by point):
+        # dq/dp = J_pano(s) (I + dt/dv) (I + N do/dv)^-1 N, N = (I - v v^T) / |g|, v = g / |g|, s = v + t;
+        # then the pose: dq/dtvec = dq/dp, dq/drvec_k = dq/dp (dR_k p). Scalars only (registers)
+        for j in range(m):
+            g0, g1, g2 = D[GAP_AT, j], D[GAP_AT + 1, j], D[GAP_AT + 2, j]
+            ig = 1.0 / math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+            v0, v1, v2 = g0 * ig, g1 * ig, g2 * ig
+            # the cell coordinates' gradients (|v| = 1), then t's (T) and o's (O) jacobians along v
             rho2 = v0 * v0 + v2 * v2
             rho = math.sqrt(rho2)
-            du = (v2 / (step * rho2), 0.0, -v0 / (step * rho2))
-            dv = (-v0 * v1 / (rho * step), rho / step, -v2 * v1 / (rho * step))
-            for m in range(3):
-                t_at[m], tu, tvv = _value_and_slopes(cells, m, c, f, g)
-                o_at[m], ou, ovv = _value_and_slopes(cells, 3 + m, c, f, g)
-                for k in range(3):
-                    tv[m, k] = tu * du[k] + tvv * dv[k]
-                    ov[m, k] = ou * du[k] + ovv * dv[k]
-            s0, s1, s2 = v0 + t_at[0], v1 + t_at[1], v2 + t_at[2]
-            g0, g1, g2 = S[X0, j] - o_at[0], S[X1, j] - o_at[1], S[X2, j] - o_at[2]
-            gn = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-            S[GU0, j], S[GU1, j], S[GU2, j] = s0, s1, s2       # the pixel after the loop (the slopes' rows)
-            # A = I + N do/dv, B = N; dv/dp = A^-1 B (Cramer, column by column)
-            vv = (v0, v1, v2)
-            for r in range(3):
-                for k in range(3):
-                    B[r, k] = ((1.0 if r == k else 0.0) - vv[r] * vv[k]) / gn
-            for r in range(3):
-                for k in range(3):
-                    A[r, k] = (1.0 if r == k else 0.0) + B[r, 0] * ov[0, k] + B[r, 1] * ov[1, k] + \
-                        B[r, 2] * ov[2, k]
-            # A^-1 once (its adjugate over its determinant) for both pixel rows
-            det = _det3(A[0, 0], A[0, 1], A[0, 2], A[1, 0], A[1, 1], A[1, 2], A[2, 0], A[2, 1], A[2, 2])
-            for r in range(3):
-                r1, r2 = (r + 1) % 3, (r + 2) % 3
-                for k in range(3):
-                    k1, k2 = (k + 1) % 3, (k + 2) % 3
-                    Ai[k, r] = (A[r1, k1] * A[r2, k2] - A[r1, k2] * A[r2, k1]) / det
-            for k in range(3):   # dR_k p, for dq/dr_k = dq/dp_head (dR_k p)
-                for e in range(3):
-                    Wk[k, e] = dR[e, 0, k] * p[i, 0] + dR[e, 1, k] * p[i, 1] + dR[e, 2, k] * p[i, 2]
-            # the panorama pixel's jacobian at s (not unit)
+            a_u = 1.0 / (step * rho2)
+            du0, du2 = v2 * a_u, -v0 * a_u
+            a_v = v1 / (rho * step)
+            dv0, dv1, dv2 = -v0 * a_v, rho / step, -v2 * a_v
+            k = TABLE_AT
+            T00, T01, T02 = D[k + 1, j] * du0 + D[k + 2, j] * dv0, D[k + 2, j] * dv1, D[k + 1, j] * du2 + D[k + 2, j] * dv2
+            T10, T11, T12 = D[k + 4, j] * du0 + D[k + 5, j] * dv0, D[k + 5, j] * dv1, D[k + 4, j] * du2 + D[k + 5, j] * dv2
+            T20, T21, T22 = D[k + 7, j] * du0 + D[k + 8, j] * dv0, D[k + 8, j] * dv1, D[k + 7, j] * du2 + D[k + 8, j] * dv2
+            O00, O01, O02 = D[k + 10, j] * du0 + D[k + 11, j] * dv0, D[k + 11, j] * dv1, D[k + 10, j] * du2 + D[k + 11, j] * dv2
+            O10, O11, O12 = D[k + 13, j] * du0 + D[k + 14, j] * dv0, D[k + 14, j] * dv1, D[k + 13, j] * du2 + D[k + 14, j] * dv2
+            O20, O21, O22 = D[k + 16, j] * du0 + D[k + 17, j] * dv0, D[k + 17, j] * dv1, D[k + 16, j] * du2 + D[k + 17, j] * dv2
+            s0, s1, s2 = v0 + D[k, j], v1 + D[k + 3, j], v2 + D[k + 6, j]
+            D[SUM_AT, j], D[SUM_AT + 1, j], D[SUM_AT + 2, j] = s0, s1, s2
+            # A = I + N do/dv, N do/dv = (O - v (O^T v)^T) / |g|; y = A^-T jv below by its adjugate
+            w0, w1, w2 = O00 * v0 + O10 * v1 + O20 * v2, O01 * v0 + O11 * v1 + O21 * v2, O02 * v0 + O12 * v1 + O22 * v2
+            A00, A01, A02 = 1.0 + (O00 - v0 * w0) * ig, (O01 - v0 * w1) * ig, (O02 - v0 * w2) * ig
+            A10, A11, A12 = (O10 - v1 * w0) * ig, 1.0 + (O11 - v1 * w1) * ig, (O12 - v1 * w2) * ig
+            A20, A21, A22 = (O20 - v2 * w0) * ig, (O21 - v2 * w1) * ig, 1.0 + (O22 - v2 * w2) * ig
+            C00, C01, C02 = A11 * A22 - A12 * A21, A12 * A20 - A10 * A22, A10 * A21 - A11 * A20   # cofactors
+            C10, C11, C12 = A02 * A21 - A01 * A22, A00 * A22 - A02 * A20, A01 * A20 - A00 * A21
+            C20, C21, C22 = A01 * A12 - A02 * A11, A02 * A10 - A00 * A12, A00 * A11 - A01 * A10
+            idet = 1.0 / (A00 * C00 + A01 * C01 + A02 * C02)
+            # the panorama pixel's jacobian at s (not unit): rows (pu0, 0, pu2) and (pv0, pv1, pv2)
             hxz2 = s0 * s0 + s2 * s2
             hxz = math.sqrt(hxz2)
-            rr = hxz2 + s1 * s1
-            fu, fv = W / (2.0 * math.pi), H / math.pi
-            P = ((fu * s2 / hxz2, 0.0, -fu * s0 / hxz2),
-                 (-fv * s0 * s1 / (hxz * rr), fv * hxz / rr, -fv * s2 * s1 / (hxz * rr)))
+            a_p = fv / (hxz * (hxz2 + s1 * s1))
+            pu0, pu2 = fu * s2 / hxz2, -fu * s0 / hxz2
+            pv0, pv1, pv2 = -s0 * s1 * a_p, hxz2 * a_p, -s2 * s1 * a_p
+            # dR_k p (column k), for dq/drvec_k
+            P0, P1, P2 = D[POINT_AT, j], D[POINT_AT + 1, j], D[POINT_AT + 2, j]
+            r00 = dR[0, 0, 0] * P0 + dR[0, 1, 0] * P1 + dR[0, 2, 0] * P2
+            r01 = dR[1, 0, 0] * P0 + dR[1, 1, 0] * P1 + dR[1, 2, 0] * P2
+            r02 = dR[2, 0, 0] * P0 + dR[2, 1, 0] * P1 + dR[2, 2, 0] * P2
+            r10 = dR[0, 0, 1] * P0 + dR[0, 1, 1] * P1 + dR[0, 2, 1] * P2
+            r11 = dR[1, 0, 1] * P0 + dR[1, 1, 1] * P1 + dR[1, 2, 1] * P2
+            r12 = dR[2, 0, 1] * P0 + dR[2, 1, 1] * P1 + dR[2, 2, 1] * P2
+            r20 = dR[0, 0, 2] * P0 + dR[0, 1, 2] * P1 + dR[0, 2, 2] * P2
+            r21 = dR[1, 0, 2] * P0 + dR[1, 1, 2] * P1 + dR[1, 2, 2] * P2
+            r22 = dR[2, 0, 2] * P0 + dR[2, 1, 2] * P1 + dR[2, 2, 2] * P2
             for row in range(2):
-                # Jv = P (I + dt/dv)
-                jv0 = P[row][0] * (1.0 + tv[0, 0]) + P[row][1] * tv[1, 0] + P[row][2] * tv[2, 0]
-                jv1 = P[row][0] * tv[0, 1] + P[row][1] * (1.0 + tv[1, 1]) + P[row][2] * tv[2, 1]
-                jv2 = P[row][0] * tv[0, 2] + P[row][1] * tv[1, 2] + P[row][2] * (1.0 + tv[2, 2])
-                # y^T = jv^T A^-1, then dq/dp = y^T B
-                y0 = jv0 * Ai[0, 0] + jv1 * Ai[1, 0] + jv2 * Ai[2, 0]
-                y1 = jv0 * Ai[0, 1] + jv1 * Ai[1, 1] + jv2 * Ai[2, 1]
-                y2 = jv0 * Ai[0, 2] + jv1 * Ai[1, 2] + jv2 * Ai[2, 2]
-                for k in range(3):
-                    J[i, row, 3 + k] = y0 * B[0, k] + y1 * B[1, k] + y2 * B[2, k]
-                for k in range(3):
-                    J[i, row, k] = J[i, row, 3] * Wk[k, 0] + J[i, row, 4] * Wk[k, 1] + J[i, row, 5] * Wk[k, 2]
-        for j in range(hi - lo):   # the pixels of s into two rows (a loop that vectorises), then out
-            S[FU, j], S[FV, j] = _pixel(S[GU0, j], S[GU1, j], S[GU2, j], W, H)
-        for j in range(hi - lo):
+                x0, x2 = (pu0, pu2) if row == 0 else (pv0, pv2)
+                x1 = 0.0 if row == 0 else pv1
+                # jv = (I + dt/dv)^T x; y = A^-T jv = C jv / det (C the cofactors); dq/dp = N y
+                jv0 = x0 * (1.0 + T00) + x1 * T10 + x2 * T20
+                jv1 = x0 * T01 + x1 * (1.0 + T11) + x2 * T21
+                jv2 = x0 * T02 + x1 * T12 + x2 * (1.0 + T22)
+                y0 = (C00 * jv0 + C01 * jv1 + C02 * jv2) * idet
+                y1 = (C10 * jv0 + C11 * jv1 + C12 * jv2) * idet
+                y2 = (C20 * jv0 + C21 * jv1 + C22 * jv2) * idet
+                vy = v0 * y0 + v1 * y1 + v2 * y2
+                e0, e1, e2 = (y0 - v0 * vy) * ig, (y1 - v1 * vy) * ig, (y2 - v2 * vy) * ig
+                o = JAC_AT + 6 * row
+                D[o, j] = e0 * r00 + e1 * r01 + e2 * r02
+                D[o + 1, j] = e0 * r10 + e1 * r11 + e2 * r12
+                D[o + 2, j] = e0 * r20 + e1 * r21 + e2 * r22
+                D[o + 3, j], D[o + 4, j], D[o + 5, j] = e0, e1, e2
+        for j in range(m):   # the pixels of s into two rows (a loop that vectorises), then out
+            S[FU, j], S[FV, j] = _pixel(D[SUM_AT, j], D[SUM_AT + 1, j], D[SUM_AT + 2, j], W, H)
+        for j in range(m):
             q[lo + j, 0], q[lo + j, 1] = S[FU, j], S[FV, j]
+            for e in range(6):
+                J[lo + j, 0, e], J[lo + j, 1, e] = D[JAC_AT + e, j], D[JAC_AT + 6 + e, j]
 
 
 def pose_jacobian(p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations):
