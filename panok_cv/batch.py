@@ -106,7 +106,8 @@ def where(scheduler, n_tasks):
     cluster for a large batch on a machine of CLUSTER_FROM_CORES cores or more, else in-process."""
     if scheduler is not None:
         return scheduler
-    return "local" if (n_tasks is None or n_tasks >= CLUSTER_FROM_IMAGES) and (os.cpu_count() or 1) >= CLUSTER_FROM_CORES else "none"
+    large = n_tasks is None or n_tasks >= CLUSTER_FROM_IMAGES
+    return "local" if large and (os.cpu_count() or 1) >= CLUSTER_FROM_CORES else "none"
 
 
 def run(task, job, items, scheduler=None, workers=None, label="images", progress=True, client=None, total=None):

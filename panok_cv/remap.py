@@ -238,5 +238,6 @@ def _remove_leftovers(out_dir):
     with os.scandir(out_dir) as entries:
         for entry in entries:
             name = entry.name
-            if name.startswith(".") and name.endswith(".tmp") and (Path(out_dir) / name[1:].rsplit(".", 2)[0]).is_file():
+            whole = Path(out_dir) / name[1:].rsplit(".", 2)[0]
+            if name.startswith(".") and name.endswith(".tmp") and whole.is_file():
                 Path(entry.path).unlink(missing_ok=True)

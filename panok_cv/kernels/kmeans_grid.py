@@ -266,12 +266,19 @@ def _pose_jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, 
             a_v = v1 / (rho * step)
             dv0, dv1, dv2 = -v0 * a_v, rho / step, -v2 * a_v
             k = TABLE_AT
-            T00, T01, T02 = D[k + 1, j] * du0 + D[k + 2, j] * dv0, D[k + 2, j] * dv1, D[k + 1, j] * du2 + D[k + 2, j] * dv2
-            T10, T11, T12 = D[k + 4, j] * du0 + D[k + 5, j] * dv0, D[k + 5, j] * dv1, D[k + 4, j] * du2 + D[k + 5, j] * dv2
-            T20, T21, T22 = D[k + 7, j] * du0 + D[k + 8, j] * dv0, D[k + 8, j] * dv1, D[k + 7, j] * du2 + D[k + 8, j] * dv2
-            O00, O01, O02 = D[k + 10, j] * du0 + D[k + 11, j] * dv0, D[k + 11, j] * dv1, D[k + 10, j] * du2 + D[k + 11, j] * dv2
-            O10, O11, O12 = D[k + 13, j] * du0 + D[k + 14, j] * dv0, D[k + 14, j] * dv1, D[k + 13, j] * du2 + D[k + 14, j] * dv2
-            O20, O21, O22 = D[k + 16, j] * du0 + D[k + 17, j] * dv0, D[k + 17, j] * dv1, D[k + 16, j] * du2 + D[k + 17, j] * dv2
+            # row 3 c + 1 of the table's reads is column c's d/dfu (a), 3 c + 2 its d/dfv (b): a du + b dv
+            a, b = D[k + 1, j], D[k + 2, j]
+            T00, T01, T02 = a * du0 + b * dv0, b * dv1, a * du2 + b * dv2
+            a, b = D[k + 4, j], D[k + 5, j]
+            T10, T11, T12 = a * du0 + b * dv0, b * dv1, a * du2 + b * dv2
+            a, b = D[k + 7, j], D[k + 8, j]
+            T20, T21, T22 = a * du0 + b * dv0, b * dv1, a * du2 + b * dv2
+            a, b = D[k + 10, j], D[k + 11, j]
+            O00, O01, O02 = a * du0 + b * dv0, b * dv1, a * du2 + b * dv2
+            a, b = D[k + 13, j], D[k + 14, j]
+            O10, O11, O12 = a * du0 + b * dv0, b * dv1, a * du2 + b * dv2
+            a, b = D[k + 16, j], D[k + 17, j]
+            O20, O21, O22 = a * du0 + b * dv0, b * dv1, a * du2 + b * dv2
             s0, s1, s2 = v0 + D[k, j], v1 + D[k + 3, j], v2 + D[k + 6, j]
             D[SUM_AT, j], D[SUM_AT + 1, j], D[SUM_AT + 2, j] = s0, s1, s2
             # A = I + N do/dv, N do/dv = (O - v (O^T v)^T) / |g|; y = A^-T jv below by its adjugate
