@@ -615,16 +615,33 @@ def project_through(p, R, T, cams, C, A, EA, K0, K1, B, rho, W, H):
 JAC_ROTATION, JAC_CENTRE, JAC_LENS, JAC_ORIGIN, JAC_RHO, JAC_CAMERA_COLUMNS = 0, 3, 6, 8, 11, 12
 
 
+# Rows of jacobians' scratch (CHAIN_ROWS x BLOCK, one column a point). The chain's loop reads and writes
+# this one array only, so the compiler vectorises it: what it reads is gathered into it first (the point's
+# camera's constants among them), what the camera columns need after it is left in it.
+CH_D, CH_RADIAL, CH_THETA, CH_BENT, CH_SIN, CH_COS = 0, 3, 4, 5, 6, 7   # A^T (x - C) (3), |its xy|, theta,
+                                                                        # theta', its sin and cos
+CH_K0, CH_K1, CH_EA, CH_B, CH_A, CH_P = 8, 9, 10, 19, 22, 31   # the camera's k0, k1, E A (9), B (3), A (9); p (3)
+CH_J = 34                                                       # dq/d(rvec, tvec): row u (6), row v (6)
+CH_DW, CH_W, CH_Q, CH_BETA, CH_PJ, CH_PW = 46, 52, 55, 56, 57, 62   # what the camera columns read
+CHAIN_ROWS = 64
+# a scratch row is BLOCK + 8 long, not BLOCK: rows 2 KiB apart put every other row at the same address
+# modulo 4 KiB, which is what the processor compares a load with earlier stores by, and the gathering
+# loop's 26 stores a point into rows ran 3x slower so (measured: 60 against 20 us for 1024 points)
+CHAIN_ROW = BLOCK + 8
+
+
 @njit(cache=True, error_model="numpy", nogil=True)
 def _jacobians_blocks(b0, b1, p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, W, H, intrinsics, J, Jc):
-    """jacobians's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
+    """jacobians's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks), stage by stage
+    over each block's points: the camera frame and the camera's constants (gathers), the angles, the
+    chain (vectorised), the outputs, the camera columns."""
     n = p.shape[0]
-    Jl = np.empty((3, 3))
-    M1 = np.empty((3, 3))
-    d = np.empty((8, BLOCK))        # per point, stage by stage: A^T (p - C) (3), |its xy|, theta, theta', sin, cos
+    D = np.empty((CHAIN_ROWS, CHAIN_ROW))
+    fu, fv = W / (2.0 * math.pi), H / math.pi
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
-        for j in range(hi - lo):
+        m = hi - lo
+        for j in range(m):
             i = lo + j
             k = cams[i]
             P0, P1, P2 = p[i, 0], p[i, 1], p[i, 2]
@@ -632,106 +649,137 @@ def _jacobians_blocks(b0, b1, p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, 
             a1 = R[1, 0] * P0 + R[1, 1] * P1 + R[1, 2] * P2 + T[1] - C[k, 1]
             a2 = R[2, 0] * P0 + R[2, 1] * P1 + R[2, 2] * P2 + T[2] - C[k, 2]
             for c in range(3):
-                d[c, j] = a0 * A[k, 0, c] + a1 * A[k, 1, c] + a2 * A[k, 2, c]          # A^T (p - C)
-            d[3, j] = math.sqrt(d[0, j] * d[0, j] + d[1, j] * d[1, j])
-        for j in range(hi - lo):
-            d[4, j] = atan2(d[3, j], d[2, j])
-        for j in range(hi - lo):
-            k, theta = cams[lo + j], d[4, j]
-            d[5, j] = theta * (1.0 + K0[k] + K1[k] * theta * theta)
-        for j in range(hi - lo):
-            d[6, j], d[7, j] = sincos(d[5, j])
-        for j in range(hi - lo):
-            i = lo + j
-            k = cams[i]
-            P0, P1, P2 = p[i, 0], p[i, 1], p[i, 2]
-            # the lens mismatch theta' = theta (1 + k0 + k1 theta^2) and its jacobian Jl = dd'/dd
-            d0, d1, d2, rho_d, theta = d[0, j], d[1, j], d[2, j], d[3, j], d[4, j]
+                D[CH_D + c, j] = a0 * A[k, 0, c] + a1 * A[k, 1, c] + a2 * A[k, 2, c]          # A^T (p - C)
+                D[CH_B + c, j], D[CH_P + c, j] = B[k, c], p[i, c]
+                for r in range(3):
+                    D[CH_EA + 3 * r + c, j], D[CH_A + 3 * r + c, j] = EA[k, r, c], A[k, r, c]
+            D[CH_K0, j], D[CH_K1, j] = K0[k], K1[k]
+            D[CH_RADIAL, j] = math.sqrt(D[CH_D, j] * D[CH_D, j] + D[CH_D + 1, j] * D[CH_D + 1, j])
+        for j in range(m):
+            D[CH_THETA, j] = atan2(D[CH_RADIAL, j], D[CH_D + 2, j])
+        for j in range(m):
+            theta = D[CH_THETA, j]
+            D[CH_BENT, j] = theta * (1.0 + D[CH_K0, j] + D[CH_K1, j] * theta * theta)
+        for j in range(m):
+            D[CH_SIN, j], D[CH_COS, j] = sincos(D[CH_BENT, j])
+        for j in range(m):
+            # the lens mismatch theta' = theta (1 + k0 + k1 theta^2) and its jacobian L = dd'/dd
+            d0, d1, d2, rho_d, theta = D[CH_D, j], D[CH_D + 1, j], D[CH_D + 2, j], D[CH_RADIAL, j], D[CH_THETA, j]
             r2 = rho_d * rho_d + d2 * d2
-            if rho_d > 0.0:
-                e0, e1, inv = d0 / rho_d, d1 / rho_d, 1.0 / rho_d
-            else:
-                e0, e1, inv = 1.0, 0.0, 1.0
-            st, ct = d[6, j], d[7, j]
-            g = 1.0 + K0[k] + 3.0 * K1[k] * theta * theta
+            inv = 1.0 / rho_d if rho_d > 0.0 else 1.0
+            e0 = d0 * inv if rho_d > 0.0 else 1.0
+            e1 = d1 * inv if rho_d > 0.0 else 0.0
+            st, ct = D[CH_SIN, j], D[CH_COS, j]
+            g = 1.0 + D[CH_K0, j] + 3.0 * D[CH_K1, j] * theta * theta
             dtp0, dtp1, dtp2 = g * d2 / r2 * e0, g * d2 / r2 * e1, -g * rho_d / r2
             dl0, dl1, dl2 = st * e0, st * e1, ct
-            Jl[0, 0] = ct * e0 * dtp0 + st * (1.0 - e0 * e0) * inv
-            Jl[0, 1] = ct * e0 * dtp1 - st * e0 * e1 * inv
-            Jl[0, 2] = ct * e0 * dtp2
-            Jl[1, 0] = ct * e1 * dtp0 - st * e1 * e0 * inv
-            Jl[1, 1] = ct * e1 * dtp1 + st * (1.0 - e1 * e1) * inv
-            Jl[1, 2] = ct * e1 * dtp2
-            Jl[2, 0], Jl[2, 1], Jl[2, 2] = -st * dtp0, -st * dtp1, -st * dtp2
-            # w = EA dl; dw/dp = EA Jl A^T
-            w0 = EA[k, 0, 0] * dl0 + EA[k, 0, 1] * dl1 + EA[k, 0, 2] * dl2
-            w1 = EA[k, 1, 0] * dl0 + EA[k, 1, 1] * dl1 + EA[k, 1, 2] * dl2
-            w2 = EA[k, 2, 0] * dl0 + EA[k, 2, 1] * dl1 + EA[k, 2, 2] * dl2
-            for r in range(3):
-                for c in range(3):
-                    M1[r, c] = EA[k, r, 0] * Jl[0, c] + EA[k, r, 1] * Jl[1, c] + EA[k, r, 2] * Jl[2, c]
+            L00 = ct * e0 * dtp0 + st * (1.0 - e0 * e0) * inv
+            L01 = ct * e0 * dtp1 - st * e0 * e1 * inv
+            L02 = ct * e0 * dtp2
+            L10 = ct * e1 * dtp0 - st * e1 * e0 * inv
+            L11 = ct * e1 * dtp1 + st * (1.0 - e1 * e1) * inv
+            L12 = ct * e1 * dtp2
+            L20, L21, L22 = -st * dtp0, -st * dtp1, -st * dtp2
+            # w = E A dl; dw/dd = E A L (M)
+            E00, E01, E02 = D[CH_EA, j], D[CH_EA + 1, j], D[CH_EA + 2, j]
+            E10, E11, E12 = D[CH_EA + 3, j], D[CH_EA + 4, j], D[CH_EA + 5, j]
+            E20, E21, E22 = D[CH_EA + 6, j], D[CH_EA + 7, j], D[CH_EA + 8, j]
+            w0 = E00 * dl0 + E01 * dl1 + E02 * dl2
+            w1 = E10 * dl0 + E11 * dl1 + E12 * dl2
+            w2 = E20 * dl0 + E21 * dl1 + E22 * dl2
+            M00, M01 = E00 * L00 + E01 * L10 + E02 * L20, E00 * L01 + E01 * L11 + E02 * L21
+            M10, M11 = E10 * L00 + E11 * L10 + E12 * L20, E10 * L01 + E11 * L11 + E12 * L21
+            M20, M21 = E20 * L00 + E21 * L10 + E22 * L20, E20 * L01 + E21 * L11 + E22 * L21
+            M02, M12 = E00 * L02 + E01 * L12 + E02 * L22, E10 * L02 + E11 * L12 + E12 * L22
+            M22 = E20 * L02 + E21 * L12 + E22 * L22
             # the sphere hit S = rho B + t w, t = Q - rho beta, Q = sqrt(1 - rho^2 (|B|^2 - beta^2))
-            b0, b1, b2 = B[k, 0], B[k, 1], B[k, 2]
-            beta = w0 * b0 + w1 * b1 + w2 * b2
-            bb = b0 * b0 + b1 * b1 + b2 * b2
-            Q = math.sqrt(1.0 - rho * rho * (bb - beta * beta))
+            c0, c1, c2 = D[CH_B, j], D[CH_B + 1, j], D[CH_B + 2, j]
+            beta = w0 * c0 + w1 * c1 + w2 * c2
+            Q = math.sqrt(1.0 - rho * rho * (c0 * c0 + c1 * c1 + c2 * c2 - beta * beta))
             t = Q - rho * beta
             dt_dbeta = -rho + rho * rho * beta / Q
-            s0, s1, s2 = rho * b0 + t * w0, rho * b1 + t * w1, rho * b2 + t * w2
-            # the panorama pixel of S
+            s0, s1, s2 = rho * c0 + t * w0, rho * c1 + t * w1, rho * c2 + t * w2
+            # the panorama pixel of S: its jacobian rows (P00, 0, P02), (P10, P11, P12)
             hxz2 = s0 * s0 + s2 * s2
             hxz = math.sqrt(hxz2)
             rr = hxz2 + s1 * s1
-            fu, fv = W / (2.0 * math.pi), H / math.pi
-            P00, P01, P02 = fu * s2 / hxz2, 0.0, -fu * s0 / hxz2
+            P00, P02 = fu * s2 / hxz2, -fu * s0 / hxz2
             P10, P11, P12 = -fv * s0 * s1 / (hxz * rr), fv * hxz / rr, -fv * s2 * s1 / (hxz * rr)
-            # dq/dw = P (t I + w (dt/dbeta B)^T), then times dw/dp
-            pw0 = P00 * w0 + P01 * w1 + P02 * w2
+            # dq/dw = P (t I + w (dt/dbeta B)^T) (rows u, v), then dq/dd = dq/dw M
+            pw0 = P00 * w0 + P02 * w2
             pw1 = P10 * w0 + P11 * w1 + P12 * w2
-            Dw0 = (t * P00 + pw0 * dt_dbeta * b0, t * P01 + pw0 * dt_dbeta * b1, t * P02 + pw0 * dt_dbeta * b2)
-            Dw1 = (t * P10 + pw1 * dt_dbeta * b0, t * P11 + pw1 * dt_dbeta * b1, t * P12 + pw1 * dt_dbeta * b2)
-            if intrinsics:
-                # lens: dw/dk_j = EA (ct e, -st) dtheta'/dk_j, dtheta'/dk = (theta, theta^3)
-                h0 = EA[k, 0, 0] * ct * e0 + EA[k, 0, 1] * ct * e1 - EA[k, 0, 2] * st
-                h1 = EA[k, 1, 0] * ct * e0 + EA[k, 1, 1] * ct * e1 - EA[k, 1, 2] * st
-                h2 = EA[k, 2, 0] * ct * e0 + EA[k, 2, 1] * ct * e1 - EA[k, 2, 2] * st
-                dh0 = Dw0[0] * h0 + Dw0[1] * h1 + Dw0[2] * h2
-                dh1 = Dw1[0] * h0 + Dw1[1] * h1 + Dw1[2] * h2
-                Jc[i, 0, JAC_LENS], Jc[i, 1, JAC_LENS] = dh0 * theta, dh1 * theta
-                Jc[i, 0, JAC_LENS + 1], Jc[i, 1, JAC_LENS + 1] = dh0 * theta ** 3, dh1 * theta ** 3
-                for m in range(3):    # rotation mismatch: dw/dr_m = dEA_m dl
-                    x0 = dEA[k, 0, 0, m] * dl0 + dEA[k, 0, 1, m] * dl1 + dEA[k, 0, 2, m] * dl2
-                    x1 = dEA[k, 1, 0, m] * dl0 + dEA[k, 1, 1, m] * dl1 + dEA[k, 1, 2, m] * dl2
-                    x2 = dEA[k, 2, 0, m] * dl0 + dEA[k, 2, 1, m] * dl1 + dEA[k, 2, 2, m] * dl2
-                    Jc[i, 0, JAC_ROTATION + m] = Dw0[0] * x0 + Dw0[1] * x1 + Dw0[2] * x2
-                    Jc[i, 1, JAC_ROTATION + m] = Dw1[0] * x0 + Dw1[1] * x1 + Dw1[2] * x2
-                # stitch origin: dS/dB = rho I + w dt/dB^T, dt/dB = -rho w + rho^2 / Q (beta w - B)
-                db0 = -rho * w0 + rho * rho / Q * (beta * w0 - b0)
-                db1 = -rho * w1 + rho * rho / Q * (beta * w1 - b1)
-                db2 = -rho * w2 + rho * rho / Q * (beta * w2 - b2)
-                Jc[i, 0, JAC_ORIGIN], Jc[i, 1, JAC_ORIGIN] = rho * P00 + pw0 * db0, rho * P10 + pw1 * db0
-                Jc[i, 0, JAC_ORIGIN + 1], Jc[i, 1, JAC_ORIGIN + 1] = rho * P01 + pw0 * db1, rho * P11 + pw1 * db1
-                Jc[i, 0, JAC_ORIGIN + 2], Jc[i, 1, JAC_ORIGIN + 2] = rho * P02 + pw0 * db2, rho * P12 + pw1 * db2
-                # inverse radius: dS/drho = B + w dt/drho, dt/drho = -beta - rho (|B|^2 - beta^2) / Q
-                dt_drho = -beta - rho * (bb - beta * beta) / Q
-                Jc[i, 0, JAC_RHO] = P00 * b0 + P01 * b1 + P02 * b2 + pw0 * dt_drho
-                Jc[i, 1, JAC_RHO] = P10 * b0 + P11 * b1 + P12 * b2 + pw1 * dt_drho
+            u0, u1, u2 = t * P00 + pw0 * dt_dbeta * c0, pw0 * dt_dbeta * c1, t * P02 + pw0 * dt_dbeta * c2
+            v0, v1, v2 = t * P10 + pw1 * dt_dbeta * c0, t * P11 + pw1 * dt_dbeta * c1, t * P12 + pw1 * dt_dbeta * c2
+            mu0, mu1 = u0 * M00 + u1 * M10 + u2 * M20, u0 * M01 + u1 * M11 + u2 * M21
+            mv0, mv1 = v0 * M00 + v1 * M10 + v2 * M20, v0 * M01 + v1 * M11 + v2 * M21
+            mu2, mv2 = u0 * M02 + u1 * M12 + u2 * M22, v0 * M02 + v1 * M12 + v2 * M22
+            # dq/dtvec = dq/dp_head = dq/dd A^T; dq/drvec_c = dq/dp_head (dR_c p)
+            P0, P1, P2 = D[CH_P, j], D[CH_P + 1, j], D[CH_P + 2, j]
             for c in range(3):
-                m0 = Dw0[0] * M1[0, c] + Dw0[1] * M1[1, c] + Dw0[2] * M1[2, c]    # d/d d
-                m1 = Dw1[0] * M1[0, c] + Dw1[1] * M1[1, c] + Dw1[2] * M1[2, c]
-                M1[0, c], M1[1, c] = m0, m1
-            for c in range(3):            # dq/dt = dq/dp_head: times A^T (d = A^T a)
-                J[i, 0, 3 + c] = M1[0, 0] * A[k, c, 0] + M1[0, 1] * A[k, c, 1] + M1[0, 2] * A[k, c, 2]
-                J[i, 1, 3 + c] = M1[1, 0] * A[k, c, 0] + M1[1, 1] * A[k, c, 1] + M1[1, 2] * A[k, c, 2]
-            for c in range(3):            # dq/dr_c = dq/dp_head (dR_c p)
-                v0 = dR[0, 0, c] * P0 + dR[0, 1, c] * P1 + dR[0, 2, c] * P2
-                v1 = dR[1, 0, c] * P0 + dR[1, 1, c] * P1 + dR[1, 2, c] * P2
-                v2 = dR[2, 0, c] * P0 + dR[2, 1, c] * P1 + dR[2, 2, c] * P2
-                J[i, 0, c] = J[i, 0, 3] * v0 + J[i, 0, 4] * v1 + J[i, 0, 5] * v2
-                J[i, 1, c] = J[i, 1, 3] * v0 + J[i, 1, 4] * v1 + J[i, 1, 5] * v2
-            if intrinsics:            # the camera's centre moves the ray's start: -dq/dp_head
-                for c in range(3):
-                    Jc[i, 0, JAC_CENTRE + c], Jc[i, 1, JAC_CENTRE + c] = -J[i, 0, 3 + c], -J[i, 1, 3 + c]
+                a0, a1, a2 = D[CH_A + 3 * c, j], D[CH_A + 3 * c + 1, j], D[CH_A + 3 * c + 2, j]
+                D[CH_J + 3 + c, j] = mu0 * a0 + mu1 * a1 + mu2 * a2
+                D[CH_J + 9 + c, j] = mv0 * a0 + mv1 * a1 + mv2 * a2
+            for c in range(3):
+                r0 = dR[0, 0, c] * P0 + dR[0, 1, c] * P1 + dR[0, 2, c] * P2
+                r1 = dR[1, 0, c] * P0 + dR[1, 1, c] * P1 + dR[1, 2, c] * P2
+                r2 = dR[2, 0, c] * P0 + dR[2, 1, c] * P1 + dR[2, 2, c] * P2
+                D[CH_J + c, j] = D[CH_J + 3, j] * r0 + D[CH_J + 4, j] * r1 + D[CH_J + 5, j] * r2
+                D[CH_J + 6 + c, j] = D[CH_J + 9, j] * r0 + D[CH_J + 10, j] * r1 + D[CH_J + 11, j] * r2
+            # what the camera columns need
+            D[CH_DW, j], D[CH_DW + 1, j], D[CH_DW + 2, j] = u0, u1, u2
+            D[CH_DW + 3, j], D[CH_DW + 4, j], D[CH_DW + 5, j] = v0, v1, v2
+            D[CH_W, j], D[CH_W + 1, j], D[CH_W + 2, j] = w0, w1, w2
+            D[CH_Q, j], D[CH_BETA, j] = Q, beta
+            D[CH_PJ, j], D[CH_PJ + 1, j], D[CH_PJ + 2, j], D[CH_PJ + 3, j], D[CH_PJ + 4, j] = P00, P02, P10, P11, P12
+            D[CH_PW, j], D[CH_PW + 1, j] = pw0, pw1
+        for j in range(m):
+            for c in range(6):
+                J[lo + j, 0, c], J[lo + j, 1, c] = D[CH_J + c, j], D[CH_J + 6 + c, j]
+        if not intrinsics:
+            continue
+        # the camera columns, from what the chain left in the scratch: d(u, v) / d(rotation mismatch,
+        # centre, lens k0 k1, stitch origin B, inverse radius) of point i's camera k
+        for j in range(m):
+            i, k = lo + j, cams[lo + j]
+            rho_d, theta, st, ct = D[CH_RADIAL, j], D[CH_THETA, j], D[CH_SIN, j], D[CH_COS, j]
+            e0 = D[CH_D, j] / rho_d if rho_d > 0.0 else 1.0
+            e1 = D[CH_D + 1, j] / rho_d if rho_d > 0.0 else 0.0
+            dl0, dl1, dl2 = st * e0, st * e1, ct
+            u0, u1, u2 = D[CH_DW, j], D[CH_DW + 1, j], D[CH_DW + 2, j]
+            v0, v1, v2 = D[CH_DW + 3, j], D[CH_DW + 4, j], D[CH_DW + 5, j]
+            w0, w1, w2 = D[CH_W, j], D[CH_W + 1, j], D[CH_W + 2, j]
+            Q, beta = D[CH_Q, j], D[CH_BETA, j]
+            P00, P02, P10 = D[CH_PJ, j], D[CH_PJ + 1, j], D[CH_PJ + 2, j]
+            P11, P12 = D[CH_PJ + 3, j], D[CH_PJ + 4, j]
+            pw0, pw1 = D[CH_PW, j], D[CH_PW + 1, j]
+            c0, c1, c2 = D[CH_B, j], D[CH_B + 1, j], D[CH_B + 2, j]
+            # lens: dw/dk_j = E A (ct e, -st) dtheta'/dk_j, dtheta'/dk = (theta, theta^3)
+            h0 = EA[k, 0, 0] * ct * e0 + EA[k, 0, 1] * ct * e1 - EA[k, 0, 2] * st
+            h1 = EA[k, 1, 0] * ct * e0 + EA[k, 1, 1] * ct * e1 - EA[k, 1, 2] * st
+            h2 = EA[k, 2, 0] * ct * e0 + EA[k, 2, 1] * ct * e1 - EA[k, 2, 2] * st
+            dh0 = u0 * h0 + u1 * h1 + u2 * h2
+            dh1 = v0 * h0 + v1 * h1 + v2 * h2
+            Jc[i, 0, JAC_LENS], Jc[i, 1, JAC_LENS] = dh0 * theta, dh1 * theta
+            Jc[i, 0, JAC_LENS + 1], Jc[i, 1, JAC_LENS + 1] = dh0 * theta ** 3, dh1 * theta ** 3
+            for r in range(3):    # rotation mismatch: dw/dr_r = dEA_r dl
+                x0 = dEA[k, 0, 0, r] * dl0 + dEA[k, 0, 1, r] * dl1 + dEA[k, 0, 2, r] * dl2
+                x1 = dEA[k, 1, 0, r] * dl0 + dEA[k, 1, 1, r] * dl1 + dEA[k, 1, 2, r] * dl2
+                x2 = dEA[k, 2, 0, r] * dl0 + dEA[k, 2, 1, r] * dl1 + dEA[k, 2, 2, r] * dl2
+                Jc[i, 0, JAC_ROTATION + r] = u0 * x0 + u1 * x1 + u2 * x2
+                Jc[i, 1, JAC_ROTATION + r] = v0 * x0 + v1 * x1 + v2 * x2
+            # stitch origin: dS/dB = rho I + w dt/dB^T, dt/dB = -rho w + rho^2 / Q (beta w - B)
+            db0 = -rho * w0 + rho * rho / Q * (beta * w0 - c0)
+            db1 = -rho * w1 + rho * rho / Q * (beta * w1 - c1)
+            db2 = -rho * w2 + rho * rho / Q * (beta * w2 - c2)
+            Jc[i, 0, JAC_ORIGIN], Jc[i, 1, JAC_ORIGIN] = rho * P00 + pw0 * db0, rho * P10 + pw1 * db0
+            Jc[i, 0, JAC_ORIGIN + 1], Jc[i, 1, JAC_ORIGIN + 1] = pw0 * db1, rho * P11 + pw1 * db1
+            Jc[i, 0, JAC_ORIGIN + 2], Jc[i, 1, JAC_ORIGIN + 2] = rho * P02 + pw0 * db2, rho * P12 + pw1 * db2
+            # inverse radius: dS/drho = B + w dt/drho, dt/drho = -beta - rho (|B|^2 - beta^2) / Q
+            dt_drho = -beta - rho * (c0 * c0 + c1 * c1 + c2 * c2 - beta * beta) / Q
+            Jc[i, 0, JAC_RHO] = P00 * c0 + P02 * c2 + pw0 * dt_drho
+            Jc[i, 1, JAC_RHO] = P10 * c0 + P11 * c1 + P12 * c2 + pw1 * dt_drho
+            for c in range(3):    # the camera's centre moves the ray's start: -dq/dp_head
+                Jc[i, 0, JAC_CENTRE + c], Jc[i, 1, JAC_CENTRE + c] = -J[i, 0, 3 + c], -J[i, 1, 3 + c]
 
 
 def jacobians(p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, W, H, intrinsics):
