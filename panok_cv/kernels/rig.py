@@ -25,6 +25,10 @@ from .threads import run_blocks
 NOT_SEEN = -3.0
 HALF_PI_LESS_ONE = 0.5 * math.pi - 1.0
 BLOCK = 256   # points per block: its steps run stage by stage over the block
+# a scratch row of a block is BLOCK + 8 long, not BLOCK: rows 2 KiB apart put every other row at the same
+# address modulo 4 KiB, which is what the processor compares a load with earlier stores by (jacobians'
+# gathering loop, 26 stores a point into rows, ran 3x slower so: 60 against 20 us for 1024 points)
+SCRATCH_ROW = BLOCK + 8
 
 
 # The steps of a point through camera k, each written once; _through composes them for one point, and
@@ -468,12 +472,17 @@ def _owner_of_direction(s0, s1, s2, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B
             return j_best
 
 
-@njit(cache=True, error_model="numpy")
-def _unbent(tp, k0, k1):
-    """theta with theta (1 + k0 + k1 theta^2) = tp (the lens mismatch inverted): from the series inverse
-    x (1 - c x^2 + 3 c^2 x^4 - 12 c^3 x^6), x = tp / a, c = k1 / a, a = 1 + k0 (within 1e-3 rad for
-    |c x^2| <= 0.1), two Halley steps (cubic: below 1e-15 rad), then Newton until its step is below 1e-15
-    (one step, unless the start was poor)."""
+UNBENT_STEP = 1e-15      # rad: _unbent's Newton iterates until its step is below this
+UNBENT_ITERATIONS = 40
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _unbent_start(tp, k0, k1):
+    """The lens mismatch inverted, its first part: theta with theta (1 + k0 + k1 theta^2) = tp from the
+    series inverse x (1 - c x^2 + 3 c^2 x^4 - 12 c^3 x^6), x = tp / a, c = k1 / a, a = 1 + k0 (within 1e-3
+    rad for |c x^2| <= 0.1), two Halley steps (cubic: below 1e-15 rad), one Newton step. Returns (theta,
+    that step): done if the step is below UNBENT_STEP (as it is unless the start was poor), else
+    _unbent_finish goes on. Without loops or branches, so a loop of it vectorises."""
     a = 1.0 + k0
     x = tp / a
     cx2 = k1 / a * x * x
@@ -482,11 +491,19 @@ def _unbent(tp, k0, k1):
         f = th * (a + k1 * th * th) - tp
         g = a + 3.0 * k1 * th * th
         th -= 2.0 * f * g / (2.0 * g * g - 6.0 * f * k1 * th)
-    for _ in range(40):
+    step = (th * (a + k1 * th * th) - tp) / (a + 3.0 * k1 * th * th)
+    return th - step, step
+
+
+@njit(cache=True, error_model="numpy")
+def _unbent_finish(th, step, tp, k0, k1):
+    """_unbent_start's theta after Newton's steps until one is below UNBENT_STEP."""
+    a = 1.0 + k0
+    for _ in range(UNBENT_ITERATIONS - 1):
+        if abs(step) < UNBENT_STEP:
+            break
         step = (th * (a + k1 * th * th) - tp) / (a + 3.0 * k1 * th * th)
         th -= step
-        if abs(step) < 1e-15:
-            break
     return th
 
 
@@ -497,56 +514,71 @@ def _unproject_blocks(b0, b1, q, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rh
     """unproject's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n, n_cam = q.shape[0], C.shape[0]
     sc = np.empty(n_cam)
-    d = np.empty((5, BLOCK))
+    # S or the camera-frame ray (3), |its xy|, theta, theta' (first the pixel's u), the last Newton step (first
+    # its v), the camera's k0, k1
+    d = np.empty((9, SCRATCH_ROW))
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
-        for j in range(hi - lo):                        # the pixel's unit direction S
-            lat = ((q[lo + j, 1] + 0.5) / H - 0.5) * math.pi
+        m = hi - lo
+        # the block's rows as views, indexed from 0 (an index lo + j the compiler cannot prove
+        # non-negative, and each access then checks it for wrapping: the loop stays unvectorised); the
+        # pixels' columns into rows first (a loop on one column of the (m, 2) pixels did not vectorise)
+        qb, ob, db, own = q[lo:hi], origins[lo:hi], dirs[lo:hi], owner[lo:hi]
+        for j in range(m):
+            d[5, j], d[6, j] = qb[j, 0], qb[j, 1]
+        for j in range(m):                              # the pixel's unit direction S
+            lat = ((d[6, j] + 0.5) / H - 0.5) * math.pi
             d[1, j], d[0, j] = sincos(lat)
-        for j in range(hi - lo):
-            lon = ((q[lo + j, 0] + 0.5) / W - 0.5) * 2.0 * math.pi
+        for j in range(m):
+            lon = ((d[5, j] + 0.5) / W - 0.5) * 2.0 * math.pi
             s_lon, c_lon = sincos(lon)
             d[2, j] = d[0, j] * c_lon
             d[0, j] *= s_lon
         if FD > 0:                                      # its owner: the direction cell's, or decided here
-            for j in range(hi - lo):
-                owner[lo + j] = dir_owner[_cube_cell(d[0, j], d[1, j], d[2, j], FD)]
+            for j in range(m):
+                own[j] = dir_owner[_cube_cell(d[0, j], d[1, j], d[2, j], FD)]
         else:
-            owner[lo:hi] = -1
-        for j in range(hi - lo):
-            if owner[lo + j] < 0:
-                owner[lo + j] = _owner_of_direction(d[0, j], d[1, j], d[2, j], C, A, M, K0, K1, axis, rho_far, rho_B,
-                                                    rho_B_axis, rho2_BB, focal, lens_k1, principal, sensor,
-                                                    surely_cos, view_cos, sc)
-        for j in range(hi - lo):                        # (E A)^T (S - rho B) in the camera frame
-            i, k = lo + j, owner[lo + j]
+            own[:] = -1
+        for j in range(m):
+            if own[j] < 0:
+                own[j] = _owner_of_direction(d[0, j], d[1, j], d[2, j], C, A, M, K0, K1, axis, rho_far, rho_B,
+                                             rho_B_axis, rho2_BB, focal, lens_k1, principal, sensor, surely_cos,
+                                             view_cos, sc)
+        for j in range(m):                              # (E A)^T (S - rho B) in the camera frame
+            k = own[j]
             s0, s1, s2 = d[0, j], d[1, j], d[2, j]
             w0, w1, w2 = s0 - rho * B[k, 0], s1 - rho * B[k, 1], s2 - rho * B[k, 2]
             d[0, j] = EA[k, 0, 0] * w0 + EA[k, 1, 0] * w1 + EA[k, 2, 0] * w2
             d[1, j] = EA[k, 0, 1] * w0 + EA[k, 1, 1] * w1 + EA[k, 2, 1] * w2
             d[2, j] = EA[k, 0, 2] * w0 + EA[k, 1, 2] * w1 + EA[k, 2, 2] * w2
             d[3, j] = math.sqrt(d[0, j] * d[0, j] + d[1, j] * d[1, j])
-        for j in range(hi - lo):
+            d[7, j], d[8, j] = K0[k], K1[k]
+        for j in range(m):
             d[4, j] = atan2(d[3, j], d[2, j])
-        for j in range(hi - lo):
-            k = owner[lo + j]
-            d[4, j] = _unbent(d[4, j], K0[k], K1[k])
-        for j in range(hi - lo):
-            i, k = lo + j, owner[lo + j]
+        for j in range(m):                              # theta from theta' (_unbent_start, then the rare rest)
+            d[5, j] = d[4, j]
+            d[4, j], d[6, j] = _unbent_start(d[5, j], d[7, j], d[8, j])
+        for j in range(m):
+            if not abs(d[6, j]) < UNBENT_STEP:
+                d[4, j] = _unbent_finish(d[4, j], d[6, j], d[5, j], d[7, j], d[8, j])
+        for j in range(m):                              # the ray in the camera's nominal frame
             th, radial = d[4, j], d[3, j]
             e0, e1 = (d[0, j] / radial, d[1, j] / radial) if radial > 0.0 else (1.0, 0.0)
-            s_th, c2 = sincos(th)
-            c0, c1 = s_th * e0, s_th * e1
+            s_th, d[2, j] = sincos(th)
+            d[0, j], d[1, j] = s_th * e0, s_th * e1
+        for j in range(m):                              # in the head frame, from the camera's centre
+            k = own[j]
+            c0, c1, c2 = d[0, j], d[1, j], d[2, j]
             for a in range(3):
-                dirs[i, a] = A[k, a, 0] * c0 + A[k, a, 1] * c1 + A[k, a, 2] * c2
-                origins[i, a] = C[k, a]
+                db[j, a] = A[k, a, 0] * c0 + A[k, a, 1] * c1 + A[k, a, 2] * c2
+                ob[j, a] = C[k, a]
 
 
 def unproject(q, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal,
               lens_k1, principal, sensor, surely_cos, view_cos, W, H):
     """(owner (N,), origins (N, 3), unit directions (N, 3)) of panorama pixels q (N, 2), head frame: the
     owning camera's centre and the ray whose stitched image is the pixel (the lens mismatch inverted,
-    _unbent). FD, dir_owner: the direction cells (FD = 0: none); the rest as project_by_owner's. Stage by
+    _unbent_start). FD, dir_owner: the direction cells (FD = 0: none); the rest as project_by_owner's. Stage by
     stage over blocks of pixels, as project_by_owner."""
     n = q.shape[0]
     owner = np.empty(n, np.int64)
@@ -624,10 +656,6 @@ CH_K0, CH_K1, CH_EA, CH_B, CH_A, CH_P = 8, 9, 10, 19, 22, 31   # the camera's k0
 CH_J = 34                                                       # dq/d(rvec, tvec): row u (6), row v (6)
 CH_DW, CH_W, CH_Q, CH_BETA, CH_PJ, CH_PW = 46, 52, 55, 56, 57, 62   # what the camera columns read
 CHAIN_ROWS = 64
-# a scratch row is BLOCK + 8 long, not BLOCK: rows 2 KiB apart put every other row at the same address
-# modulo 4 KiB, which is what the processor compares a load with earlier stores by, and the gathering
-# loop's 26 stores a point into rows ran 3x slower so (measured: 60 against 20 us for 1024 points)
-CHAIN_ROW = BLOCK + 8
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -636,7 +664,7 @@ def _jacobians_blocks(b0, b1, p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, 
     over each block's points: the camera frame and the camera's constants (gathers), the angles, the
     chain (vectorised), the outputs, the camera columns."""
     n = p.shape[0]
-    D = np.empty((CHAIN_ROWS, CHAIN_ROW))
+    D = np.empty((CHAIN_ROWS, SCRATCH_ROW))
     fu, fv = W / (2.0 * math.pi), H / math.pi
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
