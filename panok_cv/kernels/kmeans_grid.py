@@ -70,8 +70,9 @@ def _value_and_slopes(cells, m, c, f, g):
 # contiguous rows, which the compiler vectorises). Both fixed points solve F(z) = z for the table
 # coordinates z of a direction, F(z) = the coordinates of a vector g(z) read through the table at z: X the
 # point (or the pixel's bearing), Z = z, G = g(z), GU / GV = dg/dzu, dg/dzv, FC = F(z), DONE.
-X0, X1, X2, ZU, ZV, G0, G1, G2, GU0, GU1, GU2, GV0, GV1, GV2, FU, FV, DONE = range(17)
-SCRATCH_ROWS = 17
+# ORDER: the point's column in the block (_solve moves the points not yet done to the front).
+X0, X1, X2, ZU, ZV, G0, G1, G2, GU0, GU1, GU2, GV0, GV1, GV2, FU, FV, DONE, ORDER = range(18)
+SCRATCH_ROWS = 18
 
 
 @helper
@@ -157,21 +158,50 @@ def _newton_step(S, m, n_lon, n_lat, step, tol):
 
 
 @helper
+def _swap_columns(S, a, b):
+    for r in range(SCRATCH_ROWS):
+        S[r, a], S[r, b] = S[r, b], S[r, a]
+
+
+@helper
+def _compact(S, active):
+    """The columns 0 .. active - 1 not done moved to the front (in their order), the done ones after
+    them; returns how many are not done."""
+    w = 0
+    for c in range(active):
+        if S[DONE, c] == 0.0:
+            if c != w:
+                _swap_columns(S, c, w)
+            w += 1
+    return w
+
+
+@helper
 def _solve(S, m, bearings, cells, n_lon, n_lat, step, tol, max_iterations):
     """F(z) = z for the block's m columns from z = the coordinates of X (the projection's g: _origins,
     the unprojection's: _bearings). Newton's step with the cell's slopes: 3-4 evaluations where the plain
-    iteration z <- F(z) takes 7-10 (it contracts by |dg/dz| / |g|); the same fixed point. Each column's
-    steps depend on that column alone: the answer does not depend on the block's other points."""
+    iteration z <- F(z) takes 7-10 (it contracts by |dg/dz| / |g|); the same fixed point. After each step
+    the columns not yet done move to the front and only they are evaluated again (after the third
+    evaluation 96 % of the bundled model's pixels are done: a fourth over the whole block cost 13 ns a
+    pixel), and at the end every column goes back to its place. Each column's steps depend on that column
+    alone: the answer does not depend on the block's other points."""
     for j in range(m):
         S[ZU, j], S[ZV, j] = _coordinates(S[X0, j], S[X1, j], S[X2, j], n_lat, step)
-        S[DONE, j] = 0.0
+        S[DONE, j], S[ORDER, j] = 0.0, j
+    active = m
     for _ in range(max(1, max_iterations)):   # one evaluation at least: it sets G and F
         if bearings:
-            _bearings(S, m, cells, n_lon)
+            _bearings(S, active, cells, n_lon)
         else:
-            _origins(S, m, cells, n_lon)
-        if _newton_step(S, m, n_lon, n_lat, step, tol) == 0:
+            _origins(S, active, cells, n_lon)
+        left = _newton_step(S, active, n_lon, n_lat, step, tol)
+        if left == 0:
             break
+        if left < active:
+            active = _compact(S, active)
+    for c in range(m):
+        while S[ORDER, c] != c:
+            _swap_columns(S, c, int(S[ORDER, c]))
 
 
 @helper
@@ -179,9 +209,10 @@ def _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iteratio
     """For the points p[lo:hi] (head frame x = R p + T, into S[X0:X2]): the direction v =
     normalize(x - o(v)) to |v_new - v| < tol, as g = x - o(v) (S[G0:G2]: v = g / |g|) and the table
     coordinates of v (S[FU], S[FV]) (_solve)."""
+    pb = p[lo:hi]   # the block as a view, indexed from 0 (docs/kernels.md: an index lo + j stays scalar)
     for j in range(hi - lo):
         for k in range(3):
-            S[X0 + k, j] = R[k, 0] * p[lo + j, 0] + R[k, 1] * p[lo + j, 1] + R[k, 2] * p[lo + j, 2] + T[k]
+            S[X0 + k, j] = R[k, 0] * pb[j, 0] + R[k, 1] * pb[j, 1] + R[k, 2] * pb[j, 2] + T[k]
     _solve(S, hi - lo, False, cells, n_lon, n_lat, step, tol, max_iterations)
 
 
@@ -198,6 +229,7 @@ def _project_blocks(b0, b1, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_i
     S = np.empty((SCRATCH_ROWS, BLOCK))
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
+        qb = q[lo:hi]
         _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iterations)
         for j in range(hi - lo):   # s = v + t(v) (into S[X0:X2])
             c, f, g = _cell(S[FU, j], S[FV, j], n_lon)
@@ -207,7 +239,7 @@ def _project_blocks(b0, b1, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_i
         for j in range(hi - lo):   # the pixels into two rows (a loop that vectorises), then out
             S[FU, j], S[FV, j] = _pixel(S[X0, j], S[X1, j], S[X2, j], W, H)
         for j in range(hi - lo):
-            q[lo + j, 0], q[lo + j, 1] = S[FU, j], S[FV, j]
+            qb[j, 0], qb[j, 1] = S[FU, j], S[FV, j]
 
 
 def project(p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations):
@@ -243,6 +275,7 @@ def _pose_jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, 
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
         m = hi - lo
+        pb, qb, Jb = p[lo:hi], q[lo:hi], J[lo:hi]
         _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iterations)
         for j in range(m):
             c, f, g = _cell(S[FU, j], S[FV, j], n_lon)
@@ -250,7 +283,7 @@ def _pose_jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, 
                 k = TABLE_AT + 3 * col
                 D[k, j], D[k + 1, j], D[k + 2, j] = _value_and_slopes(cells, col, c, f, g)
             for e in range(3):
-                D[POINT_AT + e, j], D[GAP_AT + e, j] = p[lo + j, e], S[G0 + e, j]
+                D[POINT_AT + e, j], D[GAP_AT + e, j] = pb[j, e], S[G0 + e, j]
         # point j's chain, written in the loop (a helper call, not inlined, would keep it point by point):
         # dq/dp = J_pano(s) (I + dt/dv) (I + N do/dv)^-1 N, N = (I - v v^T) / |g|, v = g / |g|, s = v + t;
         # then the pose: dq/dtvec = dq/dp, dq/drvec_k = dq/dp (dR_k p). Scalars only (registers)
@@ -327,9 +360,9 @@ def _pose_jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, 
         for j in range(m):   # the pixels of s into two rows (a loop that vectorises), then out
             S[FU, j], S[FV, j] = _pixel(D[SUM_AT, j], D[SUM_AT + 1, j], D[SUM_AT + 2, j], W, H)
         for j in range(m):
-            q[lo + j, 0], q[lo + j, 1] = S[FU, j], S[FV, j]
+            qb[j, 0], qb[j, 1] = S[FU, j], S[FV, j]
             for e in range(6):
-                J[lo + j, 0, e], J[lo + j, 1, e] = D[JAC_AT + e, j], D[JAC_AT + 6 + e, j]
+                Jb[j, 0, e], Jb[j, 1, e] = D[JAC_AT + e, j], D[JAC_AT + 6 + e, j]
 
 
 def pose_jacobian(p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations):
@@ -351,8 +384,9 @@ def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_itera
     S = np.empty((SCRATCH_ROWS, BLOCK))
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
+        qb, ob, db = q[lo:hi], origins[lo:hi], dirs[lo:hi]
         for j in range(hi - lo):   # the pixels into two rows, then their bearings (a loop that vectorises)
-            S[FU, j], S[FV, j] = q[lo + j, 0], q[lo + j, 1]
+            S[FU, j], S[FV, j] = qb[j, 0], qb[j, 1]
         for j in range(hi - lo):
             lon = ((S[FU, j] + 0.5) / W - 0.5) * 2.0 * math.pi
             lat = ((S[FV, j] + 0.5) / H - 0.5) * math.pi
@@ -363,8 +397,8 @@ def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_itera
         for j in range(hi - lo):
             c, f, g = _cell(S[FU, j], S[FV, j], n_lon)
             for k in range(3):
-                dirs[lo + j, k] = S[G0 + k, j]
-                origins[lo + j, k] = _value(cells, 3 + k, c, f, g)
+                db[j, k] = S[G0 + k, j]
+                ob[j, k] = _value(cells, 3 + k, c, f, g)
 
 
 def unproject(q, cells, n_lon, n_lat, step, W, H, tol, max_iterations):
