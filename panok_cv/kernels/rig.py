@@ -337,11 +337,12 @@ def _project_blocks(b0, b1, n, p, R, T, count_owners, F, sure_cam, sure_r, cand,
     x = np.empty((BLOCK, 3))
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
+        pb = p[lo:hi]                      # a view indexed from 0 (an index lo + j stays scalar)
         n_pairs = 0
         for j in range(hi - lo):
             first[j], kind[j] = n_pairs, 0
             for a in range(3):
-                x[j, a] = R[a, 0] * p[lo + j, 0] + R[a, 1] * p[lo + j, 1] + R[a, 2] * p[lo + j, 2] + T[a]
+                x[j, a] = R[a, 0] * pb[j, 0] + R[a, 1] * pb[j, 1] + R[a, 2] * pb[j, 2] + T[a]
             x0, x1, x2 = x[j, 0], x[j, 1], x[j, 2]
             r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
             if F == 0 or not (r > 0.0 and r < np.inf):
@@ -669,16 +670,16 @@ def _jacobians_blocks(b0, b1, p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, 
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
         m = hi - lo
+        pb, cb, Jb = p[lo:hi], cams[lo:hi], J[lo:hi]    # views indexed from 0 (an index lo + j stays scalar)
         for j in range(m):
-            i = lo + j
-            k = cams[i]
-            P0, P1, P2 = p[i, 0], p[i, 1], p[i, 2]
+            k = cb[j]
+            P0, P1, P2 = pb[j, 0], pb[j, 1], pb[j, 2]
             a0 = R[0, 0] * P0 + R[0, 1] * P1 + R[0, 2] * P2 + T[0] - C[k, 0]
             a1 = R[1, 0] * P0 + R[1, 1] * P1 + R[1, 2] * P2 + T[1] - C[k, 1]
             a2 = R[2, 0] * P0 + R[2, 1] * P1 + R[2, 2] * P2 + T[2] - C[k, 2]
             for c in range(3):
                 D[CH_D + c, j] = a0 * A[k, 0, c] + a1 * A[k, 1, c] + a2 * A[k, 2, c]          # A^T (p - C)
-                D[CH_B + c, j], D[CH_P + c, j] = B[k, c], p[i, c]
+                D[CH_B + c, j], D[CH_P + c, j] = B[k, c], pb[j, c]
                 for r in range(3):
                     D[CH_EA + 3 * r + c, j], D[CH_A + 3 * r + c, j] = EA[k, r, c], A[k, r, c]
             D[CH_K0, j], D[CH_K1, j] = K0[k], K1[k]
@@ -762,7 +763,7 @@ def _jacobians_blocks(b0, b1, p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, 
             D[CH_PW, j], D[CH_PW + 1, j] = pw0, pw1
         for j in range(m):
             for c in range(6):
-                J[lo + j, 0, c], J[lo + j, 1, c] = D[CH_J + c, j], D[CH_J + 6 + c, j]
+                Jb[j, 0, c], Jb[j, 1, c] = D[CH_J + c, j], D[CH_J + 6 + c, j]
         if not intrinsics:
             continue
         # the camera columns, from what the chain left in the scratch: d(u, v) / d(rotation mismatch,
