@@ -299,17 +299,18 @@ def _project_general(x0, x1, x2, count_owners, known_gap, cos, score, sc, reach,
 def _through_pairs(x, pair_point, pair_cam, n_pairs, d, C, A, EA, K0, K1, B, rho, W, H):
     """_through for n_pairs (point, camera) pairs (head-frame points x[pair_point]), stage by stage:
     d[0:3, t] gets pair t's stitched direction S, d[3:5, t] its pixel (rows: each stage's loop runs over
-    contiguous values)."""
+    contiguous values; d[5:7] the camera's lens mismatch k0, k1)."""
     for t in range(n_pairs):
         i, k = pair_point[t], pair_cam[t]
         d[0, t], d[1, t], d[2, t] = _to_camera(x[i, 0], x[i, 1], x[i, 2], k, C, A)
+        d[5, t], d[6, t] = K0[k], K1[k]      # gathered here: read through k in the lens's loop, it stays scalar
     for t in range(n_pairs):
         radial = math.sqrt(d[0, t] * d[0, t] + d[1, t] * d[1, t])
         d[3, t], d[4, t] = radial, atan2(radial, d[2, t])
     for t in range(n_pairs):
-        k = pair_cam[t]
-        l0, l1, l2 = _bent(d[0, t], d[1, t], d[3, t], d[4, t], K0[k], K1[k])
-        d[0, t], d[1, t], d[2, t] = _stitched(l0, l1, l2, k, EA, B, rho)
+        d[0, t], d[1, t], d[2, t] = _bent(d[0, t], d[1, t], d[3, t], d[4, t], d[5, t], d[6, t])
+    for t in range(n_pairs):
+        d[0, t], d[1, t], d[2, t] = _stitched(d[0, t], d[1, t], d[2, t], pair_cam[t], EA, B, rho)
     for t in range(n_pairs):
         d[3, t] = _pixel_u(d[0, t], d[2, t], W)
     for t in range(n_pairs):
@@ -333,7 +334,7 @@ def _project_blocks(b0, b1, n, p, R, T, count_owners, F, sure_cam, sure_r, cand,
     first = np.empty(BLOCK + 1, np.int64)    # point j's pairs: first[j] .. first[j + 1] - 1
     pair_point = np.empty(BLOCK * MAX_CANDIDATES, np.int64)
     pair_cam = np.empty(BLOCK * MAX_CANDIDATES, np.int64)
-    d = np.empty((5, BLOCK * MAX_CANDIDATES))
+    d = np.empty((7, BLOCK * MAX_CANDIDATES))   # _through_pairs' rows
     x = np.empty((BLOCK, 3))
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
