@@ -484,7 +484,7 @@ def _unbent_start(tp, k0, k1):
     series inverse x (1 - c x^2 + 3 c^2 x^4 - 12 c^3 x^6), x = tp / a, c = k1 / a, a = 1 + k0 (within 1e-3
     rad for |c x^2| <= 0.1), two Halley steps (cubic: below 1e-15 rad), one Newton step. Returns (theta,
     that step): done if the step is below UNBENT_STEP (as it is unless the start was poor), else
-    _unbent_finish goes on. Without loops or branches, so a loop of it vectorises."""
+    _unbent_finish goes on. No early exit, so a loop of it vectorises."""
     a = 1.0 + k0
     x = tp / a
     cx2 = k1 / a * x * x
