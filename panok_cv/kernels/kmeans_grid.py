@@ -263,6 +263,13 @@ JAC_AT = 27             # 12 rows: dq/d(rvec, tvec), row u then row v
 CHAIN_ROWS = 39
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _along(a, b, du0, du2, dv0, dv1, dv2):
+    """A table column's gradient along v from its slopes a = d/dfu, b = d/dfv (rows 3 c + 1, 3 c + 2 of
+    the table's reads): a du + b dv, du = (du0, 0, du2)."""
+    return a * du0 + b * dv0, b * dv1, a * du2 + b * dv2
+
+
 @njit(cache=True, error_model="numpy", nogil=True)
 def _pose_jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, q, J):
     """pose_jacobian's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks), stage by
@@ -299,19 +306,12 @@ def _pose_jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, 
             a_v = v1 / (rho * step)
             dv0, dv1, dv2 = -v0 * a_v, rho / step, -v2 * a_v
             k = TABLE_AT
-            # row 3 c + 1 of the table's reads is column c's d/dfu (a), 3 c + 2 its d/dfv (b): a du + b dv
-            a, b = D[k + 1, j], D[k + 2, j]
-            T00, T01, T02 = a * du0 + b * dv0, b * dv1, a * du2 + b * dv2
-            a, b = D[k + 4, j], D[k + 5, j]
-            T10, T11, T12 = a * du0 + b * dv0, b * dv1, a * du2 + b * dv2
-            a, b = D[k + 7, j], D[k + 8, j]
-            T20, T21, T22 = a * du0 + b * dv0, b * dv1, a * du2 + b * dv2
-            a, b = D[k + 10, j], D[k + 11, j]
-            O00, O01, O02 = a * du0 + b * dv0, b * dv1, a * du2 + b * dv2
-            a, b = D[k + 13, j], D[k + 14, j]
-            O10, O11, O12 = a * du0 + b * dv0, b * dv1, a * du2 + b * dv2
-            a, b = D[k + 16, j], D[k + 17, j]
-            O20, O21, O22 = a * du0 + b * dv0, b * dv1, a * du2 + b * dv2
+            T00, T01, T02 = _along(D[k + 1, j], D[k + 2, j], du0, du2, dv0, dv1, dv2)
+            T10, T11, T12 = _along(D[k + 4, j], D[k + 5, j], du0, du2, dv0, dv1, dv2)
+            T20, T21, T22 = _along(D[k + 7, j], D[k + 8, j], du0, du2, dv0, dv1, dv2)
+            O00, O01, O02 = _along(D[k + 10, j], D[k + 11, j], du0, du2, dv0, dv1, dv2)
+            O10, O11, O12 = _along(D[k + 13, j], D[k + 14, j], du0, du2, dv0, dv1, dv2)
+            O20, O21, O22 = _along(D[k + 16, j], D[k + 17, j], du0, du2, dv0, dv1, dv2)
             s0, s1, s2 = v0 + D[k, j], v1 + D[k + 3, j], v2 + D[k + 6, j]
             D[SUM_AT, j], D[SUM_AT + 1, j], D[SUM_AT + 2, j] = s0, s1, s2
             # A = I + N do/dv, N do/dv = (O - v (O^T v)^T) / |g|; y = A^-T jv below by its adjugate
