@@ -11,7 +11,7 @@ import numpy as np
 from numba import njit
 
 from .elementary import atan2, sincos
-from .jit import helper
+from .jit import helper, scratch
 from .threads import run_blocks
 
 BLOCK = 256   # points per block: each stage of the fixed point runs over the block's points
@@ -226,7 +226,7 @@ def _pixel(s0, s1, s2, W, H):
 def _project_blocks(b0, b1, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations, q):
     """project's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n = p.shape[0]
-    S = np.empty((SCRATCH_ROWS, BLOCK))
+    S = scratch(SCRATCH_ROWS, BLOCK)
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
         qb = q[lo:hi]
@@ -276,8 +276,8 @@ def _pose_jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, 
     stage over each block's points: the fixed point, the table at it (gathers), the chain (vectorised),
     the pixels."""
     n = p.shape[0]
-    S = np.empty((SCRATCH_ROWS, BLOCK))
-    D = np.empty((CHAIN_ROWS, BLOCK))
+    S = scratch(SCRATCH_ROWS, BLOCK)
+    D = scratch(CHAIN_ROWS, BLOCK)
     fu, fv = W / (2.0 * math.pi), H / math.pi
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
@@ -381,7 +381,7 @@ def pose_jacobian(p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterati
 def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, origins, dirs):
     """unproject's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n = q.shape[0]
-    S = np.empty((SCRATCH_ROWS, BLOCK))
+    S = scratch(SCRATCH_ROWS, BLOCK)
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
         qb, ob, db = q[lo:hi], origins[lo:hi], dirs[lo:hi]

@@ -19,16 +19,12 @@ import numpy as np
 from numba import njit
 
 from .elementary import atan2, sincos
-from .jit import helper
+from .jit import helper, scratch
 from .threads import run_blocks
 
 NOT_SEEN = -3.0
 HALF_PI_LESS_ONE = 0.5 * math.pi - 1.0
 BLOCK = 256   # points per block: its steps run stage by stage over the block
-# a scratch row of a block is BLOCK + 8 long, not BLOCK: rows 2 KiB apart put every other row at the same
-# address modulo 4 KiB, which is what the processor compares a load with earlier stores by (jacobians'
-# gathering loop, 26 stores a point into rows, ran 3x slower so: 60 against 20 us for 1024 points)
-SCRATCH_ROW = BLOCK + 8
 
 
 # The steps of a point through camera k, each written once; _through composes them for one point, and
@@ -334,7 +330,7 @@ def _project_blocks(b0, b1, n, p, R, T, count_owners, F, sure_cam, sure_r, cand,
     first = np.empty(BLOCK + 1, np.int64)    # point j's pairs: first[j] .. first[j + 1] - 1
     pair_point = np.empty(BLOCK * MAX_CANDIDATES, np.int64)
     pair_cam = np.empty(BLOCK * MAX_CANDIDATES, np.int64)
-    d = np.empty((7, BLOCK * MAX_CANDIDATES))   # _through_pairs' rows
+    d = scratch(7, BLOCK * MAX_CANDIDATES)   # _through_pairs' rows
     x = np.empty((BLOCK, 3))
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
@@ -518,7 +514,7 @@ def _unproject_blocks(b0, b1, q, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rh
     sc = np.empty(n_cam)
     # S or the camera-frame ray (3), |its xy|, theta, theta' (first the pixel's u), the last Newton step (first
     # its v), the camera's k0, k1
-    d = np.empty((9, SCRATCH_ROW))
+    d = scratch(9, BLOCK)
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
         m = hi - lo
@@ -666,7 +662,7 @@ def _jacobians_blocks(b0, b1, p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, 
     over each block's points: the camera frame and the camera's constants (gathers), the angles, the
     chain (vectorised), the outputs, the camera columns."""
     n = p.shape[0]
-    D = np.empty((CHAIN_ROWS, SCRATCH_ROW))
+    D = scratch(CHAIN_ROWS, BLOCK)
     fu, fv = W / (2.0 * math.pi), H / math.pi
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
