@@ -2,10 +2,11 @@
 
 The output view (MapView: the ideal equirectangular panorama or a perspective view, rotated) is cut into
 cells of MAP_CELL_PX pixels; the model's exact map is sampled at the cells' corners, edge midpoints and
-centres. A cell is filled by bilinear interpolation of its corners where every pixel of it goes through
-one camera (the model's ``one_camera_cells``: proven per cell for the rig; models without seams:
-everywhere) and the interpolation is within MAP_TOLERANCE_PX / 2 of the exact map at the five inner
-samples (kernels.maps.fill); every other pixel is the exact map (the model's projection). docs/kernels.md
+centres. A cell is filled by bilinear interpolation of its corners (or of their directions, for a model
+whose pixels are a panorama's) where every pixel of it goes through one camera (the model's
+``one_camera_cells``: proven per cell for the rig; models without seams: everywhere) and the
+interpolation is within MAP_TOLERANCE_PX / 2 of the exact map at the five inner samples
+(kernels.maps.fill); every other pixel is the exact map (the model's projection). docs/kernels.md
 ("Maps") gives the error bound and how it is tested.
 """
 import functools
@@ -83,7 +84,8 @@ def interpolated_map(model, view, depth):
     mapx, mapy = np.empty((h, w), np.float32), np.empty((h, w), np.float32)
     filled = np.empty(cell_ok.shape, np.int8)
     samples = np.ascontiguousarray(samples)
-    map_kernel.fill(samples, xs, ys, cell_ok, W, MAP_TOLERANCE_PX, model.smooth_map, mapx, mapy, filled)
+    map_kernel.fill(samples, xs, ys, cell_ok, model.image_size, MAP_TOLERANCE_PX, model.smooth_map,
+                    model.panorama_pixels, mapx, mapy, filled)
     # a map whose slopes jump (kmeans-grid's table): cells beyond their 3 x 3 samples' rule judged again as
     # half cells on their own samples
     cy, cx, ex, ey = map_kernel.refine_pixels(filled, xs, ys)

@@ -184,7 +184,8 @@ def test_maps_equal_exact_maps(name, models):
     for R, P, size in [(None, None, m.image_size), (view_rotation(-60.0, 35.0), K, (640, 480)),
                        (None, None, (1024, 512)),                         # upright, another size than the model's
                        (view_rotation(180.0, -20.0), K, (640, 480)),      # looking back: the panorama's seam inside
-                       (view_rotation(10.0, 85.0), K, (640, 480))]:       # at the zenith
+                       (view_rotation(10.0, 85.0), K, (640, 480)),        # at the zenith
+                       (view_rotation(30.0, 50.0), None, (1024, 512))]:   # a turned panorama: the poles inside
         _assert_map_equals_exact(m, R, P, size, DEPTH)
 
 
@@ -225,3 +226,46 @@ def test_wide_steep_view_map_equals_exact_map(name):
         warnings.simplefilter("ignore", pk.PanokWarning)
         m = pk.calibrate(room.control.p_world, room.control.q, room.image_size, model=name)[0]
     _assert_map_equals_exact(m, view_rotation(-90.0, 80.0), perspective_matrix((300, 200), 150.0), (300, 200), 4.0)
+
+
+def _turned_panorama_map(size, degrees):
+    """An independent exact map near the poles: the W x H panorama seen through a rotation by ``degrees``
+    about the x axis (numpy's trigonometry, not the kernels'), at every pixel (h, w, 2)."""
+    w, h = size
+    uu, vv = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+    lon, lat = ((uu + 0.5) / w - 0.5) * 2 * np.pi, ((vv + 0.5) / h - 0.5) * np.pi
+    d = np.stack([np.cos(lat) * np.sin(lon), np.sin(lat), np.cos(lat) * np.cos(lon)], axis=-1)
+    c, s = np.cos(np.deg2rad(degrees)), np.sin(np.deg2rad(degrees))
+    e = d @ np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]).T
+    return np.stack([w * (np.arctan2(e[..., 0], e[..., 2]) / (2 * np.pi) + 0.5) - 0.5,
+                     h * (np.arctan2(e[..., 1], np.hypot(e[..., 0], e[..., 2])) / np.pi + 0.5) - 0.5], axis=-1)
+
+
+def test_map_cells_near_the_poles_interpolate_directions():
+    """Near a panorama's poles its longitude is 1 / cos(lat) as sensitive to a direction, so a map there
+    curves in pixels and its cells fail the pixels' bilinear rule; a panorama's cells pass as their
+    corners' directions interpolated (kernels.maps.fill, ``panorama``), within the tolerance of the
+    exact map at every pixel, except around the pole itself (refused: its corners spread around it)."""
+    from panok_cv.kernels import maps as map_kernel
+    size, tol = (2048, 1024), MAP_TOLERANCE_PX
+    exact = _turned_panorama_map(size, 0.4)
+    X, Y = cell_corners(size[0]), cell_corners(size[1])
+    xs = np.empty(2 * len(X) - 1, np.int64)
+    xs[0::2], xs[1::2] = X, (X[:-1] + X[1:]) // 2
+    ys = np.empty(2 * len(Y) - 1, np.int64)
+    ys[0::2], ys[1::2] = Y, (Y[:-1] + Y[1:]) // 2
+    samples = np.ascontiguousarray(exact[np.ix_(ys, xs)])
+    ok = np.ones((len(Y) - 1, len(X) - 1), bool)
+    lat = np.rad2deg(((Y[:-1] + 4.5) / size[1] - 0.5) * np.pi)
+    polar = (np.abs(lat) > 80) & (np.abs(lat) < 87)
+    filled = {}
+    for panorama in (False, True):
+        mapx, mapy = np.full(size[::-1], np.nan, np.float32), np.full(size[::-1], np.nan, np.float32)
+        filled[panorama] = np.empty(ok.shape, np.int8)
+        map_kernel.fill(samples, xs, ys, ok, size, tol, True, panorama, mapx, mapy, filled[panorama])
+        done = np.isfinite(mapx)
+        err = np.hypot(pk.geometry.wrap_du(mapx[done] - exact[..., 0][done], size[0]), mapy[done] - exact[..., 1][done])
+        assert err.max() <= tol, (panorama, err.max())
+    assert np.mean(filled[False][polar] == 1) < 0.3           # the pixels' rule fails there ...
+    assert np.mean(filled[True][polar] == 1) > 0.95           # ... their directions' passes
+    assert np.mean(filled[True][~polar] == 1) >= np.mean(filled[False][~polar] == 1) > 0.9

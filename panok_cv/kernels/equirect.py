@@ -7,7 +7,8 @@ import math
 import numpy as np
 from numba import njit
 
-from .elementary import atan2, sincos
+from . import pano
+from .elementary import atan2
 from .pose import chain_pose
 from .threads import run_blocks
 
@@ -76,9 +77,7 @@ def pose_jacobian(p, R, t, dR, W, H):
 @njit(cache=True, error_model="numpy", nogil=True)
 def _unproject_blocks(b0, b1, q, W, H, d):
     for i in range(b0 * BLOCK, min(q.shape[0], b1 * BLOCK)):
-        s_lon, c_lon = sincos(((q[i, 0] + 0.5) / W - 0.5) * (2.0 * math.pi))
-        s_lat, c_lat = sincos(((q[i, 1] + 0.5) / H - 0.5) * math.pi)
-        d[i, 0], d[i, 1], d[i, 2] = c_lat * s_lon, s_lat, c_lat * c_lon
+        d[i, 0], d[i, 1], d[i, 2] = pano.direction(q[i, 0], q[i, 1], W, H)
 
 
 def unproject(q, W, H):

@@ -10,7 +10,8 @@ import math
 import numpy as np
 from numba import njit
 
-from .elementary import atan2, sincos
+from . import pano
+from .elementary import atan2
 from .jit import helper, scratch
 from .threads import run_blocks
 
@@ -216,12 +217,6 @@ def _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iteratio
     _solve(S, hi - lo, False, cells, n_lon, n_lat, step, tol, max_iterations)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _pixel(s0, s1, s2, W, H):
-    return (W * (atan2(s0, s2) / (2.0 * math.pi) + 0.5) - 0.5,
-            H * (atan2(s1, math.sqrt(s0 * s0 + s2 * s2)) / math.pi + 0.5) - 0.5)
-
-
 @njit(cache=True, error_model="numpy", nogil=True)
 def _project_blocks(b0, b1, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations, q):
     """project's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
@@ -237,7 +232,7 @@ def _project_blocks(b0, b1, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_i
             for k in range(3):
                 S[X0 + k, j] = S[G0 + k, j] / r + _value(cells, k, c, f, g)
         for j in range(hi - lo):   # the pixels into two rows (a loop that vectorises), then out
-            S[FU, j], S[FV, j] = _pixel(S[X0, j], S[X1, j], S[X2, j], W, H)
+            S[FU, j], S[FV, j] = pano.pixel(S[X0, j], S[X1, j], S[X2, j], W, H)
         for j in range(hi - lo):
             qb[j, 0], qb[j, 1] = S[FU, j], S[FV, j]
 
@@ -358,7 +353,7 @@ def _pose_jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, 
                 D[o + 2, j] = e0 * r20 + e1 * r21 + e2 * r22
                 D[o + 3, j], D[o + 4, j], D[o + 5, j] = e0, e1, e2
         for j in range(m):   # the pixels of s into two rows (a loop that vectorises), then out
-            S[FU, j], S[FV, j] = _pixel(D[SUM_AT, j], D[SUM_AT + 1, j], D[SUM_AT + 2, j], W, H)
+            S[FU, j], S[FV, j] = pano.pixel(D[SUM_AT, j], D[SUM_AT + 1, j], D[SUM_AT + 2, j], W, H)
         for j in range(m):
             qb[j, 0], qb[j, 1] = S[FU, j], S[FV, j]
             for e in range(6):
@@ -388,11 +383,7 @@ def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_itera
         for j in range(hi - lo):   # the pixels into two rows, then their bearings (a loop that vectorises)
             S[FU, j], S[FV, j] = qb[j, 0], qb[j, 1]
         for j in range(hi - lo):
-            lon = ((S[FU, j] + 0.5) / W - 0.5) * 2.0 * math.pi
-            lat = ((S[FV, j] + 0.5) / H - 0.5) * math.pi
-            s_lon, c_lon = sincos(lon)
-            s_lat, c_lat = sincos(lat)
-            S[X0, j], S[X1, j], S[X2, j] = c_lat * s_lon, s_lat, c_lat * c_lon
+            S[X0, j], S[X1, j], S[X2, j] = pano.direction(S[FU, j], S[FV, j], W, H)
         _solve(S, hi - lo, True, cells, n_lon, n_lat, step, tol, max_iterations)
         for j in range(hi - lo):
             c, f, g = _cell(S[FU, j], S[FV, j], n_lon)

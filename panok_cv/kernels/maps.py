@@ -4,16 +4,17 @@ cells whose exact samples allow it (docs/kernels.md, "Maps").
 
 A map cell spans the pixels between two corner columns and two corner rows of a grid (MAP_CELL_PX
 apart); the model is sampled exactly at the corners, at the edges' midpoints and at the centre (a grid at
-half the spacing). A cell is filled by bilinear interpolation (of its corners, or of its four half
-cells' corners) when every one of its pixels goes through one camera (proven, for models with seams)
-and the interpolation's error at its five inner samples allows it (``fill``); every other pixel is
-computed exactly by the caller.
+half the spacing). A cell is filled by bilinear interpolation (of its corners, of its four half cells'
+corners, or, for a model whose pixels are a panorama's, of its corners' directions) when every one of
+its pixels goes through one camera (proven, for models with seams) and the interpolation's error at its
+five inner samples allows it (``fill``); every other pixel is computed exactly by the caller.
 """
 import math
 
 import numpy as np
 from numba import njit
 
+from . import pano
 from .jit import helper
 from .rig import CELL_SAFETY
 from .threads import run_blocks
@@ -173,12 +174,79 @@ def _fill_halves(u, v, xs, ys, ix, iy, W, last_x, last_y, mapx, mapy):
                        v[a, b], v[a, b + 1], v[a + 1, b], v[a + 1, b + 1], W)
 
 
+@helper
+def _directions_error(u, v, s, xs, ys, i0, j0, W, H):
+    """The cell of _cell_error's 3 x 3 samples u, v (pixels of a W x H panorama) as directions: s (3, 3, 3)
+    their unit directions, and the error, at the five inner samples, of the pixels of the corners'
+    directions interpolated bilinearly (u compared across the panorama's seam), times r_hi / r_lo: a
+    pixel's longitude is 1 / r as sensitive to its direction (r = sqrt(s0^2 + s2^2), its horizontal
+    radius), so the direction's error, at most the inner samples' error times the largest r among the
+    nine (r_hi), makes at most 1 / r_lo times that in pixels, r_lo a lower bound of r over the cell: the
+    corners' horizontal parts lie within an angle a of their mean direction, so every bilinear mix of them
+    has at least cos(a) times the smallest corner's r (a cell whose corners spread beyond 60 degrees,
+    around a pole, is refused). NaN if a sample is not finite, infinite if refused."""
+    x0, x1, y0, y1 = xs[i0], xs[i0 + 2], ys[j0], ys[j0 + 2]
+    r_hi = 0.0
+    for a in range(3):
+        for b in range(3):
+            if not (math.isfinite(u[a, b]) and math.isfinite(v[a, b])):
+                return np.nan
+            s[a, b, 0], s[a, b, 1], s[a, b, 2] = pano.direction(u[a, b], v[a, b], W, H)
+            r_hi = max(r_hi, math.sqrt(s[a, b, 0] * s[a, b, 0] + s[a, b, 2] * s[a, b, 2]))
+    m0, m2, r_corner = 0.0, 0.0, np.inf          # the corners' horizontal unit vectors' sum, their least r
+    for a in (0, 2):
+        for b in (0, 2):
+            r = math.sqrt(s[a, b, 0] * s[a, b, 0] + s[a, b, 2] * s[a, b, 2])
+            if r == 0.0:
+                return np.inf
+            m0, m2, r_corner = m0 + s[a, b, 0] / r, m2 + s[a, b, 2] / r, min(r_corner, r)
+    m = math.sqrt(m0 * m0 + m2 * m2)
+    cos_a = 1.0
+    for a in (0, 2):
+        for b in (0, 2):
+            r = math.sqrt(s[a, b, 0] * s[a, b, 0] + s[a, b, 2] * s[a, b, 2])
+            cos_a = min(cos_a, (s[a, b, 0] * m0 + s[a, b, 2] * m2) / (r * m) if m > 0.0 else -1.0)
+    if cos_a < 0.5:
+        return np.inf
+    r_lo = cos_a * r_corner
+    err = 0.0
+    for a in range(3):
+        for b in range(3):
+            if a == 1 or b == 1:
+                fx, fy = (xs[i0 + b] - x0) / (x1 - x0), (ys[j0 + a] - y0) / (y1 - y0)
+                c0 = _bilinear(fx, fy, s[0, 0, 0], s[0, 2, 0], s[2, 0, 0], s[2, 2, 0])
+                c1 = _bilinear(fx, fy, s[0, 0, 1], s[0, 2, 1], s[2, 0, 1], s[2, 2, 1])
+                c2 = _bilinear(fx, fy, s[0, 0, 2], s[0, 2, 2], s[2, 0, 2], s[2, 2, 2])
+                pu, pv = pano.pixel(c0, c1, c2, W, H)
+                err = max(err, abs(_near(pu, u[a, b], W) - u[a, b]), abs(pv - v[a, b]))
+    return err * r_hi / r_lo
+
+
+@helper
+def _fill_directions(s, xs, ys, i0, j0, W, H, last_x, last_y, mapx, mapy):
+    """Fill the cell of _directions_error's arguments: each pixel's direction bilinear between the
+    corners' directions s, and its panorama pixel (u in [-0.5, W - 0.5))."""
+    x0, x1, y0, y1 = xs[i0], xs[i0 + 2], ys[j0], ys[j0 + 2]
+    for y in range(y0, y1 + 1 if last_y else y1):
+        fy = (y - y0) / (y1 - y0)
+        l0, l1, l2 = s[0, 0, 0] + fy * (s[2, 0, 0] - s[0, 0, 0]), s[0, 0, 1] + fy * (s[2, 0, 1] - s[0, 0, 1]), \
+            s[0, 0, 2] + fy * (s[2, 0, 2] - s[0, 0, 2])
+        r0, r1, r2 = s[0, 2, 0] + fy * (s[2, 2, 0] - s[0, 2, 0]), s[0, 2, 1] + fy * (s[2, 2, 1] - s[0, 2, 1]), \
+            s[0, 2, 2] + fy * (s[2, 2, 2] - s[0, 2, 2])
+        for x in range(x0, x1 + 1 if last_x else x1):
+            fx = (x - x0) / (x1 - x0)
+            pu, pv = pano.pixel(l0 + fx * (r0 - l0), l1 + fx * (r1 - l1), l2 + fx * (r2 - l2), W, H)
+            mapx[y, x] = pu - W if pu >= W - 0.5 else pu
+            mapy[y, x] = pv
+
+
 @njit(cache=True, error_model="numpy", nogil=True)
-def _fill_rows(b0, b1, samples, xs, ys, cell_ok, W, tolerance, smooth, mapx, mapy, filled):
+def _fill_rows(b0, b1, samples, xs, ys, cell_ok, W, H, tolerance, smooth, panorama, mapx, mapy, filled):
     ncx, ncy = (len(xs) - 1) // 2, (len(ys) - 1) // 2
     for cy in range(b0, b1):
         u = np.empty((3, 3))
         v = np.empty((3, 3))
+        s = np.empty((3, 3, 3))
         for cx in range(ncx):
             filled[cy, cx] = 0
             if not cell_ok[cy, cx]:
@@ -197,11 +265,16 @@ def _fill_rows(b0, b1, samples, xs, ys, cell_ok, W, tolerance, smooth, mapx, map
                 # a smooth map's error scales with the square of the cell: its half cells' is err / 4
                 _fill_halves(u, v, xs, ys, ix, iy, W, cx == ncx - 1, cy == ncy - 1, mapx, mapy)
                 filled[cy, cx] = 1
-            elif err <= HALVES_BELOW * tolerance and xs[ix + 2] - xs[ix] >= 4 and ys[iy + 2] - ys[iy] >= 4:
-                filled[cy, cx] = 2          # its half cells may pass on their own samples (fill_refined)
+            elif err <= HALVES_BELOW * tolerance and not smooth:
+                if xs[ix + 2] - xs[ix] >= 4 and ys[iy + 2] - ys[iy] >= 4:
+                    filled[cy, cx] = 2      # its half cells may pass on their own samples (fill_refined)
+            elif panorama and _directions_error(u, v, s, xs, ys, ix, iy, W, H) <= 0.5 * tolerance:
+                # near the poles a panorama's pixels curve (the longitude's 1 / cos(lat)), its directions not
+                _fill_directions(s, xs, ys, ix, iy, W, H, cx == ncx - 1, cy == ncy - 1, mapx, mapy)
+                filled[cy, cx] = 1
 
 
-def fill(samples, xs, ys, cell_ok, W, tolerance, smooth, mapx, mapy, filled):
+def fill(samples, xs, ys, cell_ok, image_size, tolerance, smooth, panorama, mapx, mapy, filled):
     """Fill mapx, mapy (h, w) float32 in the cells that allow it: filled[cy, cx] = 1; 2 where the cell's
     error is at most HALVES_BELOW tolerances and the map is not smooth (its half cells may pass on their
     own samples: fill_refined); else 0 and the cell's pixels untouched (``unfilled_pixels``).
@@ -209,13 +282,15 @@ def fill(samples, xs, ys, cell_ok, W, tolerance, smooth, mapx, mapy, filled):
     samples (2 ncy + 1, 2 ncx + 1, 2): the exact map at the pixels xs (2 ncx + 1,) x ys (2 ncy + 1,): the
     cells' corners (even indices), edge midpoints and centres (odd); cell_ok (ncy, ncx): the cells that
     may be interpolated (one camera). The bilinear interpolation of a cell's four corners (u taken across
-    the panorama's seam, W its width) errs at its five inner samples by e: a cell with e <= tolerance / 2
-    is filled from its corners; with e <= HALVES_BELOW tolerances, if the map is smooth inside one camera
-    (``smooth``: its slopes continuous), as four half cells, each from its own corners among the 3 x 3
-    samples, their error e / 4."""
+    the panorama's seam, W = image_size[0] its width) errs at its five inner samples by e: a cell with
+    e <= tolerance / 2 is filled from its corners; with e <= HALVES_BELOW tolerances, if the map is smooth
+    inside one camera (``smooth``: its slopes continuous), as four half cells, each from its own corners
+    among the 3 x 3 samples, their error e / 4; else, if the model's pixels are those of an
+    image_size panorama (``panorama``), from its corners' directions where _directions_error allows it."""
     ncy = (len(ys) - 1) // 2
-    run_blocks(_fill_rows, ncy, 1, samples, xs, ys, cell_ok, float(W), float(tolerance), bool(smooth), mapx, mapy,
-               filled, min_items=2)
+    W, H = float(image_size[0]), float(image_size[1])
+    run_blocks(_fill_rows, ncy, 1, samples, xs, ys, cell_ok, W, H, float(tolerance), bool(smooth), bool(panorama),
+               mapx, mapy, filled, min_items=2)
 
 
 @helper

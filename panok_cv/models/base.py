@@ -77,6 +77,9 @@ class CameraModel:
     # cell's bilinear error scales with the square of its size (False: they jump somewhere, as at a lookup
     # table's cell edges, and half cells are judged on samples of their own)
     smooth_map = True
+    # maps: the model's pixels are those of an equirectangular panorama of image_size (longitude and
+    # latitude linear in u and v: docs/conventions.md), so a map cell may be interpolated in directions
+    panorama_pixels = True
 
     def one_camera_cells(self, view, depth, X, Y):
         """For maps (maps.interpolated_map): (ncy, ncx) the camera through which every pixel of each map

@@ -19,6 +19,7 @@ class DLTModel(CameraModel):
     name = "dlt"
     central = True
     description = "11-parameter DLT (perspective) on the panorama pixels: the paper's conventional system"
+    panorama_pixels = False     # a perspective camera's pixels (maps: no interpolation in directions)
 
     def intrinsic_names(self):
         return ["fx", "fy", "skew", "cx", "cy"]

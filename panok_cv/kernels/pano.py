@@ -1,0 +1,23 @@
+"""The equirectangular panorama's two formulas for the kernels, per point (docs/conventions.md, "The
+equirectangular panorama"; geometry.pano's pano_from_head and sphere_from_pano for arrays): the pixel of
+a direction and the unit direction of a pixel of a W x H panorama."""
+import math
+
+from numba import njit
+
+from .elementary import atan2, sincos
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def pixel(s0, s1, s2, W, H):
+    """The pixel (u, v) of the direction s (any length)."""
+    return (W * (atan2(s0, s2) / (2.0 * math.pi) + 0.5) - 0.5,
+            H * (atan2(s1, math.sqrt(s0 * s0 + s2 * s2)) / math.pi + 0.5) - 0.5)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def direction(u, v, W, H):
+    """The unit direction of the pixel (u, v)."""
+    s_lon, c_lon = sincos(((u + 0.5) / W - 0.5) * (2.0 * math.pi))
+    s_lat, c_lat = sincos(((v + 0.5) / H - 0.5) * math.pi)
+    return c_lat * s_lon, s_lat, c_lat * c_lon
