@@ -42,17 +42,18 @@ def levenberg_marquardt(fun, jac, x0, max_nfev=200, tol=1e-12, prior=None):
     lam, nfev = 1e-3, 1
     cols, weights = prior if prior is not None else (np.zeros(0, np.intp), np.zeros(0))
     m = len(r) - len(cols)
+    prior_diag = np.zeros(len(x))
+    prior_diag[cols] = weights ** 2
     while nfev < max_nfev:
         J = jac(x)
-        A = J.T @ J
         g = J.T @ r[:m]
-        A[cols, cols] += weights ** 2
         g[cols] += weights * r[m:]
-        d = np.maximum(np.diag(A), 1e-12 * max(1.0, float(np.max(np.diag(A)))))
+        solve = _few_rows_solver(J, prior_diag) if m < len(x) else _normal_solver(J, prior_diag)
+        diag = np.einsum("ij,ij->j", J, J) + prior_diag
+        d = np.maximum(diag, 1e-12 * max(1.0, float(np.max(diag))))
         while nfev < max_nfev:
-            try:
-                step = -scipy.linalg.cho_solve(scipy.linalg.cho_factor(A + lam * np.diag(d)), g)
-            except np.linalg.LinAlgError:
+            step = solve(lam * d, -g)
+            if step is None:
                 lam *= 10.0
                 continue
             x_new = x + step
@@ -71,6 +72,56 @@ def levenberg_marquardt(fun, jac, x0, max_nfev=200, tol=1e-12, prior=None):
             if lam > 1e16:
                 return _Solution(x, cost, nfev, 1)   # no step lowers the cost: a minimum
     return _Solution(x, cost, nfev, 0)
+
+
+def _normal_solver(J, prior_diag):
+    """solve(damping, b): x with (J^T J + diag(prior_diag + damping)) x = b, by a Cholesky of the normal
+    matrix (n x n); None if it is not positive definite."""
+    A = J.T @ J
+    A[np.diag_indices_from(A)] += prior_diag
+
+    def solve(damping, b):
+        try:
+            return scipy.linalg.cho_solve(scipy.linalg.cho_factor(A + np.diag(damping)), b)
+        except np.linalg.LinAlgError:
+            return None
+    return solve
+
+
+def _few_rows_solver(J, prior_diag):
+    """solve(damping, b) as _normal_solver's, for a J (m, n) with fewer rows than columns, by a Cholesky of
+    an m x m matrix instead of the n x n one (kmeans-grid's fits: 184 rows, ~700 parameters, all but the
+    pose's six with a prior). The columns P whose diagonal D_P = prior_diag + damping holds a prior go
+    through the Woodbury identity, (J_P^T J_P + D_P)^-1 = D_P^-1 - D_P^-1 J_P^T K^-1 J_P D_P^-1 with
+    K = I + J_P D_P^-1 J_P^T; the few others F (no prior) are eliminated by their Schur complement, which
+    reduces to D_F + J_F^T K^-1 J_F (as J_P (J_P^T J_P + D_P)^-1 J_P^T = I - K^-1): x_F from
+    (D_F + J_F^T K^-1 J_F) x_F = b_F - J_F^T K^-1 J_P D_P^-1 b_P, then x_P = (J_P^T J_P + D_P)^-1
+    (b_P - J_P^T J_F x_F). D_P >= the prior's weight squared keeps K's inverse well scaled; the
+    answer is the normal equations' to rounding (tests/test_photogrammetry.py)."""
+    P, F = np.flatnonzero(prior_diag > 0), np.flatnonzero(prior_diag <= 0)
+    JP, JF = J[:, P], J[:, F]
+    eye = np.eye(J.shape[0])
+
+    def solve(damping, b):
+        DP, DF = prior_diag[P] + damping[P], damping[F]
+        JPD = JP / DP
+        try:
+            K = scipy.linalg.cho_factor(eye + JPD @ JP.T)
+            xF, w = np.zeros(0), b[P]
+            if len(F):
+                KJF = scipy.linalg.cho_solve(K, JF)
+                S = JF.T @ KJF
+                S[np.diag_indices_from(S)] += DF
+                xF = scipy.linalg.cho_solve(scipy.linalg.cho_factor(S), b[F] - KJF.T @ (JPD @ b[P]))
+                w = b[P] - JP.T @ (JF @ xF)
+            x = np.empty(len(b))
+            x[F], x[P] = xF, w / DP - JPD.T @ scipy.linalg.cho_solve(K, JPD @ w)
+            return x
+        except np.linalg.LinAlgError:
+            return None
+    return solve
+
+
 MIN_NOISE_PX = 0.01  # floor of the noise used to weight residuals (noise-free data still has rounding)
 
 

@@ -131,6 +131,40 @@ def test_principal_frame_and_paraboloid(rng):
     np.testing.assert_allclose(np.std(fr.normalised(cloud), axis=0), 1.0, rtol=1e-9)
 
 
+def test_levenberg_marquardt_with_fewer_rows_than_parameters_matches_scipy(rng):
+    """With fewer data rows than parameters (kmeans-grid's fits: priors on all but the pose) the LM step
+    is solved through an m x m system (fitting._few_rows_solver): the same steps as the normal equations
+    to rounding, and the optimum scipy finds on the same residuals (data rows and prior rows)."""
+    import scipy.optimize
+    from panok_cv.fitting import _few_rows_solver, _normal_solver, levenberg_marquardt
+    m, n, free = 60, 240, 5                       # the first ``free`` parameters have no prior
+    J = rng.normal(size=(m, n)) * rng.uniform(0.1, 300.0, n)
+    prior_diag = np.where(np.arange(n) < free, 0.0, rng.uniform(1.0, 5000.0, n))
+    b = rng.normal(size=n)
+    for lam in (1e-12, 1e-3, 10.0):
+        damping = lam * (np.einsum("ij,ij->j", J, J) + prior_diag)
+        x, ref = _few_rows_solver(J, prior_diag)(damping, b), _normal_solver(J, prior_diag)(damping, b)
+        np.testing.assert_allclose(x, ref, rtol=0, atol=1e-9 * np.abs(ref).max())
+    c = rng.normal(size=(m, 3))
+    cols = np.arange(free, n)
+    weights, mean = np.sqrt(prior_diag[cols]), rng.normal(size=n - free) * 1e-3
+    model = lambda x: np.exp(-c @ x[:3]) * x[3] - np.cos(c[:, 0] * x[4]) + J[:, 5:] @ x[5:] * 1e-3
+    truth = np.concatenate([[0.3, -0.1, 0.2, 1.5, 0.8], mean])
+    observed = model(truth) + rng.normal(0.0, 0.01, m)
+    data = lambda x: model(x) - observed
+    fun = lambda x: np.concatenate([data(x), weights * (x[cols] - mean)])
+
+    def jac_data(x):
+        e = np.exp(-c @ x[:3])
+        return np.column_stack([-(c * (e * x[3])[:, None]), e, c[:, 0] * np.sin(c[:, 0] * x[4]), J[:, 5:] * 1e-3])
+    x0 = np.concatenate([[0.1, -0.2, 0.05, 1.0, 0.5], np.zeros(n - free)])
+    ours = levenberg_marquardt(fun, jac_data, x0, prior=(cols, weights))
+    jac = lambda x: np.vstack([jac_data(x), np.eye(n)[cols] * weights[:, None]])
+    ref = scipy.optimize.least_squares(fun, x0, jac=jac, xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    assert ours.status == 1 and ours.cost <= ref.cost * (1 + 1e-9)
+    np.testing.assert_allclose(ours.x, ref.x, atol=1e-6)
+
+
 def test_levenberg_marquardt_matches_scipy(rng):
     """The normal-equations LM used for many-parameter fits reaches scipy's optimum (and the exact one
     of a linear problem)."""
