@@ -96,9 +96,11 @@ def _few_rows_solver(J, prior_diag):
     K = I + J_P D_P^-1 J_P^T; the few others F (no prior) are eliminated by their Schur complement, which
     reduces to D_F + J_F^T K^-1 J_F (as J_P (J_P^T J_P + D_P)^-1 J_P^T = I - K^-1): x_F from
     (D_F + J_F^T K^-1 J_F) x_F = b_F - J_F^T K^-1 J_P D_P^-1 b_P, then x_P = (J_P^T J_P + D_P)^-1
-    (b_P - J_P^T J_F x_F). D_P >= the prior's weight squared keeps K's inverse well scaled; the
-    answer is the normal equations' to rounding (tests/test_photogrammetry.py)."""
-    P, F = np.flatnonzero(prior_diag > 0), np.flatnonzero(prior_diag <= 0)
+    (b_P - J_P^T J_F x_F). D_P >= the prior's weight squared keeps K's inverse well scaled (a prior far
+    weaker than its column's data, below 1e-8 of its J^T J diagonal, counts as none); the answer is the
+    normal equations' to rounding (tests/test_photogrammetry.py)."""
+    strong = prior_diag > 1e-8 * np.einsum("ij,ij->j", J, J)
+    P, F = np.flatnonzero(strong), np.flatnonzero(~strong)
     JP, JF = J[:, P], J[:, F]
     eye = np.eye(J.shape[0])
 
