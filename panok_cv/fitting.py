@@ -30,8 +30,8 @@ class _Solution:
 
 def levenberg_marquardt(fun, jac, x0, max_nfev=200, tol=1e-12, prior=None):
     """Unbounded least squares min |fun(x)|^2 / 2 by Levenberg-Marquardt on the normal equations
-    (J^T J + lam diag(J^T J)) dx = -J^T r, a Cholesky a step: for many parameters this is what
-    scipy's trf costs an SVD for. Stops when a step changes the cost or x by less than tol
+    (J^T J + lam diag(J^T J)) dx = -J^T r, a Cholesky a step (of an m x m matrix when J has fewer rows
+    than columns: _few_rows_solver): for many parameters this is what scipy's trf costs an SVD for. Stops when a step changes the cost or x by less than tol
     (relative), or after max_nfev evaluations. status: 1 converged, 0 out of evaluations.
     prior (columns, weights): fun's last len(columns) residuals are weights * x[columns] less their
     means, and jac gives only the rows before them (their part of J^T J is diagonal: it is added as
@@ -250,7 +250,8 @@ def _refine(model, p_world, q_obs, free=None, prior_sigma=None, prior_mean=None,
 
     free: (n,) bool mask of intrinsics to fit (default all). prior_sigma: (n,) 1-sigma of a Gaussian
     prior on each intrinsic (inf = none) about prior_mean (default: the model's current values).
-    Residuals are weighted by 1/noise_px (MAP with the priors). robust: Cauchy loss at 3 noise_px. bounds: (lower, upper) (n,) on the intrinsics.
+    Residuals are weighted by 1/noise_px (MAP with the priors). robust: Cauchy loss at 3 noise_px.
+    bounds: (lower, upper) (n,) on the intrinsics.
     covariance: compute the parameter covariance (skip it for intermediate stages of a fit).
     """
     n = model.n_intrinsics

@@ -1,7 +1,8 @@
 """The ``equirect`` projection, per point, compiled (numba): room point -> head frame (the pose) ->
 longitude, latitude -> pixel (docs/conventions.md, "The equirectangular panorama"), and its jacobian
-(the pose's six columns: the model has no intrinsics), and the pixels' unit bearings. NaN for a point at the head centre, as
-geometry.pano.pano_from_sphere; a NaN jacobian on the polar axis, as geometry.pano.pano_from_head."""
+(the pose's six columns: the model has no intrinsics), and the pixels' unit bearings (kernels.pano). NaN
+for a point at the head centre, as geometry.pano.pano_from_sphere; a NaN jacobian on the polar axis, as
+geometry.pano.pano_from_head."""
 import math
 
 import numpy as np
