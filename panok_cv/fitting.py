@@ -32,7 +32,8 @@ def levenberg_marquardt(fun, jac, x0, max_nfev=200, tol=1e-12, prior=None):
     """Unbounded least squares min |fun(x)|^2 / 2 by Levenberg-Marquardt on the normal equations
     (J^T J + lam diag(J^T J)) dx = -J^T r, a Cholesky a step (of an m x m matrix when J has fewer rows
     than columns: _few_rows_solver): for many parameters this is what scipy's trf costs an SVD for.
-    Stops when a step changes the cost or x by less than tol (relative), or after max_nfev evaluations. status: 1 converged, 0 out of evaluations.
+    Stops when a step changes the cost or x by less than tol (relative), or after max_nfev evaluations.
+    status: 1 converged, 0 out of evaluations.
     prior (columns, weights): fun's last len(columns) residuals are weights * x[columns] less their
     means, and jac gives only the rows before them (their part of J^T J is diagonal: it is added as
     such, not multiplied out)."""
