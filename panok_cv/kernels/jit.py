@@ -6,9 +6,16 @@ inlining keeps them). Measured with numba 0.67 on the README's machine: a pixel'
 a helper taking six arrays cost 100-120 ns, the same arithmetic 7 ns; and threads sharing the arrays
 contend on their counters. A helper that allocates nothing needs no counting: ``helper`` compiles it
 without numba's reference counting (NRT); LLVM still inlines it where that pays. The entry points a
-model calls (``*_blocks``) keep numba's defaults: they allocate their outputs and scratch."""
+model calls (``*_blocks``) keep numba's defaults: they allocate their outputs and scratch.
+
+``prefetch`` asks the processor for an array element's cache line ahead of its use (LLVM's prefetch
+intrinsic; numba has none): a loop that gathers from a table at random (kmeans-grid's cells) waits for
+one miss after another, while a loop of prefetches over the same rows first has them all in flight."""
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 # float64s added to every row of a block's scratch array: with rows of 256 (2 KiB) every other row has the
 # same address modulo 4 KiB, which is what the processor compares a load with earlier stores by (the
@@ -26,3 +33,30 @@ def helper(fn):
 def scratch(rows, columns):
     """A block's scratch: rows x columns float64 (one column a point), each row ROW_PAD longer."""
     return np.empty((rows, columns + ROW_PAD))
+
+
+@intrinsic
+def prefetch(typingctx, array, index):
+    """Prefetch the cache line of array[index] (index an integer for a 1-D array, a tuple of integers
+    otherwise; for reading, kept in every cache level). No effect on results; an address outside the array
+    is not an error (the processor drops it)."""
+    if not isinstance(array, types.Array):
+        return None
+    scalar = isinstance(index, types.Integer)
+    if not (scalar and array.ndim == 1 or isinstance(index, types.UniTuple) and len(index) == array.ndim and
+            isinstance(index.dtype, types.Integer)):
+        return None
+
+    def codegen(context, builder, signature, args):
+        ary_type, index_type = signature.args
+        ary = context.make_array(ary_type)(context, builder, args[0])
+        indices = [args[1]] if scalar else cgutils.unpack_tuple(builder, args[1], ary_type.ndim)
+        indices = [context.cast(builder, v, index_type if scalar else index_type.dtype, types.intp) for v in indices]
+        ptr = cgutils.get_item_pointer(context, builder, ary_type, ary, indices, wraparound=False)
+        byte = ir.IntType(8).as_pointer()
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(
+            ir.VoidType(), [byte, ir.IntType(32), ir.IntType(32), ir.IntType(32)]), "llvm.prefetch.p0")
+        i32 = lambda v: ir.Constant(ir.IntType(32), v)
+        builder.call(fn, [builder.bitcast(ptr, byte), i32(0), i32(3), i32(1)])   # read, high locality, data
+        return context.get_dummy_value()
+    return types.void(array, index), codegen

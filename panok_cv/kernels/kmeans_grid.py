@@ -12,7 +12,7 @@ from numba import njit
 
 from . import pano
 from .elementary import atan2
-from .jit import helper, scratch
+from .jit import helper, prefetch, scratch
 from .threads import run_blocks
 
 BLOCK = 256   # points per block: each stage of the fixed point runs over the block's points
@@ -77,10 +77,23 @@ SCRATCH_ROWS = 18
 
 
 @helper
+def _prefetch_cells(S, m, cells, n_lon):
+    """The cache lines of the m points' cells at z asked for at once, ahead of the loop that reads them (a
+    cell's row is 192 bytes: three or four lines). Read one point after another, a table that is not in
+    the caches (12.4 MB; at random) costs a miss at a time."""
+    for j in range(m):
+        c = _cell(S[ZU, j], S[ZV, j], n_lon)[0]
+        for k in range(0, cells.shape[1], 8):
+            prefetch(cells, (c, k))
+        prefetch(cells, (c, cells.shape[1] - 1))
+
+
+@helper
 def _read_cells(S, m, cells, n_lon, first):
     """Columns first .. first + 2 of the table at z, bilinear in z's cell, with their slopes d/dzu, d/dzv,
     into the rows G, GU, GV of m points: a loop that reads the table (gathers: not vectorised), kept
     apart from the arithmetic after it (_bearings': square root and division, vectorised)."""
+    _prefetch_cells(S, m, cells, n_lon)
     for j in range(m):
         c, f, g = _cell(S[ZU, j], S[ZV, j], n_lon)
         S[G0, j], S[GU0, j], S[GV0, j] = _value_and_slopes(cells, first, c, f, g)
@@ -91,6 +104,7 @@ def _read_cells(S, m, cells, n_lon, first):
 @helper
 def _origins(S, m, cells, n_lon):
     """Projection's g: g(z) = x - o(z) (o bilinear in the table cell at z) and its slopes, for m points."""
+    _prefetch_cells(S, m, cells, n_lon)
     for j in range(m):   # (little arithmetic: in the loop that reads the table)
         c, f, g = _cell(S[ZU, j], S[ZV, j], n_lon)
         o0, ou0, ov0 = _value_and_slopes(cells, 3, c, f, g)

@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit
 
 from .elementary import atan2, sincos
-from .jit import helper, scratch
+from .jit import helper, prefetch, scratch
 from .threads import run_blocks
 
 NOT_SEEN = -3.0
@@ -332,19 +332,26 @@ def _project_blocks(b0, b1, n, p, R, T, count_owners, F, sure_cam, sure_r, cand,
     pair_cam = np.empty(BLOCK * MAX_CANDIDATES, np.int64)
     d = scratch(7, BLOCK * MAX_CANDIDATES)   # _through_pairs' rows
     x = np.empty((BLOCK, 3))
+    cell_of = np.empty(BLOCK, np.int64)
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
         pb = p[lo:hi]                      # a view indexed from 0 (an index lo + j stays scalar)
         n_pairs = 0
-        for j in range(hi - lo):
-            first[j], kind[j] = n_pairs, 0
+        for j in range(hi - lo):           # the points in the head frame, their owner cells asked for at once
             for a in range(3):
                 x[j, a] = R[a, 0] * pb[j, 0] + R[a, 1] * pb[j, 1] + R[a, 2] * pb[j, 2] + T[a]
+            r2 = x[j, 0] * x[j, 0] + x[j, 1] * x[j, 1] + x[j, 2] * x[j, 2]
+            if F > 0 and r2 > 0.0 and r2 < np.inf:
+                cell_of[j] = _cube_cell(x[j, 0], x[j, 1], x[j, 2], F)
+                prefetch(sure_r, cell_of[j])
+                prefetch(sure_cam, cell_of[j])
+        for j in range(hi - lo):
+            first[j], kind[j] = n_pairs, 0
             x0, x1, x2 = x[j, 0], x[j, 1], x[j, 2]
             r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
             if F == 0 or not (r > 0.0 and r < np.inf):
                 continue
-            cell = _cube_cell(x0, x1, x2, F)
+            cell = cell_of[j]
             if r >= sure_r[cell]:          # one camera owns every point of the cell this far (or takes it)
                 k = sure_cam[cell]
                 kind[j], pair_point[n_pairs], pair_cam[n_pairs] = (1, j, k) if k >= 0 else (3, j, -2 - k)
