@@ -49,8 +49,9 @@ def levenberg_marquardt(fun, jac, x0, max_nfev=200, tol=1e-12, prior=None):
         J = jac(x)
         g = J.T @ r[:m]
         g[cols] += weights * r[m:]
-        solve = _few_rows_solver(J, prior_diag) if m < len(x) else _normal_solver(J, prior_diag)
-        diag = np.einsum("ij,ij->j", J, J) + prior_diag
+        squares = np.einsum("ij,ij->j", J, J)            # J^T J's diagonal
+        solve = _few_rows_solver(J, prior_diag, squares) if m < len(x) else _normal_solver(J, prior_diag)
+        diag = squares + prior_diag
         d = np.maximum(diag, 1e-12 * max(1.0, float(np.max(diag))))
         while nfev < max_nfev:
             step = solve(lam * d, -g)
@@ -89,7 +90,7 @@ def _normal_solver(J, prior_diag):
     return solve
 
 
-def _few_rows_solver(J, prior_diag):
+def _few_rows_solver(J, prior_diag, squares):
     """solve(damping, b) as _normal_solver's, for a J (m, n) with fewer rows than columns, by a Cholesky of
     an m x m matrix instead of the n x n one (kmeans-grid's fits: 184 rows, ~700 parameters, all but the
     pose's six with a prior). The columns P whose diagonal D_P = prior_diag + damping holds a prior go
@@ -99,8 +100,8 @@ def _few_rows_solver(J, prior_diag):
     (D_F + J_F^T K^-1 J_F) x_F = b_F - J_F^T K^-1 J_P D_P^-1 b_P, then x_P = (J_P^T J_P + D_P)^-1
     (b_P - J_P^T J_F x_F). D_P >= the prior's weight squared keeps K's inverse well scaled (a prior far
     weaker than its column's data, below 1e-8 of its J^T J diagonal, counts as none); the answer is the
-    normal equations' to rounding (tests/test_photogrammetry.py)."""
-    strong = prior_diag > 1e-8 * np.einsum("ij,ij->j", J, J)
+    normal equations' to rounding (tests/test_photogrammetry.py). squares: J^T J's diagonal."""
+    strong = prior_diag > 1e-8 * squares
     P, F = np.flatnonzero(strong), np.flatnonzero(~strong)
     JP, JF = J[:, P], J[:, F]
     eye = np.eye(J.shape[0])

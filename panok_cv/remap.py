@@ -202,8 +202,9 @@ def remap_files(model, images, out_dir, view="equirect", seams=False, scheduler=
     except OSError as e:
         raise FileFormatError(f"{out_dir}: cannot create the output folder ({e.strerror})") from None
     manifest = Manifest(out_dir, job.key)
-    skipped = sum(manifest.done(Path(p).name) for p in images)
-    todo = (str(p) for p in images if not manifest.done(Path(p).name))
+    done_before = np.fromiter((manifest.done(Path(p).name) for p in images), dtype=bool, count=len(images))
+    skipped = int(done_before.sum())       # (a byte an image: the log asked once)
+    todo = (str(p) for p, was in zip(images, done_before) if not was)
     done, written, failed = 0, 0, []
     for path, (out, why) in run(remap_one, job, todo, scheduler, workers, progress=progress,
                                 total=len(images) - skipped):
@@ -238,6 +239,7 @@ def _remove_leftovers(out_dir):
     with os.scandir(out_dir) as entries:
         for entry in entries:
             name = entry.name
-            whole = Path(out_dir) / name[1:].rsplit(".", 2)[0]
-            if name.startswith(".") and name.endswith(".tmp") and whole.is_file():
+            if not (name.startswith(".") and name.endswith(".tmp")):
+                continue
+            if (Path(out_dir) / name[1:].rsplit(".", 2)[0]).is_file():
                 Path(entry.path).unlink(missing_ok=True)

@@ -141,9 +141,10 @@ def test_levenberg_marquardt_with_fewer_rows_than_parameters_matches_scipy(rng):
     J = rng.normal(size=(m, n)) * rng.uniform(0.1, 300.0, n)
     prior_diag = np.where(np.arange(n) < free, 0.0, rng.uniform(1.0, 5000.0, n))
     b = rng.normal(size=n)
+    squares = np.einsum("ij,ij->j", J, J)
     for lam in (1e-12, 1e-3, 10.0):
-        damping = lam * (np.einsum("ij,ij->j", J, J) + prior_diag)
-        x, ref = _few_rows_solver(J, prior_diag)(damping, b), _normal_solver(J, prior_diag)(damping, b)
+        damping = lam * (squares + prior_diag)
+        x, ref = _few_rows_solver(J, prior_diag, squares)(damping, b), _normal_solver(J, prior_diag)(damping, b)
         np.testing.assert_allclose(x, ref, rtol=0, atol=1e-9 * np.abs(ref).max())
     c = rng.normal(size=(m, 3))
     cols = np.arange(free, n)

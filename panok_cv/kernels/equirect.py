@@ -9,7 +9,6 @@ import numpy as np
 from numba import njit
 
 from . import pano
-from .elementary import atan2
 from .pose import chain_pose
 from .threads import run_blocks
 
@@ -32,9 +31,9 @@ def _project_blocks(b0, b1, p, R, t, W, H, q):
             z[j] = R[2, 0] * x0 + R[2, 1] * x1 + R[2, 2] * x2 + t[2]
             centre[j] = x[j] == 0.0 and y[j] == 0.0 and z[j] == 0.0
         for j in range(m):   # the latitude (into y), then the longitude (into x)
-            y[j] = H * (atan2(y[j], math.sqrt(x[j] * x[j] + z[j] * z[j])) / math.pi + 0.5) - 0.5
+            y[j] = pano.pixel_v(x[j], y[j], z[j], H)
         for j in range(m):
-            x[j] = W * (atan2(x[j], z[j]) / (2.0 * math.pi) + 0.5) - 0.5
+            x[j] = pano.pixel_u(x[j], z[j], W)
         for j in range(m):
             q[lo + j, 0] = np.nan if centre[j] else x[j]
             q[lo + j, 1] = np.nan if centre[j] else y[j]

@@ -174,6 +174,13 @@ def _fill_halves(u, v, xs, ys, ix, iy, W, last_x, last_y, mapx, mapy):
                        v[a, b], v[a, b + 1], v[a + 1, b], v[a + 1, b + 1], W)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _horizontal(s, a, b):
+    """The horizontal part of s[a, b] (x, z) as a unit vector and its length r (0, 0, 0 at a pole)."""
+    r = math.sqrt(s[a, b, 0] * s[a, b, 0] + s[a, b, 2] * s[a, b, 2])
+    return (s[a, b, 0] / r, s[a, b, 2] / r, r) if r > 0.0 else (0.0, 0.0, 0.0)
+
+
 @helper
 def _directions_error(u, v, s, xs, ys, i0, j0, W, H):
     """The cell of _cell_error's 3 x 3 samples u, v (pixels of a W x H panorama) as directions: s (3, 3, 3)
@@ -193,19 +200,16 @@ def _directions_error(u, v, s, xs, ys, i0, j0, W, H):
                 return np.nan
             s[a, b, 0], s[a, b, 1], s[a, b, 2] = pano.direction(u[a, b], v[a, b], W, H)
             r_hi = max(r_hi, math.sqrt(s[a, b, 0] * s[a, b, 0] + s[a, b, 2] * s[a, b, 2]))
-    m0, m2, r_corner = 0.0, 0.0, np.inf          # the corners' horizontal unit vectors' sum, their least r
-    for a in (0, 2):
-        for b in (0, 2):
-            r = math.sqrt(s[a, b, 0] * s[a, b, 0] + s[a, b, 2] * s[a, b, 2])
-            if r == 0.0:
-                return np.inf
-            m0, m2, r_corner = m0 + s[a, b, 0] / r, m2 + s[a, b, 2] / r, min(r_corner, r)
+    # the corners' horizontal unit vectors (x, z) and radii r, their mean's direction, the widest angle to it
+    ax, az, ar = _horizontal(s, 0, 0)
+    bx, bz, br = _horizontal(s, 0, 2)
+    cx, cz, cr = _horizontal(s, 2, 0)
+    dx, dz, dr = _horizontal(s, 2, 2)
+    m0, m2, r_corner = ax + bx + cx + dx, az + bz + cz + dz, min(ar, br, cr, dr)
     m = math.sqrt(m0 * m0 + m2 * m2)
-    cos_a = 1.0
-    for a in (0, 2):
-        for b in (0, 2):
-            r = math.sqrt(s[a, b, 0] * s[a, b, 0] + s[a, b, 2] * s[a, b, 2])
-            cos_a = min(cos_a, (s[a, b, 0] * m0 + s[a, b, 2] * m2) / (r * m) if m > 0.0 else -1.0)
+    if not (r_corner > 0.0 and m > 0.0):
+        return np.inf
+    cos_a = min(ax * m0 + az * m2, bx * m0 + bz * m2, cx * m0 + cz * m2, dx * m0 + dz * m2) / m
     if cos_a < 0.5:
         return np.inf
     r_lo = cos_a * r_corner

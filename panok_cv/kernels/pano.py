@@ -1,6 +1,7 @@
 """The equirectangular panorama's two formulas for the kernels, per point (docs/conventions.md, "The
 equirectangular panorama"; geometry.pano's pano_from_head and sphere_from_pano for arrays): the pixel of
-a direction and the unit direction of a pixel of a W x H panorama."""
+a direction (or its column and row apart, for kernels that compute them in stages of their own) and the
+unit direction of a pixel of a W x H panorama."""
 import math
 
 from numba import njit
@@ -9,10 +10,21 @@ from .elementary import atan2, sincos
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def pixel_u(s0, s2, W):
+    """The column u of the direction s (its longitude; any length)."""
+    return W * (atan2(s0, s2) / (2.0 * math.pi) + 0.5) - 0.5
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def pixel_v(s0, s1, s2, H):
+    """The row v of the direction s (its latitude; any length)."""
+    return H * (atan2(s1, math.sqrt(s0 * s0 + s2 * s2)) / math.pi + 0.5) - 0.5
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def pixel(s0, s1, s2, W, H):
     """The pixel (u, v) of the direction s (any length)."""
-    return (W * (atan2(s0, s2) / (2.0 * math.pi) + 0.5) - 0.5,
-            H * (atan2(s1, math.sqrt(s0 * s0 + s2 * s2)) / math.pi + 0.5) - 0.5)
+    return pixel_u(s0, s2, W), pixel_v(s0, s1, s2, H)
 
 
 @njit(cache=True, error_model="numpy", inline="always")

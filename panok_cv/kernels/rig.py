@@ -19,6 +19,7 @@ import numpy as np
 from numba import njit
 
 from .elementary import atan2, sincos
+from . import pano
 from .jit import helper, prefetch, scratch
 from .threads import run_blocks
 
@@ -65,16 +66,6 @@ def _stitched(l0, l1, l2, k, EA, B, rho):
     return rho * b0 + t * w0, rho * b1 + t * w1, rho * b2 + t * w2
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _pixel_u(s0, s2, W):
-    return W * (atan2(s0, s2) / (2.0 * math.pi) + 0.5) - 0.5
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _pixel_v(s0, s1, s2, H):
-    return H * (atan2(s1, math.sqrt(s0 * s0 + s2 * s2)) / math.pi + 0.5) - 0.5
-
-
 @helper
 def _camera_ray(x0, x1, x2, k, C, A, K0, K1):
     """The head-frame point x in camera k's nominal frame through its lens mismatch."""
@@ -88,7 +79,7 @@ def _through(x0, x1, x2, k, C, A, EA, K0, K1, B, rho, W, H):
     """Point x through camera k: the unit stitched direction S (3,) and its pixel (u, v)."""
     l0, l1, l2 = _camera_ray(x0, x1, x2, k, C, A, K0, K1)
     s0, s1, s2 = _stitched(l0, l1, l2, k, EA, B, rho)
-    return s0, s1, s2, _pixel_u(s0, s2, W), _pixel_v(s0, s1, s2, H)
+    return (s0, s1, s2) + pano.pixel(s0, s1, s2, W, H)
 
 
 @helper
@@ -308,9 +299,9 @@ def _through_pairs(x, pair_point, pair_cam, n_pairs, d, C, A, EA, K0, K1, B, rho
     for t in range(n_pairs):
         d[0, t], d[1, t], d[2, t] = _stitched(d[0, t], d[1, t], d[2, t], pair_cam[t], EA, B, rho)
     for t in range(n_pairs):
-        d[3, t] = _pixel_u(d[0, t], d[2, t], W)
+        d[3, t] = pano.pixel_u(d[0, t], d[2, t], W)
     for t in range(n_pairs):
-        d[4, t] = _pixel_v(d[0, t], d[1, t], d[2, t], H)
+        d[4, t] = pano.pixel_v(d[0, t], d[1, t], d[2, t], H)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -341,17 +332,18 @@ def _project_blocks(b0, b1, n, p, R, T, count_owners, F, sure_cam, sure_r, cand,
             for a in range(3):
                 x[j, a] = R[a, 0] * pb[j, 0] + R[a, 1] * pb[j, 1] + R[a, 2] * pb[j, 2] + T[a]
             r2 = x[j, 0] * x[j, 0] + x[j, 1] * x[j, 1] + x[j, 2] * x[j, 2]
+            cell_of[j] = -1                # no owner cell: no cells, or not a direction (the general rule)
             if F > 0 and r2 > 0.0 and r2 < np.inf:
                 cell_of[j] = _cube_cell(x[j, 0], x[j, 1], x[j, 2], F)
                 prefetch(sure_r, cell_of[j])
                 prefetch(sure_cam, cell_of[j])
         for j in range(hi - lo):
             first[j], kind[j] = n_pairs, 0
+            cell = cell_of[j]
+            if cell < 0:
+                continue
             x0, x1, x2 = x[j, 0], x[j, 1], x[j, 2]
             r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-            if F == 0 or not (r > 0.0 and r < np.inf):
-                continue
-            cell = cell_of[j]
             if r >= sure_r[cell]:          # one camera owns every point of the cell this far (or takes it)
                 k = sure_cam[cell]
                 kind[j], pair_point[n_pairs], pair_cam[n_pairs] = (1, j, k) if k >= 0 else (3, j, -2 - k)
