@@ -244,6 +244,48 @@ def test_kmeans_grid_unprojection_kernel_equals_the_per_point_path(fitted, rng):
     assert np.max(np.abs(d_np - d_k)) < 1e-12 and np.max(np.abs(o_np - o_k)) < 1e-12
 
 
+def near_cell_edges(rng, n):
+    """n unit directions within 1e-7 to 1e-4 table steps of an edge of kmeans-grid's table cells (half of
+    them near a latitude line, half near a longitude line; either side)."""
+    from panok_cv.models.kmeans_grid import table_shape, TABLE_STEP_DEG
+    n_lon, n_lat = table_shape()
+    zu, zv = rng.uniform(0, n_lon, n), rng.uniform(2, n_lat - 3, n)
+    off = rng.choice([-1.0, 1.0], n) * 10.0 ** rng.uniform(-7, -4, n)
+    on_lat = rng.random(n) < 0.5
+    zu, zv = np.where(on_lat, zu, np.round(zu) + off), np.where(on_lat, np.round(zv) + off, zv)
+    lon, lat = np.deg2rad(TABLE_STEP_DEG) * zu - np.pi, np.deg2rad(TABLE_STEP_DEG) * zv - 0.5 * np.pi
+    return np.column_stack([np.cos(lat) * np.sin(lon), np.sin(lat), np.cos(lat) * np.cos(lon)])
+
+
+def test_kmeans_grid_kernels_solve_their_fixed_points_to_rounding(fitted, rng):
+    """The kernels stop where a bound of the residual after Newton's step is below the tolerance and the
+    step stays in its table cell, without evaluating that point (kernels.kmeans_grid._newton_step): their
+    answers must still solve the equations to rounding, checked through the table in numpy, at random
+    pixels, at the seams and poles and where the answer is a hair from a cell's edge. (A bound 1e4 times
+    too loose leaves 2e-13 rad; without the cell test the edges' answers err 2e-9 rad, 3e-7 px.)"""
+    from panok_cv.geometry import pano
+    m = fitted["kmeans-grid"].copy_with()
+    m.table()
+    W, H = m.image_size
+    edges = near_cell_edges(rng, 10000)
+    q = np.vstack([rng.uniform([-0.5, -0.5], [W - 0.5, H - 0.5], (10000, 2)),
+                   pano.pano_from_head(edges + m.correction(edges)[0], m.image_size),
+                   pano.pano_from_sphere(seam_and_pole_directions(), m.image_size)])
+    o, v = m.unproject_head(q)
+    _, t, o_at_v = m._field(v, node_weights=False)          # numpy, bilinear in the same table
+    s = (v + t) / np.linalg.norm(v + t, axis=1, keepdims=True)
+    bearing = pano.sphere_from_pano(q, m.image_size, radius=1.0)
+    assert np.max(np.linalg.norm(np.cross(s, bearing), axis=1)) < 3e-14     # v + t(v) parallel to the bearing
+    assert np.max(np.abs(o - o_at_v)) < 1e-14
+    p = o + rng.uniform(0.5, 30.0, (len(o), 1)) * v
+    v_np = m._direction(p)                                   # v = normalize(p - o(v)), iterated in numpy
+    _, t_np, _ = m._field(v_np, node_weights=False)
+    q_kernel, q_numpy = m.project_head(p), pano.pano_from_head(v_np + t_np, m.image_size)
+    away = np.abs(v_np[:, 1]) < np.sin(np.deg2rad(80))     # (nearer a pole a pixel's u is 1/cos(lat) as sensitive)
+    assert np.max(wrapped_pixel_error(q_kernel, q_numpy, W)[away]) < 3e-11
+    assert np.max(np.abs(q_kernel[:, 1] - q_numpy[:, 1])) < 3e-11
+
+
 def test_kmeans_grid_pose_kernel_equals_the_numpy_chain(fitted, rng):
     """Through its built table kmeans-grid projects room points and their pose jacobian in the compiled
     kernels (kernels.kmeans_grid.project, pose_jacobian): the numpy chain's pixels and pose columns."""

@@ -3,7 +3,8 @@ the C library's (numba calls libm's ``atan2`` at about 30 ns; this one inlines i
 vectorises). docs/kernels.md, "Elementary functions", states the accuracy and how it is tested.
 
 ``atan2(y, x)``: the octant reduction a = min(|x|, |y|) / max(|x|, |y|) in [0, 1], then
-atan(a) = pi/4 + atan((a - 1) / (a + 1)) for a > tan(pi/8), so the polynomial only meets |z| <= tan(pi/8),
+atan(a) = pi/4 + atan((a - 1) / (a + 1)) for a > tan(pi/8), so the polynomial only meets |z| <= tan(pi/8)
+(one division: (a - 1) / (a + 1) = (min - max) / (min + max)),
 where atan(z) = z h(z^2) with h the degree-11 polynomial ATAN_COEFFICIENTS (derived, not copied: the
 Taylor series of atan(sqrt t) / sqrt t, economised on [0, 0.172] by Chebyshev in exact rational
 arithmetic, ``atan_coefficients``). Within 3 ulp of numpy's arctan2 (tests/test_kernels_elementary.py);
@@ -78,11 +79,16 @@ def cos_coefficients():
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _atan_unit(a):
-    """atan(a) for 0 <= a <= 1. Branch-free (selects by arithmetic on 0/1 flags): mispredicted branches in
-    a scalar loop cost more than the polynomial."""
-    big = 1.0 if a > TAN_PI_8 else 0.0
-    z = (a - big) / (1.0 + big * a)        # (a - 1) / (a + 1) above tan(pi/8)
+def _atan_ratio(lo, hi):
+    """atan(lo / hi) for 0 <= lo <= hi (0 / 0 -> 0, inf / inf -> pi / 4). One division, the argument
+    reduced with it: z = lo / hi, or (lo - hi) / (lo + hi) = (a - 1) / (a + 1) above tan(pi/8), where
+    atan(a) = pi/4 + atan(z); the polynomial only meets |z| <= tan(pi/8). Branch-free (selects by arithmetic
+    on 0/1 flags): mispredicted branches in a scalar loop cost more than the polynomial."""
+    both_infinite = lo == math.inf
+    above = (lo > TAN_PI_8 * hi) | both_infinite
+    z = (lo - hi if above else lo) / max(hi + lo if above else hi, 5e-324)   # (selects: 0 * inf is NaN)
+    z = 0.0 if both_infinite else z           # inf / inf -> pi / 4
+    big = 1.0 if above else 0.0
     t = z * z
     h = _C11 * t + _C10
     h = h * t + _C9
@@ -104,10 +110,7 @@ def atan2(y, x):
     if x != x or y != y:
         return x + y
     ax, ay = abs(x), abs(y)
-    hi, lo = max(ax, ay), min(ax, ay)
-    a = lo / max(hi, 5e-324)              # 0 / 0 -> 0
-    a = a if a <= 1.0 else 1.0            # inf / inf -> NaN -> 1 (the diagonals)
-    r = _atan_unit(a)
+    r = _atan_ratio(min(ax, ay), max(ax, ay))
     swap = 1.0 if ay > ax else 0.0
     r = swap * (0.5 * math.pi) + (1.0 - 2.0 * swap) * r
     west = 1.0 if math.copysign(1.0, x) < 0.0 else 0.0

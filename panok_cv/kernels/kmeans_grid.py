@@ -24,20 +24,30 @@ def cell_table(table, n_lon, n_lat):
     j * n_lon + i the cell between the nodes (i, j) and (i + 1, j + 1) (longitude wrapping), in it column
     m's bilinear interpolant as a polynomial of the position (f, g) in [0, 1]^2: a = t00, b = t10 - t00,
     c = t01 - t00, d = t11 - t10 - t01 + t00. One cell, one row, one index per point and fewer operations
-    than weighting four corners (the same values to rounding)."""
+    than weighting four corners (the same values to rounding). Its rows start at cache lines (64 bytes):
+    a row of 192 bytes is then three lines, not four (numpy's large arrays start 16 bytes past one)."""
     t = np.asarray(table, dtype=np.float64).reshape(n_lat, n_lon, -1)
     east = np.roll(t, -1, axis=1)
     t00, t10, t01, t11 = t[:-1], east[:-1], t[1:], east[1:]
-    cells = np.stack([t00, t10 - t00, t01 - t00, t11 - t10 - t01 + t00], axis=-1)
-    return np.ascontiguousarray(cells.reshape((n_lat - 1) * n_lon, -1))
+    cells = np.stack([t00, t10 - t00, t01 - t00, t11 - t10 - t01 + t00], axis=-1).reshape((n_lat - 1) * n_lon, -1)
+    return line_aligned(cells)
+
+
+def line_aligned(a, line=64):
+    """A C-contiguous copy of a whose first element starts at a multiple of line bytes."""
+    buffer = np.empty(a.nbytes + line, dtype=np.uint8)
+    start = -buffer.ctypes.data % line
+    out = buffer[start:start + a.nbytes].view(a.dtype).reshape(a.shape)
+    out[...] = a
+    return out
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _coordinates(g0, g1, g2, n_lat, step):
+def _coordinates(g0, g1, g2, n_lat, per_step):
     """The table coordinates (fu, fv) of the direction of g (any length): longitude and latitude in table
-    steps from (-180, -90) deg, fv clipped into the last row of cells."""
-    fu = (atan2(g0, g2) + math.pi) / step
-    fv = (atan2(g1, math.sqrt(g0 * g0 + g2 * g2)) + 0.5 * math.pi) / step
+    steps (per_step = 1 / the step) from (-180, -90) deg, fv clipped into the last row of cells."""
+    fu = (atan2(g0, g2) + math.pi) * per_step
+    fv = (atan2(g1, math.sqrt(g0 * g0 + g2 * g2)) + 0.5 * math.pi) * per_step
     return fu, min(max(fv, 0.0), n_lat - 1 - 1e-9)
 
 
@@ -60,65 +70,76 @@ def _value(cells, m, c, f, g):
 
 @helper
 def _value_and_slopes(cells, m, c, f, g):
-    """Column m's bilinear value in cell c at (f, g) and its d/dfu, d/dfv."""
+    """Column m's bilinear value in cell c at (f, g), its d/dfu, d/dfv and its cross coefficient d (its
+    only second derivative, d^2 / dfu dfv: the value at (f + du, g + dv) is value + du d/dfu + dv d/dfv
+    + d du dv, exactly)."""
     k = COEFFICIENTS * m
     a, b, cc, d = cells[c, k], cells[c, k + 1], cells[c, k + 2], cells[c, k + 3]
     slope_v = cc + d * f
-    return a + b * f + slope_v * g, b + d * g, slope_v
+    return a + b * f + slope_v * g, b + d * g, slope_v, d
 
 
 # Rows of a block's scratch (SCRATCH_ROWS x BLOCK, one column a point: the stages' loops run over
 # contiguous rows, which the compiler vectorises). Both fixed points solve F(z) = z for the table
 # coordinates z of a direction, F(z) = the coordinates of a vector g(z) read through the table at z: X the
-# point (or the pixel's bearing), Z = z, G = g(z), GU / GV = dg/dzu, dg/dzv, FC = F(z), DONE.
-# ORDER: the point's column in the block (_solve moves the points not yet done to the front).
-X0, X1, X2, ZU, ZV, G0, G1, G2, GU0, GU1, GU2, GV0, GV1, GV2, FU, FV, DONE, ORDER = range(18)
-SCRATCH_ROWS = 18
+# point (or the pixel's bearing), Z = z, G = g(z), GU / GV = dg/dzu, dg/dzv, FU / FV = F(z), DONE (0: not
+# done, 1: done at z, 2: at z + DZ, the Newton step, which needs no evaluation: _newton_step); CROSS: the
+# cross coefficients of the three table columns read (o's for the projection, t's for the unprojection),
+# CURV: a bound of g's second-order remainder in z's cell (|g(z + dz) - g(z) - dg/dz dz| <= CURV |dz|^2),
+# LAM / LU / LV: the unprojection's lam and its slopes (from them and g, t and its slopes again).
+# _solve keeps the points not yet done in the first columns (ORDER: a column's point) and writes each
+# point's answer, g and F at its fixed point, into the rows OUT_G, OUT_F at the point's own column.
+(X0, X1, X2, ZU, ZV, G0, G1, G2, GU0, GU1, GU2, GV0, GV1, GV2, FU, FV, DONE, ORDER, CROSS, CURV, DU, DV,
+ LAM, LU, LV, OUT_G, OUT_F) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 21, 22, 23,
+                               24, 25, 26, 27, 30)
+SCRATCH_ROWS = 32
+CARRIED = (X0, X1, X2, ZU, ZV, ORDER)   # what a point not yet done carries to its next evaluation
+MAX_LANDING_STEP = 1e-3   # table steps: a Newton step longer than this is always followed by an evaluation
 
 
 @helper
 def _prefetch_cells(S, m, cells, n_lon):
     """The cache lines of the m points' cells at z asked for at once, ahead of the loop that reads them (a
-    cell's row is 192 bytes: three or four lines). Read one point after another, a table that is not in
-    the caches (12.4 MB; at random) costs a miss at a time."""
+    cell's row is 192 bytes: three lines, all asked for: the columns read later, at the answer, are mostly
+    in the same cell). Read one point after another, a table that is not in the caches (12.4 MB; at
+    random) costs a miss at a time."""
     for j in range(m):
         c = _cell(S[ZU, j], S[ZV, j], n_lon)[0]
         for k in range(0, cells.shape[1], 8):
             prefetch(cells, (c, k))
-        prefetch(cells, (c, cells.shape[1] - 1))
 
 
 @helper
 def _read_cells(S, m, cells, n_lon, first):
-    """Columns first .. first + 2 of the table at z, bilinear in z's cell, with their slopes d/dzu, d/dzv,
-    into the rows G, GU, GV of m points: a loop that reads the table (gathers: not vectorised), kept
-    apart from the arithmetic after it (_bearings': square root and division, vectorised)."""
+    """Columns first .. first + 2 of the table at z, bilinear in z's cell, with their slopes d/dzu, d/dzv
+    and cross coefficients, into the rows G, GU, GV, CROSS of m points: a loop that reads the table
+    (gathers: not vectorised), kept apart from the arithmetic after it (vectorised)."""
     _prefetch_cells(S, m, cells, n_lon)
     for j in range(m):
         c, f, g = _cell(S[ZU, j], S[ZV, j], n_lon)
-        S[G0, j], S[GU0, j], S[GV0, j] = _value_and_slopes(cells, first, c, f, g)
-        S[G1, j], S[GU1, j], S[GV1, j] = _value_and_slopes(cells, first + 1, c, f, g)
-        S[G2, j], S[GU2, j], S[GV2, j] = _value_and_slopes(cells, first + 2, c, f, g)
+        S[G0, j], S[GU0, j], S[GV0, j], S[CROSS, j] = _value_and_slopes(cells, first, c, f, g)
+        S[G1, j], S[GU1, j], S[GV1, j], S[CROSS + 1, j] = _value_and_slopes(cells, first + 1, c, f, g)
+        S[G2, j], S[GU2, j], S[GV2, j], S[CROSS + 2, j] = _value_and_slopes(cells, first + 2, c, f, g)
 
 
 @helper
 def _origins(S, m, cells, n_lon):
     """Projection's g: g(z) = x - o(z) (o bilinear in the table cell at z) and its slopes, for m points."""
-    _prefetch_cells(S, m, cells, n_lon)
-    for j in range(m):   # (little arithmetic: in the loop that reads the table)
-        c, f, g = _cell(S[ZU, j], S[ZV, j], n_lon)
-        o0, ou0, ov0 = _value_and_slopes(cells, 3, c, f, g)
-        o1, ou1, ov1 = _value_and_slopes(cells, 4, c, f, g)
-        o2, ou2, ov2 = _value_and_slopes(cells, 5, c, f, g)
-        S[G0, j], S[G1, j], S[G2, j] = S[X0, j] - o0, S[X1, j] - o1, S[X2, j] - o2
-        S[GU0, j], S[GU1, j], S[GU2, j] = -ou0, -ou1, -ou2
-        S[GV0, j], S[GV1, j], S[GV2, j] = -ov0, -ov1, -ov2
+    _read_cells(S, m, cells, n_lon, 3)
+    for j in range(m):
+        for k in range(3):
+            S[G0 + k, j] = S[X0 + k, j] - S[G0 + k, j]
+            S[GU0 + k, j], S[GV0 + k, j], S[CROSS + k, j] = -S[GU0 + k, j], -S[GV0 + k, j], -S[CROSS + k, j]
+        c0, c1, c2 = S[CROSS, j], S[CROSS + 1, j], S[CROSS + 2, j]
+        S[CURV, j] = 0.5 * math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)   # g's remainder: -d_o du dv, |du dv| <= |dz|^2 / 2
 
 
 @helper
 def _bearings(S, m, cells, n_lon):
     """Unprojection's g: the unit g(z) = lam d - t(z) with g + t(z) parallel to the pixel's bearing d
-    (lam = d.t + sqrt((d.t)^2 - |t|^2 + 1)), and its slopes, for m pixels."""
+    (lam = d.t + sqrt((d.t)^2 - |t|^2 + 1)), and its slopes, for m pixels. Two loops: the one that writes
+    lam, its slopes and CURV, then the one that writes g and its slopes (one loop writing all thirteen rows
+    ran point by point: the compiler does not vectorise a loop with that many stores into one array)."""
     _read_cells(S, m, cells, n_lon, 0)
     for j in range(m):
         t0, t1, t2 = S[G0, j], S[G1, j], S[G2, j]
@@ -126,104 +147,175 @@ def _bearings(S, m, cells, n_lon):
         tv0, tv1, tv2 = S[GV0, j], S[GV1, j], S[GV2, j]
         d0, d1, d2 = S[X0, j], S[X1, j], S[X2, j]
         dt = d0 * t0 + d1 * t1 + d2 * t2
-        root = math.sqrt(dt * dt - (t0 * t0 + t1 * t1 + t2 * t2) + 1.0)
-        lam = dt + root
-        S[G0, j], S[G1, j], S[G2, j] = lam * d0 - t0, lam * d1 - t1, lam * d2 - t2
-        # dlam/dt = d + (dt d - t) / root; dg/dz = d (dlam/dt . dt/dz) - dt/dz
+        tn2 = t0 * t0 + t1 * t1 + t2 * t2
+        root = math.sqrt(dt * dt - tn2 + 1.0)
+        # dlam/dt = d + (dt d - t) / root
         inv = 1.0 / root
         l0, l1, l2 = d0 + (dt * d0 - t0) * inv, d1 + (dt * d1 - t1) * inv, d2 + (dt * d2 - t2) * inv
-        lu, lv = l0 * tu0 + l1 * tu1 + l2 * tu2, l0 * tv0 + l1 * tv1 + l2 * tv2
-        S[GU0, j], S[GU1, j], S[GU2, j] = lu * d0 - tu0, lu * d1 - tu1, lu * d2 - tu2
-        S[GV0, j], S[GV1, j], S[GV2, j] = lv * d0 - tv0, lv * d1 - tv1, lv * d2 - tv2
+        S[LAM, j] = dt + root
+        S[LU, j], S[LV, j] = l0 * tu0 + l1 * tu1 + l2 * tu2, l0 * tv0 + l1 * tv1 + l2 * tv2
+        # g's remainder over a step dz (|dz| <= MAX_LANDING_STEP): t's, d_t du dv, and lam's: |grad lam| d_t du dv
+        # + |hess lam| |dt|^2 / 2, |grad lam| <= 1 + |t| / root, |hess lam| <= 1 / root + |t|^2 / root^3,
+        # |dt| <= (|dt/dz| + |d_t| MAX_LANDING_STEP / 2) |dz|; |du dv| <= |dz|^2 / 2 (|t| <= its 1-norm, and
+        # (a + b)^2 <= 2 a^2 + 2 b^2: one square root, not three)
+        tn1 = abs(t0) + abs(t1) + abs(t2)
+        slopes2 = tu0 * tu0 + tu1 * tu1 + tu2 * tu2 + tv0 * tv0 + tv1 * tv1 + tv2 * tv2
+        c0, c1, c2 = S[CROSS, j], S[CROSS + 1, j], S[CROSS + 2, j]
+        dn2 = c0 * c0 + c1 * c1 + c2 * c2
+        dt_bound2 = 2.0 * slopes2 + 0.5 * MAX_LANDING_STEP * MAX_LANDING_STEP * dn2
+        S[CURV, j] = (0.5 * (2.0 + tn1 * inv) * math.sqrt(dn2)
+                      + 0.5 * (inv + tn1 * tn1 * inv * inv * inv) * dt_bound2)
+    for j in range(m):   # g = lam d - t; dg/dz = d (dlam/dt . dt/dz) - dt/dz
+        lam, lu, lv = S[LAM, j], S[LU, j], S[LV, j]
+        d0, d1, d2 = S[X0, j], S[X1, j], S[X2, j]
+        S[G0, j], S[G1, j], S[G2, j] = lam * d0 - S[G0, j], lam * d1 - S[G1, j], lam * d2 - S[G2, j]
+        S[GU0, j], S[GU1, j], S[GU2, j] = lu * d0 - S[GU0, j], lu * d1 - S[GU1, j], lu * d2 - S[GU2, j]
+        S[GV0, j], S[GV1, j], S[GV2, j] = lv * d0 - S[GV0, j], lv * d1 - S[GV1, j], lv * d2 - S[GV2, j]
 
 
 @helper
 def _newton_step(S, m, n_lon, n_lat, step, tol):
-    """Stage: F(z) = the coordinates of g(z); a point with |F(z) - z| < tol (as an angle) is done (its z,
-    hence its g and F, frozen), the others take Newton's step (I - dF/dz) dz = F(z) - z, dF/dz =
-    dF/dg dg/dz. Returns how many are not done."""
+    """Stage: F(z) = the coordinates of g(z); a point with |F(z) - z| < tol (as an angle) is done (at z),
+    the others take Newton's step (I - dF/dz) dz = F(z) - z, dF/dz = dF/dg dg/dz. After the step
+    F(z + dz) - (z + dz) is F's second-order remainder over dz alone: where a bound of it (g's remainder in
+    the cell, CURV, and the coordinates' curvature) is below tol / 2 and z + dz is in z's cell, the point
+    is done at z + dz (DONE 2, F = z + dz; g there: _land_*) without the evaluation that would only confirm
+    it. Returns how many are not done."""
     left = 0
+    per_step, per_lon = 1.0 / step, 1.0 / n_lon
     for j in range(m):
         g0, g1, g2 = S[G0, j], S[G1, j], S[G2, j]
-        fu, fv = _coordinates(g0, g1, g2, n_lat, step)
-        S[FU, j], S[FV, j] = fu, fv
+        fu, fv = _coordinates(g0, g1, g2, n_lat, per_step)
         zu, zv = S[ZU, j], S[ZV, j]
         ru, rv = fu - zu, fv - zv
-        ru -= n_lon * np.floor(ru / n_lon + 0.5)          # longitude wraps
+        ru -= n_lon * np.floor(ru * per_lon + 0.5)          # longitude wraps
         rho2 = g0 * g0 + g2 * g2
         gg = rho2 + g1 * g1
-        rho = math.sqrt(rho2)
-        done = (S[DONE, j] > 0.0) | (max(abs(ru) * rho / math.sqrt(gg), abs(rv)) * step < tol)
-        su, sv = 1.0 / (rho2 * step), 1.0 / (gg * rho * step)
+        rho, gn = math.sqrt(rho2), math.sqrt(gg)
+        q = 1.0 / (rho * gn)                                # one division for 1 / rho, 1 / |g| and their powers
+        ir, ign = q * gn, q * rho
+        done = max(abs(ru) * rho * ign, abs(rv)) * step < tol
+        su, sv = ir * ir * per_step, ign * ign * ir * per_step   # 1 / (rho^2 step), 1 / (|g|^2 rho step)
         j00 = su * (g2 * S[GU0, j] - g0 * S[GU2, j])
         j01 = su * (g2 * S[GV0, j] - g0 * S[GV2, j])
         j10 = sv * (-g0 * g1 * S[GU0, j] + rho2 * S[GU1, j] - g2 * g1 * S[GU2, j])
         j11 = sv * (-g0 * g1 * S[GV0, j] + rho2 * S[GV1, j] - g2 * g1 * S[GV2, j])
         det = (1.0 - j00) * (1.0 - j11) - j01 * j10
         newton = abs(det) > 0.5                             # else (never seen) the plain step z <- F(z)
-        du = ((1.0 - j11) * ru + j01 * rv) / det if newton else ru
-        dv = (j10 * ru + (1.0 - j00) * rv) / det if newton else rv
-        zu_new = zu + du
-        zu_new -= n_lon * np.floor(zu_new / n_lon)
-        S[ZU, j] = zu if done else zu_new
-        S[ZV, j] = zv if done else min(max(zv + dv, 0.0), n_lat - 1 - 1e-9)
-        S[DONE, j] = 1.0 if done else 0.0
-        left += 0 if done else 1
+        idet = 1.0 / det
+        du = ((1.0 - j11) * ru + j01 * rv) * idet if newton else ru
+        dv = (j10 * ru + (1.0 - j00) * rv) * idet if newton else rv
+        zu_new, zv_new = zu + du, zv + dv
+        # F(z + dz) - (z + dz) <= |dF/dg| |g's remainder| + |d2F/dg2| |g's step|^2 / 2, as an angle
+        e0 = S[GU0, j] * du + S[GV0, j] * dv
+        e1 = S[GU1, j] * du + S[GV1, j] * dv
+        e2 = S[GU2, j] * du + S[GV2, j] * dv
+        dz2 = du * du + dv * dv
+        rem = S[CURV, j] * dz2
+        moved2 = 2.0 * (e0 * e0 + e1 * e1 + e2 * e2 + rem * rem)   # >= (|g's linear step| + rem)^2
+        after = rem * ign + 0.5 * moved2 * max(ir * ign, (1.0 + abs(g1) * ir) * ign * ign)
+        landed = (newton & (dz2 < MAX_LANDING_STEP * MAX_LANDING_STEP) & (2.0 * after < tol)
+                  & (np.floor(zu_new) == np.floor(zu)) & (np.floor(zv_new) == np.floor(zv)) & (not done))
+        zu_new -= n_lon * np.floor(zu_new * per_lon)
+        zv_new = min(max(zv_new, 0.0), n_lat - 1 - 1e-9)
+        S[ZU, j], S[ZV, j] = zu_new, zv_new
+        S[DU, j], S[DV, j] = du, dv
+        S[FU, j] = zu_new if landed else fu      # (selects, not a branch: the loop stays vectorised)
+        S[FV, j] = zv_new if landed else fv
+        S[DONE, j] = 2.0 if landed else 1.0 if done else 0.0
+        left += 0 if done | landed else 1
     return left
 
 
 @helper
-def _swap_columns(S, a, b):
-    for r in range(SCRATCH_ROWS):
-        S[r, a], S[r, b] = S[r, b], S[r, a]
+def _land_origins(S, m):
+    """g at z + dz for the m points done there (DONE 2), from what the evaluation at z read: in the cell
+    a table column is value + du d/dfu + dv d/dfv + d du dv exactly (g = x - o), not g's linear step."""
+    for j in range(m):
+        du, dv = S[DU, j], S[DV, j]
+        here = S[DONE, j] == 2.0
+        for k in range(3):
+            g = S[G0 + k, j] + S[GU0 + k, j] * du + S[GV0 + k, j] * dv + S[CROSS + k, j] * du * dv
+            S[G0 + k, j] = g if here else S[G0 + k, j]
 
 
 @helper
-def _compact(S, active):
-    """The columns 0 .. active - 1 not done moved to the front (in their order), the done ones after
-    them; returns how many are not done."""
+def _land_bearings(S, m):
+    """As _land_origins for the unprojection's g = lam d - t: t and its slopes again from g's (t = lam d
+    - g), t at z + dz exactly, then g = lam d - t there (lam again)."""
+    for j in range(m):
+        du, dv, duv = S[DU, j], S[DV, j], S[DU, j] * S[DV, j]
+        lam, lu, lv = S[LAM, j], S[LU, j], S[LV, j]
+        d0, d1, d2 = S[X0, j], S[X1, j], S[X2, j]
+        t0 = lam * d0 - S[G0, j] + (lu * d0 - S[GU0, j]) * du + (lv * d0 - S[GV0, j]) * dv + S[CROSS, j] * duv
+        t1 = lam * d1 - S[G1, j] + (lu * d1 - S[GU1, j]) * du + (lv * d1 - S[GV1, j]) * dv + S[CROSS + 1, j] * duv
+        t2 = lam * d2 - S[G2, j] + (lu * d2 - S[GU2, j]) * du + (lv * d2 - S[GV2, j]) * dv + S[CROSS + 2, j] * duv
+        dt = d0 * t0 + d1 * t1 + d2 * t2
+        lam = dt + math.sqrt(dt * dt - (t0 * t0 + t1 * t1 + t2 * t2) + 1.0)
+        here = S[DONE, j] == 2.0
+        S[G0, j] = lam * d0 - t0 if here else S[G0, j]
+        S[G1, j] = lam * d1 - t1 if here else S[G1, j]
+        S[G2, j] = lam * d2 - t2 if here else S[G2, j]
+
+
+@helper
+def _retire(S, active):
+    """The answers (g, F) of the done points among columns 0 .. active - 1 written to their own columns of
+    OUT_G, OUT_F, the others moved to the front (in their order); returns how many are not done. Without
+    a branch (which point is done is random: a branch would be mispredicted a third of the time): every
+    column writes its answer so far (a point not done overwrites it later) and is copied to the next free
+    column, which only a point not done keeps. Only what a point carries to its next evaluation moves
+    (CARRIED): an evaluation sets the rest."""
     w = 0
     for c in range(active):
-        if S[DONE, c] == 0.0:
-            if c != w:
-                _swap_columns(S, c, w)
-            w += 1
+        home = int(S[ORDER, c])
+        for k in range(3):
+            S[OUT_G + k, home] = S[G0 + k, c]
+        S[OUT_F, home], S[OUT_F + 1, home] = S[FU, c], S[FV, c]
+        for r in CARRIED:
+            S[r, w] = S[r, c]
+        w += 0 if S[DONE, c] > 0.0 else 1
     return w
 
 
 @helper
 def _solve(S, m, bearings, cells, n_lon, n_lat, step, tol, max_iterations):
     """F(z) = z for the block's m columns from z = the coordinates of X (the projection's g: _origins,
-    the unprojection's: _bearings). Newton's step with the cell's slopes: 3-4 evaluations where the plain
-    iteration z <- F(z) takes 7-10 (it contracts by |dg/dz| / |g|); the same fixed point. After each step
-    the columns not yet done move to the front and only they are evaluated again (after the third
-    evaluation 96 % of the bundled model's pixels are done: a fourth over the whole block cost 13 ns a
-    pixel), and at the end every column goes back to its place. Each column's steps depend on that column
-    alone: the answer does not depend on the block's other points."""
+    the unprojection's: _bearings), answers in OUT_G, OUT_F. Newton's step with the cell's slopes: 2-3
+    evaluations where the plain iteration z <- F(z) takes 7-10 (it contracts by |dg/dz| / |g|); the same
+    fixed point. After each step the columns not yet done move to the front and only they are evaluated
+    again (after the second evaluation 99 % of a room's points and 67 % of a panorama's pixels are done).
+    Each column's steps depend on that column alone: the answer does not depend on the block's other
+    points. After max_iterations evaluations a point's answer is its last evaluation's."""
     for j in range(m):
-        S[ZU, j], S[ZV, j] = _coordinates(S[X0, j], S[X1, j], S[X2, j], n_lat, step)
-        S[DONE, j], S[ORDER, j] = 0.0, j
+        S[ZU, j], S[ZV, j] = _coordinates(S[X0, j], S[X1, j], S[X2, j], n_lat, 1.0 / step)
+        S[ORDER, j] = j
     active = m
-    for _ in range(max(1, max_iterations)):   # one evaluation at least: it sets G and F
+    for it in range(max(1, max_iterations)):   # one evaluation at least: it sets G and F
         if bearings:
             _bearings(S, active, cells, n_lon)
         else:
             _origins(S, active, cells, n_lon)
         left = _newton_step(S, active, n_lon, n_lat, step, tol)
-        if left == 0:
-            break
+        if left < active and bearings:
+            _land_bearings(S, active)
+        elif left < active:
+            _land_origins(S, active)
+        if it == max_iterations - 1:
+            for c in range(active):
+                S[DONE, c] = max(S[DONE, c], 1.0)
+            left = 0
         if left < active:
-            active = _compact(S, active)
-    for c in range(m):
-        while S[ORDER, c] != c:
-            _swap_columns(S, c, int(S[ORDER, c]))
+            active = _retire(S, active)
+        if active == 0:
+            break
 
 
 @helper
 def _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iterations):
     """For the points p[lo:hi] (head frame x = R p + T, into S[X0:X2]): the direction v =
-    normalize(x - o(v)) to |v_new - v| < tol, as g = x - o(v) (S[G0:G2]: v = g / |g|) and the table
-    coordinates of v (S[FU], S[FV]) (_solve)."""
+    normalize(x - o(v)) to |v_new - v| < tol, as g = x - o(v) (S[OUT_G:OUT_G + 3]: v = g / |g|) and
+    the table coordinates of v (S[OUT_F], S[OUT_F + 1]) (_solve)."""
     pb = p[lo:hi]   # the block as a view, indexed from 0 (docs/kernels.md: an index lo + j stays scalar)
     for j in range(hi - lo):
         for k in range(3):
@@ -241,10 +333,11 @@ def _project_blocks(b0, b1, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_i
         qb = q[lo:hi]
         _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iterations)
         for j in range(hi - lo):   # s = v + t(v) (into S[X0:X2])
-            c, f, g = _cell(S[FU, j], S[FV, j], n_lon)
-            r = math.sqrt(S[G0, j] * S[G0, j] + S[G1, j] * S[G1, j] + S[G2, j] * S[G2, j])
+            c, f, g = _cell(S[OUT_F, j], S[OUT_F + 1, j], n_lon)
+            g0, g1, g2 = S[OUT_G, j], S[OUT_G + 1, j], S[OUT_G + 2, j]
+            r = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
             for k in range(3):
-                S[X0 + k, j] = S[G0 + k, j] / r + _value(cells, k, c, f, g)
+                S[X0 + k, j] = S[OUT_G + k, j] / r + _value(cells, k, c, f, g)
         for j in range(hi - lo):   # the pixels into two rows (a loop that vectorises), then out
             S[FU, j], S[FV, j] = pano.pixel(S[X0, j], S[X1, j], S[X2, j], W, H)
         for j in range(hi - lo):
@@ -294,12 +387,12 @@ def _pose_jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, 
         pb, qb, Jb = p[lo:hi], q[lo:hi], J[lo:hi]
         _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iterations)
         for j in range(m):
-            c, f, g = _cell(S[FU, j], S[FV, j], n_lon)
+            c, f, g = _cell(S[OUT_F, j], S[OUT_F + 1, j], n_lon)
             for col in range(6):
                 k = TABLE_AT + 3 * col
-                D[k, j], D[k + 1, j], D[k + 2, j] = _value_and_slopes(cells, col, c, f, g)
+                D[k, j], D[k + 1, j], D[k + 2, j], _ = _value_and_slopes(cells, col, c, f, g)
             for e in range(3):
-                D[POINT_AT + e, j], D[GAP_AT + e, j] = pb[j, e], S[G0 + e, j]
+                D[POINT_AT + e, j], D[GAP_AT + e, j] = pb[j, e], S[OUT_G + e, j]
         # point j's chain, written in the loop (a helper call, not inlined, would keep it point by point):
         # dq/dp = J_pano(s) (I + dt/dv) (I + N do/dv)^-1 N, N = (I - v v^T) / |g|, v = g / |g|, s = v + t;
         # then the pose: dq/dtvec = dq/dp, dq/drvec_k = dq/dp (dR_k p). Scalars only (registers)
@@ -400,9 +493,9 @@ def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_itera
             S[X0, j], S[X1, j], S[X2, j] = pano.direction(S[FU, j], S[FV, j], W, H)
         _solve(S, hi - lo, True, cells, n_lon, n_lat, step, tol, max_iterations)
         for j in range(hi - lo):
-            c, f, g = _cell(S[FU, j], S[FV, j], n_lon)
+            c, f, g = _cell(S[OUT_F, j], S[OUT_F + 1, j], n_lon)
             for k in range(3):
-                db[j, k] = S[G0 + k, j]
+                db[j, k] = S[OUT_G + k, j]
                 ob[j, k] = _value(cells, 3 + k, c, f, g)
 
 

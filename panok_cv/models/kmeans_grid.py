@@ -48,6 +48,7 @@ GRIDS = ("lines", "clusters")
 MERGE_ANGLE = 0.05          # rad: grid-line crossings nearer than this to a kept node are dropped
 BACKGROUND_WIDTHS = 2.0    # the correction fades beyond this many kernel widths from every node
 FIXED_POINT_TOL = 1e-13    # rad: projection and unprojection iterate to this (3e-11 px)
+PROJECTION_ITERATIONS, UNPROJECTION_ITERATIONS = 50, 60   # at most (they take 2-3)
 TABLE_STEP_DEG = 1.0        # the lookup table's spacing in longitude and latitude (poles included)
 
 
@@ -163,7 +164,11 @@ class KMeansGridModel(CameraModel):
             A, O = self._values()
             W = self.node_weights(table_directions())
             table = np.ascontiguousarray(np.hstack([W @ A, W @ O]))
-            self._cache["table"], self._cache["cells"] = table, grid_kernel.cell_table(table, *table_shape())
+            n_lon, n_lat = table_shape()
+            cells = grid_kernel.cell_table(table, n_lon, n_lat)
+            self._cache["table"], self._cache["cells"] = table, cells
+            self._cache["kernel_args"] = (cells, n_lon, n_lat, np.deg2rad(TABLE_STEP_DEG), float(self.image_size[0]),
+                                          float(self.image_size[1]), FIXED_POINT_TOL)
             self._cache["table_key"] = self.intrinsics.tobytes()
         return self._cache["table"]
 
@@ -177,13 +182,11 @@ class KMeansGridModel(CameraModel):
         before (the node-weight chain holds arrays of the block's size times the nodes)."""
         return 1 << 20 if self._table_built() else CameraModel.batch_points
 
-    def _kernel_table(self, max_iterations=50):
+    def _kernel_table(self, max_iterations=PROJECTION_ITERATIONS):
         """(the table's cells, n_lon, n_lat, step, W, H, tol, max_iterations): the kernels' arguments after
-        the points."""
-        n_lon, n_lat = table_shape()
+        the points (the table built if it is not)."""
         self.table()
-        return (self._cache["cells"], n_lon, n_lat, np.deg2rad(TABLE_STEP_DEG), float(self.image_size[0]),
-                float(self.image_size[1]), FIXED_POINT_TOL, max_iterations)
+        return self._cache["kernel_args"] + (max_iterations,)
 
     def project_world(self, p_world, rvec=None, tvec=None, jacobian=False):
         """As the base class; once the table is built (or pays at once: BUILD_AFTER_POINTS), without a
@@ -201,9 +204,9 @@ class KMeansGridModel(CameraModel):
     def _table_if_reused(self, n):
         """The table when it pays (base._worth_building: calls of 4096 points with the same values; a fit's
         evaluations each have new values: they never build it); else None."""
-        if self._table_built() or self._worth_building("table", n):
-            return self.table()
-        return None
+        if self._table_built():
+            return self._cache["table"]
+        return self.table() if self._worth_building("table", n) else None
 
     def _field(self, v, derivative=False, node_weights=True):
         """(W (N, k) or None, t (N, 3), o (N, 3)[, dt/dv, do/dv (N, 3, 3)]) at directions v: the corners'
@@ -245,7 +248,7 @@ class KMeansGridModel(CameraModel):
     # ---- core -----------------------------------------------------------------------------------
     def _direction(self, p):
         v = p / np.linalg.norm(p, axis=1, keepdims=True)
-        for _ in range(50):
+        for _ in range(PROJECTION_ITERATIONS):
             _, _, o = self._field(v, node_weights=False)
             g = p - o
             v_new = g / np.linalg.norm(g, axis=1, keepdims=True)
@@ -259,7 +262,8 @@ class KMeansGridModel(CameraModel):
         p = np.asarray(p_head, dtype=np.float64)
         table = None if jacobian else self._table_if_reused(len(p))
         if table is not None:   # per point in the compiled kernel, through the table (0.1 s to build)
-            return grid_kernel.project(np.ascontiguousarray(p).reshape(-1, 3), IDENTITY, ZERO, *self._kernel_table())
+            return grid_kernel.project(np.ascontiguousarray(p).reshape(-1, 3), IDENTITY, ZERO,
+                                       *self._cache["kernel_args"], PROJECTION_ITERATIONS)
         v = self._direction(p)
         if not jacobian:   # few points, new values (a fit's evaluations): the same model per point
             _, t, _ = self._field(v, node_weights=False)
@@ -282,10 +286,11 @@ class KMeansGridModel(CameraModel):
     def unproject_head(self, q):
         q = np.asarray(q, dtype=np.float64)
         if self._table_if_reused(len(q)) is not None:   # per pixel in the compiled kernel, through the table
-            return grid_kernel.unproject(np.ascontiguousarray(q).reshape(-1, 2), *self._kernel_table(60))
+            return grid_kernel.unproject(np.ascontiguousarray(q).reshape(-1, 2), *self._cache["kernel_args"],
+                                         UNPROJECTION_ITERATIONS)
         d = pano.sphere_from_pano(q, self.image_size, radius=1.0)
         v = d
-        for _ in range(60):
+        for _ in range(UNPROJECTION_ITERATIONS):
             _, t, _ = self._field(v, node_weights=False)
             # v + t must be parallel to d: v = lam d - t with |v| = 1
             dt = np.einsum("ij,ij->i", d, t)
