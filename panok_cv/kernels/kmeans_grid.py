@@ -85,14 +85,15 @@ def _value_and_slopes(cells, m, c, f, g):
 # point (or the pixel's bearing), Z = z, G = g(z), GU / GV = dg/dzu, dg/dzv, FU / FV = F(z), DONE (0: not
 # done, 1: done at z, 2: at z + DZ, the Newton step, which needs no evaluation: _newton_step); CROSS: the
 # cross coefficients of the three table columns read (o's for the projection, t's for the unprojection),
-# CURV: a bound of g's second-order remainder in z's cell (|g(z + dz) - g(z) - dg/dz dz| <= CURV |dz|^2),
+# CURV / CURV2: a bound of g's second-order remainder in z's cell, |g(z + dz) - g(z) - dg/dz dz| <=
+# CURV |du dv| + CURV2 |dz|^2 (the bilinear columns' cross term, lam's curvature),
 # LAM / LU / LV: the unprojection's lam and its slopes (from them and g, t and its slopes again).
 # _solve keeps the points not yet done in the first columns (ORDER: a column's point) and writes each
 # point's answer, g and F at its fixed point, into the rows OUT_G, OUT_F at the point's own column.
-(X0, X1, X2, ZU, ZV, G0, G1, G2, GU0, GU1, GU2, GV0, GV1, GV2, FU, FV, DONE, ORDER, CROSS, CURV, DU, DV,
- LAM, LU, LV, OUT_G, OUT_F) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 21, 22, 23,
-                               24, 25, 26, 27, 30)
-SCRATCH_ROWS = 32
+(X0, X1, X2, ZU, ZV, G0, G1, G2, GU0, GU1, GU2, GV0, GV1, GV2, FU, FV, DONE, ORDER, CROSS, CURV, CURV2, DU,
+ DV, LAM, LU, LV, OUT_G, OUT_F) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 21, 22, 23,
+                                   24, 25, 26, 27, 28, 31)
+SCRATCH_ROWS = 33
 CARRIED = (X0, X1, X2, ZU, ZV, ORDER)   # what a point not yet done carries to its next evaluation
 MAX_LANDING_STEP = 1e-3   # table steps: a Newton step longer than this is always followed by an evaluation
 
@@ -131,14 +132,14 @@ def _origins(S, m, cells, n_lon):
             S[G0 + k, j] = S[X0 + k, j] - S[G0 + k, j]
             S[GU0 + k, j], S[GV0 + k, j], S[CROSS + k, j] = -S[GU0 + k, j], -S[GV0 + k, j], -S[CROSS + k, j]
         c0, c1, c2 = S[CROSS, j], S[CROSS + 1, j], S[CROSS + 2, j]
-        S[CURV, j] = 0.5 * math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)   # g's remainder: -d_o du dv, |du dv| <= |dz|^2 / 2
+        S[CURV, j], S[CURV2, j] = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2), 0.0   # g's remainder: -d_o du dv
 
 
 @helper
 def _bearings(S, m, cells, n_lon):
     """Unprojection's g: the unit g(z) = lam d - t(z) with g + t(z) parallel to the pixel's bearing d
     (lam = d.t + sqrt((d.t)^2 - |t|^2 + 1)), and its slopes, for m pixels. Two loops: the one that writes
-    lam, its slopes and CURV, then the one that writes g and its slopes (one loop writing all thirteen rows
+    lam, its slopes and CURV, CURV2, then the one that writes g and its slopes (one loop writing all thirteen rows
     ran point by point: the compiler does not vectorise a loop with that many stores into one array)."""
     _read_cells(S, m, cells, n_lon, 0)
     for j in range(m):
@@ -154,17 +155,18 @@ def _bearings(S, m, cells, n_lon):
         l0, l1, l2 = d0 + (dt * d0 - t0) * inv, d1 + (dt * d1 - t1) * inv, d2 + (dt * d2 - t2) * inv
         S[LAM, j] = dt + root
         S[LU, j], S[LV, j] = l0 * tu0 + l1 * tu1 + l2 * tu2, l0 * tv0 + l1 * tv1 + l2 * tv2
-        # g's remainder over a step dz (|dz| <= MAX_LANDING_STEP): t's, d_t du dv, and lam's: |grad lam| d_t du dv
-        # + |hess lam| |dt|^2 / 2, |grad lam| <= 1 + |t| / root, |hess lam| <= 1 / root + |t|^2 / root^3,
-        # |dt| <= (|dt/dz| + |d_t| MAX_LANDING_STEP / 2) |dz|; |du dv| <= |dz|^2 / 2 (|t| <= its 1-norm, and
-        # (a + b)^2 <= 2 a^2 + 2 b^2: one square root, not three)
+        # g's remainder over a step dz (|dz| <= MAX_LANDING_STEP), t's cross term d_t du dv through g = lam d - t
+        # and lam's curvature: (d grad lam^T - I) d_t du dv + (hess lam [dt, dt] / 2) d, |d grad lam^T - I| <=
+        # 1 + |t| / root (grad lam = d - t_perp / root), |hess lam| <= 1 / root + |t|^2 / root^3, |dt| <=
+        # (|dt/dz| + |d_t| MAX_LANDING_STEP / 2) |dz| (|t| <= its 1-norm, (a + b)^2 <= 2 a^2 + 2 b^2: one
+        # square root, not three)
         tn1 = abs(t0) + abs(t1) + abs(t2)
         slopes2 = tu0 * tu0 + tu1 * tu1 + tu2 * tu2 + tv0 * tv0 + tv1 * tv1 + tv2 * tv2
         c0, c1, c2 = S[CROSS, j], S[CROSS + 1, j], S[CROSS + 2, j]
         dn2 = c0 * c0 + c1 * c1 + c2 * c2
         dt_bound2 = 2.0 * slopes2 + 0.5 * MAX_LANDING_STEP * MAX_LANDING_STEP * dn2
-        S[CURV, j] = (0.5 * (2.0 + tn1 * inv) * math.sqrt(dn2)
-                      + 0.5 * (inv + tn1 * tn1 * inv * inv * inv) * dt_bound2)
+        S[CURV, j] = (1.0 + tn1 * inv) * math.sqrt(dn2)
+        S[CURV2, j] = 0.5 * (inv + tn1 * tn1 * inv * inv * inv) * dt_bound2
     for j in range(m):   # g = lam d - t; dg/dz = d (dlam/dt . dt/dz) - dt/dz
         lam, lu, lv = S[LAM, j], S[LU, j], S[LV, j]
         d0, d1, d2 = S[X0, j], S[X1, j], S[X2, j]
@@ -178,7 +180,7 @@ def _newton_step(S, m, n_lon, n_lat, step, tol):
     """Stage: F(z) = the coordinates of g(z); a point with |F(z) - z| < tol (as an angle) is done (at z),
     the others take Newton's step (I - dF/dz) dz = F(z) - z, dF/dz = dF/dg dg/dz. After the step
     F(z + dz) - (z + dz) is F's second-order remainder over dz alone: where a bound of it (g's remainder in
-    the cell, CURV, and the coordinates' curvature) is below tol / 2 and z + dz is in z's cell, the point
+    the cell, CURV and CURV2, and the coordinates' curvature) is below tol / 2 and z + dz is in z's cell, the point
     is done at z + dz (DONE 2, F = z + dz; g there: _land_*) without the evaluation that would only confirm
     it. Returns how many are not done."""
     left = 0
@@ -211,7 +213,7 @@ def _newton_step(S, m, n_lon, n_lat, step, tol):
         e1 = S[GU1, j] * du + S[GV1, j] * dv
         e2 = S[GU2, j] * du + S[GV2, j] * dv
         dz2 = du * du + dv * dv
-        rem = S[CURV, j] * dz2
+        rem = S[CURV, j] * abs(du * dv) + S[CURV2, j] * dz2
         moved2 = 2.0 * (e0 * e0 + e1 * e1 + e2 * e2 + rem * rem)   # >= (|g's linear step| + rem)^2
         after = rem * ign + 0.5 * moved2 * max(ir * ign, (1.0 + abs(g1) * ir) * ign * ign)
         landed = (newton & (dz2 < MAX_LANDING_STEP * MAX_LANDING_STEP) & (2.0 * after < tol)
