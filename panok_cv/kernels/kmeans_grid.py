@@ -264,7 +264,7 @@ def _land_bearings(S, m):
 def _retire(S, active):
     """The answers (g, F) of the done points among columns 0 .. active - 1 written to their own columns of
     OUT_G, OUT_F, the others moved to the front (in their order); returns how many are not done. Without
-    a branch (which point is done is random: a branch would be mispredicted a third of the time): every
+    a branch (which point is done is random: a branch would often be mispredicted): every
     column writes its answer so far (a point not done overwrites it later) and is copied to the next free
     column, which only a point not done keeps. Only what a point carries to its next evaluation moves
     (CARRIED): an evaluation sets the rest."""
@@ -286,7 +286,7 @@ def _solve(S, m, bearings, cells, n_lon, n_lat, step, tol, max_iterations):
     the unprojection's: _bearings), answers in OUT_G, OUT_F. Newton's step with the cell's slopes: 2-3
     evaluations where the plain iteration z <- F(z) takes 7-10 (it contracts by |dg/dz| / |g|); the same
     fixed point. After each step the columns not yet done move to the front and only they are evaluated
-    again (after the second evaluation 99 % of a room's points and 67 % of a panorama's pixels are done).
+    again (after the second evaluation 99 % of a room's points and 77 % of a panorama's pixels are done).
     Each column's steps depend on that column alone: the answer does not depend on the block's other
     points. After max_iterations evaluations a point's answer is its last evaluation's."""
     for j in range(m):
