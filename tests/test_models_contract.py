@@ -262,7 +262,7 @@ def test_kmeans_grid_kernels_solve_their_fixed_points_to_rounding(fitted, rng):
     step stays in its table cell, without evaluating that point (kernels.kmeans_grid._newton_step): their
     answers must still solve the equations to rounding, checked through the table in numpy, at random
     pixels, at the seams and poles and where the answer is a hair from a cell's edge. (A bound 1e4 times
-    too loose leaves 2e-13 rad; without the cell test the edges' answers err 2e-9 rad, 3e-7 px.)"""
+    too loose leaves 3e-13 rad; without the cell test the edges' answers err 1e-9 to 3e-9 rad, 3e-7 px.)"""
     from panok_cv.geometry import pano
     m = fitted["kmeans-grid"].copy_with()
     m.table()
