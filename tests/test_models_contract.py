@@ -262,10 +262,18 @@ def test_kmeans_grid_kernels_solve_their_fixed_points_to_rounding(fitted, rng):
     step stays in its table cell, without evaluating that point (kernels.kmeans_grid._newton_step): their
     answers must still solve the equations to rounding, checked through the table in numpy, at random
     pixels, at the seams and poles and where the answer is a hair from a cell's edge. (A bound 1e4 times
-    too loose leaves 3e-13 rad; without the cell test the edges' answers err 1e-9 to 3e-9 rad, 3e-7 px.)"""
+    too loose leaves 3e-13 rad; without the cell test the edges' answers err 1e-9 to 3e-9 rad, 3e-7 px.) The
+    cells they read: the table's bilinear polynomials, each row from a cache line."""
     from panok_cv.geometry import pano
+    from panok_cv.models.kmeans_grid import table_shape
     m = fitted["kmeans-grid"].copy_with()
     m.table()
+    cells = m._cache["cells"]                                # rows of 192 bytes from a cache line: three lines each
+    assert cells.ctypes.data % 64 == 0 and cells.strides[0] == 192
+    t = m.table().reshape(table_shape()[::-1] + (6,))       # a cell's polynomial at its corners (0, 0) and (1, 1)
+    np.testing.assert_allclose(cells[:, 0::4], t[:-1].reshape(-1, 6), rtol=0, atol=1e-17)
+    np.testing.assert_allclose(cells.reshape(-1, 6, 4).sum(axis=2), np.roll(t, -1, axis=1)[1:].reshape(-1, 6),
+                               rtol=0, atol=1e-15)
     W, H = m.image_size
     edges = near_cell_edges(rng, 10000)
     q = np.vstack([rng.uniform([-0.5, -0.5], [W - 0.5, H - 0.5], (10000, 2)),
