@@ -69,5 +69,6 @@ def test_sincos_within_two_ulp_and_1e16_of_the_c_library(rng):
     tiny = np.abs(x) < 1e-8
     np.testing.assert_array_equal(s[tiny], x[tiny])          # sin x = x to the last bit, signed zeros too
     with np.errstate(invalid="ignore"):
-        for bad in (np.nan, np.inf, -np.inf):
+        for bad in (np.nan, np.inf, -np.inf, elementary.SINCOS_MAX, -1e300):   # beyond its range too
             assert np.all(np.isnan(_sincos_all(np.array([bad]))))
+    assert np.all(np.isfinite(_sincos_all(np.nextafter(elementary.SINCOS_MAX, 0) * np.array([-1.0, 1.0]))))

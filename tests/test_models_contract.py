@@ -244,6 +244,49 @@ def test_kmeans_grid_unprojection_kernel_equals_the_per_point_path(fitted, rng):
     assert np.max(np.abs(d_np - d_k)) < 1e-12 and np.max(np.abs(o_np - o_k)) < 1e-12
 
 
+@pytest.mark.parametrize("name", ALL)
+def test_points_and_pixels_a_model_cannot_take_come_back_nan(name, fitted, rng):
+    """Room points whose head-frame coordinates are NaN, infinite or beyond kernels.pose.MAX_COORDINATE (the
+    squares of their norm would overflow), and pixels that are not finite (or, on a panorama, beyond the
+    angles sincos takes), come back as NaN rows from every model: pixels, pose and full jacobians, ray
+    origins and directions; before and after the model's kernel data is built (kmeans-grid's numpy path and
+    its kernels); the other rows as without them. (kmeans-grid's kernels read the table cell at such a
+    point's coordinates: outside the table, they crashed the process.)"""
+    m0 = fitted[name]
+    W, H = m0.image_size
+    good_p = random_directions(rng, 300) * rng.uniform(0.8, 20.0, (300, 1))
+    bad_p = np.array([[np.nan, 1, 1], [1, np.inf, 1], [1, 1, -np.inf], [1e200, 1, 1], [1, -1e300, 1]])
+    good_q = rng.uniform([-0.5, -0.5], [W - 0.5, H - 0.5], (300, 2))
+    bad_q = np.array([[np.nan, 3], [5, np.nan], [np.inf, 3], [5, -np.inf]] +
+                     ([[1e300, 3], [5, -1e300]] if m0.panorama_pixels else []))
+    p, q = np.vstack([good_p[:150], bad_p, good_p[150:]]), np.vstack([good_q[:150], bad_q, good_q[150:]])
+    bad_rows_p, bad_rows_q = np.arange(150, 150 + len(bad_p)), np.arange(150, 150 + len(bad_q))
+    for built in (False, True):
+        m = m0.copy_with()                                   # new values: nothing built
+        if built:                                            # the kernels' data (cells, table) built
+            m.projectPoints(np.repeat(good_p, 20, axis=0), jacobian=False)
+            m.unprojectPoints(np.repeat(good_q, 20, axis=0))
+        for jacobian in (False, "pose", True):
+            q_all, J_all = m.projectPoints(p, jacobian=jacobian)
+            q_ref, J_ref = m.projectPoints(good_p, jacobian=jacobian)
+            q_all = q_all.reshape(-1, 2)
+            assert np.isnan(q_all[bad_rows_p]).all(), (name, built, jacobian)
+            np.testing.assert_allclose(np.delete(q_all, bad_rows_p, axis=0), q_ref.reshape(-1, 2), rtol=0, atol=1e-9)
+            if jacobian:
+                J_all = J_all.reshape(len(p), 2, -1)
+                assert np.isnan(J_all[bad_rows_p]).all(), (name, built, jacobian)
+                J_good = np.delete(J_all, bad_rows_p, axis=0).reshape(J_ref.shape)
+                np.testing.assert_allclose(J_good, J_ref, rtol=1e-9, atol=1e-9 * np.nanmax(np.abs(J_ref)))
+        o, d = m.unprojectPoints(q)
+        o_ref, d_ref = m.unprojectPoints(good_q)
+        assert np.isnan(o[bad_rows_q]).all() and np.isnan(d[bad_rows_q]).all(), (name, built)
+        np.testing.assert_allclose(np.delete(d, bad_rows_q, axis=0), d_ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.delete(o, bad_rows_q, axis=0), o_ref, rtol=0, atol=1e-12)
+    if not m0.panorama_pixels:                               # a perspective camera's pixel that far is a direction
+        d = m0.unprojectPoints(np.array([[1e300, 3.0], [5.0, -1e300]]))[1]
+        np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-15)
+
+
 def near_cell_edges(rng, n):
     """n unit directions within 1e-7 to 1e-4 table steps of an edge of kmeans-grid's table cells (half of
     them near a latitude line, half near a longitude line; either side)."""

@@ -26,6 +26,7 @@ TAN_PI_8 = math.sqrt(2.0) - 1.0
 PIO2_HI = 1.5707963267341256
 PIO2_LO = 6.077100506506192e-11
 TWO_OVER_PI = 0.6366197723675814
+SINCOS_MAX = 1e5          # sincos's range: |k| < 2^20 keeps k PIO2_HI exact
 _C0, _C1, _C2, _C3, _C4, _C5, _C6, _C7, _C8, _C9, _C10, _C11 = ATAN_COEFFICIENTS
 _S0, _S1, _S2, _S3, _S4, _S5, _S6 = SIN_COEFFICIENTS
 _K0, _K1, _K2, _K3, _K4, _K5, _K6, _K7 = COS_COEFFICIENTS
@@ -123,7 +124,9 @@ def sincos(x):
     """(sin x, cos x) for |x| < 1e5 (angles: the kernels' are within a few pi): x = k pi/2 + r with
     |r| <= pi/4 (Cody and Waite's two-part pi/2), the polynomials SIN_COEFFICIENTS and COS_COEFFICIENTS in
     r^2, the quadrant k mod 4 by selects. Within 2 ulp of the C library's, and within 1e-16 absolute
-    (tests/test_kernels_elementary.py). NaN or infinity in, NaN out."""
+    (tests/test_kernels_elementary.py). NaN or infinity in, or |x| >= SINCOS_MAX (beyond which the
+    reduction loses its exactness: a kernel's angle that large is no direction), NaN out."""
+    x = x if abs(x) < SINCOS_MAX else np.nan
     k = np.floor(x * TWO_OVER_PI + 0.5)
     r = (x - k * PIO2_HI) - k * PIO2_LO
     t = r * r

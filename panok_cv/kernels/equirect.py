@@ -1,15 +1,15 @@
 """The ``equirect`` projection, per point, compiled (numba): room point -> head frame (the pose) ->
 longitude, latitude -> pixel (docs/conventions.md, "The equirectangular panorama"), and its jacobian
 (the pose's six columns: the model has no intrinsics), and the pixels' unit bearings (kernels.pano). NaN
-for a point at the head centre, as geometry.pano.pano_from_sphere; a NaN jacobian on the polar axis, as
-geometry.pano.pano_from_head."""
+for a point at the head centre, as geometry.pano.pano_from_sphere, and for one that is not projectable
+(kernels.pose.projectable); a NaN jacobian on the polar axis, as geometry.pano.pano_from_head."""
 import math
 
 import numpy as np
 from numba import njit
 
 from . import pano
-from .pose import chain_pose
+from .pose import chain_pose, projectable
 from .threads import run_blocks
 
 BLOCK = 1024
@@ -29,7 +29,7 @@ def _project_blocks(b0, b1, p, R, t, W, H, q):
             x[j] = R[0, 0] * x0 + R[0, 1] * x1 + R[0, 2] * x2 + t[0]
             y[j] = R[1, 0] * x0 + R[1, 1] * x1 + R[1, 2] * x2 + t[1]
             z[j] = R[2, 0] * x0 + R[2, 1] * x1 + R[2, 2] * x2 + t[2]
-            centre[j] = x[j] == 0.0 and y[j] == 0.0 and z[j] == 0.0
+            centre[j] = (x[j] == 0.0 and y[j] == 0.0 and z[j] == 0.0) or not projectable(x[j], y[j], z[j])
         for j in range(m):   # the latitude (into y), then the longitude (into x)
             y[j] = pano.pixel_v(x[j], y[j], z[j], H)
         for j in range(m):
@@ -56,7 +56,7 @@ def _pose_jacobian_blocks(b0, b1, p, R, t, dR, W, H, J):
         y = R[1, 0] * p0 + R[1, 1] * p1 + R[1, 2] * p2 + t[1]
         z = R[2, 0] * p0 + R[2, 1] * p1 + R[2, 2] * p2 + t[2]
         rho2 = x * x + z * z
-        if rho2 == 0.0:
+        if rho2 == 0.0 or not projectable(x, y, z):
             for a in range(2):
                 for k in range(6):
                     J[i, a, k] = np.nan
@@ -75,14 +75,17 @@ def pose_jacobian(p, R, t, dR, W, H):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _unproject_blocks(b0, b1, q, W, H, d):
+def _unproject_blocks(b0, b1, q, W, H, o, d):
     for i in range(b0 * BLOCK, min(q.shape[0], b1 * BLOCK)):
         d[i, 0], d[i, 1], d[i, 2] = pano.direction(q[i, 0], q[i, 1], W, H)
+        origin = 0.0 if d[i, 1] == d[i, 1] else np.nan     # a pixel pano.direction does not take: NaN
+        o[i, 0], o[i, 1], o[i, 2] = origin, origin, origin
 
 
 def unproject(q, W, H):
-    """(N, 3) unit head-frame bearings of panorama pixels q (N, 2, float64, C order) of a W x H panorama
-    (geometry.pano.sphere_from_pano's)."""
-    d = np.empty((q.shape[0], 3))
-    run_blocks(_unproject_blocks, q.shape[0], BLOCK, q, float(W), float(H), d)
-    return d
+    """(origins (N, 3): the head centre, unit head-frame bearings (N, 3)) of panorama pixels q (N, 2,
+    float64, C order) of a W x H panorama (geometry.pano.sphere_from_pano's); NaN rows for pixels not
+    finite or beyond sincos's range."""
+    o, d = np.empty((q.shape[0], 3)), np.empty((q.shape[0], 3))
+    run_blocks(_unproject_blocks, q.shape[0], BLOCK, q, float(W), float(H), o, d)
+    return o, d

@@ -13,6 +13,7 @@ from numba import njit
 from . import pano
 from .elementary import atan2
 from .jit import helper, prefetch, scratch
+from .pose import projectable
 from .threads import run_blocks
 
 BLOCK = 256   # points per block: each stage of the fixed point runs over the block's points
@@ -52,14 +53,15 @@ def _coordinates(g0, g1, g2, n_lat, per_step):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _cell(fu, fv, n_lon):
+def _cell(fu, fv, n_lon, n_lat):
     """The cell at table coordinates (fu, fv) (fu in [-1, n_lon], as _coordinates gives to rounding): its
     row in cell_table and the position (f, g) inside it. The longitude wraps by a compare, not an integer
-    division (tens of cycles)."""
+    division (tens of cycles). Whatever the coordinates (NaN, far off), the row is one of the table's:
+    the indices are clamped, as a memory read must be."""
     i, j = int(math.floor(fu)), int(math.floor(fv))
     f, g = fu - i, fv - j
     i = i - n_lon if i >= n_lon else i + n_lon if i < 0 else i
-    return j * n_lon + i, f, g
+    return min(max(j, 0), n_lat - 2) * n_lon + min(max(i, 0), n_lon - 1), f, g
 
 
 @helper
@@ -89,11 +91,13 @@ def _value_and_slopes(cells, m, c, f, g):
 # CURV |du dv| + CURV2 |dz|^2 (the bilinear columns' cross term, lam's curvature),
 # LAM / LU / LV: the unprojection's lam and its slopes (from them and g, t and its slopes again).
 # _solve keeps the points not yet done in the first columns (ORDER: a column's point) and writes each
-# point's answer, g and F at its fixed point, into the rows OUT_G, OUT_F at the point's own column.
+# point's answer, g and F at its fixed point, into the rows OUT_G, OUT_F at the point's own column. VALID:
+# 1 for a point that can be projected (kernels.pose.projectable; the unprojection: a pixel with a finite
+# bearing), else 0: such a point is solved as the direction (0, 0, 1) instead, and its answers are NaN.
 (X0, X1, X2, ZU, ZV, G0, G1, G2, GU0, GU1, GU2, GV0, GV1, GV2, FU, FV, DONE, ORDER, CROSS, CURV, CURV2, DU,
- DV, LAM, LU, LV, OUT_G, OUT_F) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 21, 22, 23,
-                                   24, 25, 26, 27, 28, 31)
-SCRATCH_ROWS = 33
+ DV, LAM, LU, LV, OUT_G, OUT_F, VALID) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 21, 22,
+                                          23, 24, 25, 26, 27, 28, 31, 33)
+SCRATCH_ROWS = 34
 CARRIED = (X0, X1, X2, ZU, ZV, ORDER)   # what a point not yet done carries to its next evaluation
 MAX_LANDING_STEP = 1e-3   # table steps: a Newton step longer than this is always followed by an evaluation
 
@@ -104,8 +108,9 @@ def _prefetch_cells(S, m, cells, n_lon):
     cell's row is 192 bytes: three lines, all asked for: the columns read later, at the answer, are mostly
     in the same cell). Read one point after another, a table that is not in the caches (12.4 MB; at
     random) costs a miss at a time."""
+    n_lat = cells.shape[0] // n_lon + 1
     for j in range(m):
-        c = _cell(S[ZU, j], S[ZV, j], n_lon)[0]
+        c = _cell(S[ZU, j], S[ZV, j], n_lon, n_lat)[0]
         for k in range(0, cells.shape[1], 8):
             prefetch(cells, (c, k))
 
@@ -116,8 +121,9 @@ def _read_cells(S, m, cells, n_lon, first):
     and cross coefficients, into the rows G, GU, GV, CROSS of m points: a loop that reads the table
     (gathers: not vectorised), kept apart from the arithmetic after it (vectorised)."""
     _prefetch_cells(S, m, cells, n_lon)
+    n_lat = cells.shape[0] // n_lon + 1
     for j in range(m):
-        c, f, g = _cell(S[ZU, j], S[ZV, j], n_lon)
+        c, f, g = _cell(S[ZU, j], S[ZV, j], n_lon, n_lat)
         S[G0, j], S[GU0, j], S[GV0, j], S[CROSS, j] = _value_and_slopes(cells, first, c, f, g)
         S[G1, j], S[GU1, j], S[GV1, j], S[CROSS + 1, j] = _value_and_slopes(cells, first + 1, c, f, g)
         S[G2, j], S[GU2, j], S[GV2, j], S[CROSS + 2, j] = _value_and_slopes(cells, first + 2, c, f, g)
@@ -314,6 +320,19 @@ def _solve(S, m, bearings, cells, n_lon, n_lat, step, tol, max_iterations):
 
 
 @helper
+def _mark_valid(S, m):
+    """VALID for the m points in X (kernels.pose.projectable: finite, within MAX_COORDINATE), and X the
+    direction (0, 0, 1) for the others, so that the fixed point only meets numbers it solves (a NaN would
+    iterate to the end; the outputs make their answers NaN)."""
+    for j in range(m):
+        ok = projectable(S[X0, j], S[X1, j], S[X2, j])
+        S[VALID, j] = 1.0 if ok else 0.0
+        S[X0, j] = S[X0, j] if ok else 0.0
+        S[X1, j] = S[X1, j] if ok else 0.0
+        S[X2, j] = S[X2, j] if ok else 1.0
+
+
+@helper
 def _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iterations):
     """For the points p[lo:hi] (head frame x = R p + T, into S[X0:X2]): the direction v =
     normalize(x - o(v)) to |v_new - v| < tol, as g = x - o(v) (S[OUT_G:OUT_G + 3]: v = g / |g|) and
@@ -322,6 +341,7 @@ def _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iteratio
     for j in range(hi - lo):
         for k in range(3):
             S[X0 + k, j] = R[k, 0] * pb[j, 0] + R[k, 1] * pb[j, 1] + R[k, 2] * pb[j, 2] + T[k]
+    _mark_valid(S, hi - lo)
     _solve(S, hi - lo, False, cells, n_lon, n_lat, step, tol, max_iterations)
 
 
@@ -335,7 +355,7 @@ def _project_blocks(b0, b1, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_i
         qb = q[lo:hi]
         _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iterations)
         for j in range(hi - lo):   # s = v + t(v) (into S[X0:X2])
-            c, f, g = _cell(S[OUT_F, j], S[OUT_F + 1, j], n_lon)
+            c, f, g = _cell(S[OUT_F, j], S[OUT_F + 1, j], n_lon, n_lat)
             g0, g1, g2 = S[OUT_G, j], S[OUT_G + 1, j], S[OUT_G + 2, j]
             r = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
             for k in range(3):
@@ -343,7 +363,8 @@ def _project_blocks(b0, b1, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_i
         for j in range(hi - lo):   # the pixels into two rows (a loop that vectorises), then out
             S[FU, j], S[FV, j] = pano.pixel(S[X0, j], S[X1, j], S[X2, j], W, H)
         for j in range(hi - lo):
-            qb[j, 0], qb[j, 1] = S[FU, j], S[FV, j]
+            ok = S[VALID, j] == 1.0
+            qb[j, 0], qb[j, 1] = (S[FU, j], S[FV, j]) if ok else (np.nan, np.nan)
 
 
 def project(p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations):
@@ -389,7 +410,7 @@ def _pose_jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, 
         pb, qb, Jb = p[lo:hi], q[lo:hi], J[lo:hi]
         _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iterations)
         for j in range(m):
-            c, f, g = _cell(S[OUT_F, j], S[OUT_F + 1, j], n_lon)
+            c, f, g = _cell(S[OUT_F, j], S[OUT_F + 1, j], n_lon, n_lat)
             for col in range(6):
                 k = TABLE_AT + 3 * col
                 D[k, j], D[k + 1, j], D[k + 2, j], _ = _value_and_slopes(cells, col, c, f, g)
@@ -464,9 +485,11 @@ def _pose_jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, 
         for j in range(m):   # the pixels of s into two rows (a loop that vectorises), then out
             S[FU, j], S[FV, j] = pano.pixel(D[SUM_AT, j], D[SUM_AT + 1, j], D[SUM_AT + 2, j], W, H)
         for j in range(m):
-            qb[j, 0], qb[j, 1] = S[FU, j], S[FV, j]
+            ok = S[VALID, j] == 1.0                              # else NaN rows: a point that is not projectable
+            qb[j, 0], qb[j, 1] = (S[FU, j], S[FV, j]) if ok else (np.nan, np.nan)
             for e in range(6):
-                Jb[j, 0, e], Jb[j, 1, e] = D[JAC_AT + e, j], D[JAC_AT + 6 + e, j]
+                Jb[j, 0, e] = D[JAC_AT + e, j] if ok else np.nan
+                Jb[j, 1, e] = D[JAC_AT + 6 + e, j] if ok else np.nan
 
 
 def pose_jacobian(p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations):
@@ -493,12 +516,14 @@ def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_itera
             S[FU, j], S[FV, j] = qb[j, 0], qb[j, 1]
         for j in range(hi - lo):
             S[X0, j], S[X1, j], S[X2, j] = pano.direction(S[FU, j], S[FV, j], W, H)
+        _mark_valid(S, hi - lo)   # a pixel not finite, or beyond sincos's range: NaN
         _solve(S, hi - lo, True, cells, n_lon, n_lat, step, tol, max_iterations)
         for j in range(hi - lo):
-            c, f, g = _cell(S[OUT_F, j], S[OUT_F + 1, j], n_lon)
+            c, f, g = _cell(S[OUT_F, j], S[OUT_F + 1, j], n_lon, n_lat)
+            ok = S[VALID, j] == 1.0
             for k in range(3):
-                db[j, k] = S[OUT_G + k, j]
-                ob[j, k] = _value(cells, 3 + k, c, f, g)
+                db[j, k] = S[OUT_G + k, j] if ok else np.nan
+                ob[j, k] = _value(cells, 3 + k, c, f, g) if ok else np.nan
 
 
 def unproject(q, cells, n_lon, n_lat, step, W, H, tol, max_iterations):

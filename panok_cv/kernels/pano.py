@@ -4,6 +4,7 @@ a direction (or its column and row apart, for kernels that compute them in stage
 unit direction of a pixel of a W x H panorama."""
 import math
 
+import numpy as np
 from numba import njit
 
 from .elementary import atan2, sincos
@@ -29,7 +30,7 @@ def pixel(s0, s1, s2, W, H):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def direction(u, v, W, H):
-    """The unit direction of the pixel (u, v)."""
+    """The unit direction of the pixel (u, v); NaN where u or v is not finite or beyond sincos's range."""
     s_lon, c_lon = sincos(((u + 0.5) / W - 0.5) * (2.0 * math.pi))
     s_lat, c_lat = sincos(((v + 0.5) / H - 0.5) * math.pi)
-    return c_lat * s_lon, s_lat, c_lat * c_lon
+    return c_lat * s_lon, s_lat if s_lon == s_lon else np.nan, c_lat * c_lon

@@ -1,6 +1,19 @@
-"""The pose's columns of a projection's jacobian, per point, compiled (numba): a model's kernel computes
-dq/dp_head (2 x 3) and this chains it through p_head = R p + t (rotation.chain_pose, per point)."""
+"""The head-frame point of a room point, per point, compiled (numba): which points a kernel projects
+(``projectable``), and the pose's columns of a projection's jacobian: a model's kernel computes dq/dp_head
+(2 x 3) and ``chain_pose`` chains it through p_head = R p + t (rotation.chain_pose, per point)."""
 from numba import njit
+
+# m: a head-frame point with a coordinate beyond this, or not finite, projects to NaN in every model (its
+# pixel and jacobian rows; docs/conventions.md, "Points a model cannot project"): the squares of its norm,
+# which every model's formulas take, would overflow (1e150^2 = 1e300 < 1.8e308)
+MAX_COORDINATE = 1e150
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def projectable(x0, x1, x2):
+    """Whether the head-frame point x has finite coordinates within MAX_COORDINATE (NaN compares false;
+    no branch: the kernels' loops stay vectorised)."""
+    return (abs(x0) < MAX_COORDINATE) & (abs(x1) < MAX_COORDINATE) & (abs(x2) < MAX_COORDINATE)
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -21,6 +21,7 @@ from numba import njit
 from .elementary import atan2, sincos
 from . import pano
 from .jit import helper, prefetch, scratch
+from .pose import projectable
 from .threads import run_blocks
 
 NOT_SEEN = -3.0
@@ -315,7 +316,7 @@ def _project_blocks(b0, b1, n, p, R, T, count_owners, F, sure_cam, sure_r, cand,
     cos, score, sc = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam)
     reach, centre, theta = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam)
     image = np.empty((n_cam, 5))              # _project_general's cameras' images of its point
-    kind = np.empty(BLOCK, np.int8)          # 0: general, 1: sure, 2: candidates, 3: blind
+    kind = np.empty(BLOCK, np.int8)          # 0: general, 1: sure, 2: candidates, 3: blind, 4: not projectable
     seen = np.empty(BLOCK, np.int64)         # candidates: the cameras that surely see the point
     level_of = np.empty(BLOCK, np.int64)     # candidates: the level of the cell's masks
     first = np.empty(BLOCK + 1, np.int64)    # point j's pairs: first[j] .. first[j + 1] - 1
@@ -333,7 +334,9 @@ def _project_blocks(b0, b1, n, p, R, T, count_owners, F, sure_cam, sure_r, cand,
                 x[j, a] = R[a, 0] * pb[j, 0] + R[a, 1] * pb[j, 1] + R[a, 2] * pb[j, 2] + T[a]
             r2 = x[j, 0] * x[j, 0] + x[j, 1] * x[j, 1] + x[j, 2] * x[j, 2]
             cell_of[j] = -1                # no owner cell: no cells, or not a direction (the general rule)
-            if F > 0 and r2 > 0.0 and r2 < np.inf:
+            if not projectable(x[j, 0], x[j, 1], x[j, 2]):
+                cell_of[j] = -2            # NaN (kernels.pose.projectable)
+            elif F > 0 and r2 > 0.0:
                 cell_of[j] = _cube_cell(x[j, 0], x[j, 1], x[j, 2], F)
                 prefetch(sure_r, cell_of[j])
                 prefetch(sure_cam, cell_of[j])
@@ -341,6 +344,7 @@ def _project_blocks(b0, b1, n, p, R, T, count_owners, F, sure_cam, sure_r, cand,
             first[j], kind[j] = n_pairs, 0
             cell = cell_of[j]
             if cell < 0:
+                kind[j] = 4 if cell == -2 else 0
                 continue
             x0, x1, x2 = x[j, 0], x[j, 1], x[j, 2]
             r = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
@@ -373,6 +377,9 @@ def _project_blocks(b0, b1, n, p, R, T, count_owners, F, sure_cam, sure_r, cand,
         for j in range(hi - lo):
             i = lo + j
             x0, x1, x2 = x[j, 0], x[j, 1], x[j, 2]
+            if kind[j] == 4:
+                chosen[i], q[i, 0], q[i, 1], consistent[i] = -1, np.nan, np.nan, False
+                continue
             if kind[j] == 1 or kind[j] == 3:
                 t = first[j]
                 chosen[i], q[i, 0], q[i, 1], consistent[i] = pair_cam[t], d[3, t], d[4, t], kind[j] == 1
@@ -566,9 +573,10 @@ def _unproject_blocks(b0, b1, q, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rh
         for j in range(m):                              # in the head frame, from the camera's centre
             k = own[j]
             c0, c1, c2 = d[0, j], d[1, j], d[2, j]
+            ok = c0 == c0                               # a pixel not finite or beyond sincos's range: NaN
             for a in range(3):
                 db[j, a] = A[k, a, 0] * c0 + A[k, a, 1] * c1 + A[k, a, 2] * c2
-                ob[j, a] = C[k, a]
+                ob[j, a] = C[k, a] if ok else np.nan
 
 
 def unproject(q, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal,
@@ -627,7 +635,9 @@ def _project_through_blocks(b0, b1, p, R, T, cams, C, A, EA, K0, K1, B, rho, W, 
         x0 = R[0, 0] * P0 + R[0, 1] * P1 + R[0, 2] * P2 + T[0]
         x1 = R[1, 0] * P0 + R[1, 1] * P1 + R[1, 2] * P2 + T[1]
         x2 = R[2, 0] * P0 + R[2, 1] * P1 + R[2, 2] * P2 + T[2]
-        _, _, _, q[i, 0], q[i, 1] = _through(x0, x1, x2, cams[i], C, A, EA, K0, K1, B, rho, W, H)
+        _, _, _, u, v = _through(x0, x1, x2, max(cams[i], 0), C, A, EA, K0, K1, B, rho, W, H)
+        ok = projectable(x0, x1, x2) and cams[i] >= 0
+        q[i, 0], q[i, 1] = (u, v) if ok else (np.nan, np.nan)
 
 
 def project_through(p, R, T, cams, C, A, EA, K0, K1, B, rho, W, H):
@@ -662,17 +672,20 @@ def _jacobians_blocks(b0, b1, p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, 
     chain (vectorised), the outputs, the camera columns."""
     n = p.shape[0]
     D = scratch(CHAIN_ROWS, BLOCK)
+    valid = np.empty(BLOCK, np.bool_)       # a camera (cams >= 0) and a projectable point: else NaN rows
     fu, fv = W / (2.0 * math.pi), H / math.pi
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
         m = hi - lo
         pb, cb, Jb = p[lo:hi], cams[lo:hi], J[lo:hi]    # views indexed from 0 (an index lo + j stays scalar)
         for j in range(m):
-            k = cb[j]
+            k = max(cb[j], 0)
             P0, P1, P2 = pb[j, 0], pb[j, 1], pb[j, 2]
-            a0 = R[0, 0] * P0 + R[0, 1] * P1 + R[0, 2] * P2 + T[0] - C[k, 0]
-            a1 = R[1, 0] * P0 + R[1, 1] * P1 + R[1, 2] * P2 + T[1] - C[k, 1]
-            a2 = R[2, 0] * P0 + R[2, 1] * P1 + R[2, 2] * P2 + T[2] - C[k, 2]
+            x0 = R[0, 0] * P0 + R[0, 1] * P1 + R[0, 2] * P2 + T[0]
+            x1 = R[1, 0] * P0 + R[1, 1] * P1 + R[1, 2] * P2 + T[1]
+            x2 = R[2, 0] * P0 + R[2, 1] * P1 + R[2, 2] * P2 + T[2]
+            valid[j] = cb[j] >= 0 and projectable(x0, x1, x2)
+            a0, a1, a2 = x0 - C[k, 0], x1 - C[k, 1], x2 - C[k, 2]
             for c in range(3):
                 D[CH_D + c, j] = a0 * A[k, 0, c] + a1 * A[k, 1, c] + a2 * A[k, 2, c]          # A^T (p - C)
                 D[CH_B + c, j], D[CH_P + c, j] = B[k, c], pb[j, c]
@@ -759,13 +772,17 @@ def _jacobians_blocks(b0, b1, p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, 
             D[CH_PW, j], D[CH_PW + 1, j] = pw0, pw1
         for j in range(m):
             for c in range(6):
-                Jb[j, 0, c], Jb[j, 1, c] = D[CH_J + c, j], D[CH_J + 6 + c, j]
+                Jb[j, 0, c] = D[CH_J + c, j] if valid[j] else np.nan
+                Jb[j, 1, c] = D[CH_J + 6 + c, j] if valid[j] else np.nan
         if not intrinsics:
             continue
         # the camera columns, from what the chain left in the scratch: d(u, v) / d(rotation mismatch,
         # centre, lens k0 k1, stitch origin B, inverse radius) of point i's camera k
         for j in range(m):
-            i, k = lo + j, cams[lo + j]
+            i, k = lo + j, max(cams[lo + j], 0)
+            if not valid[j]:
+                Jc[i] = np.nan
+                continue
             rho_d, theta, st, ct = D[CH_RADIAL, j], D[CH_THETA, j], D[CH_SIN, j], D[CH_COS, j]
             e0 = D[CH_D, j] / rho_d if rho_d > 0.0 else 1.0
             e1 = D[CH_D + 1, j] / rho_d if rho_d > 0.0 else 0.0

@@ -45,8 +45,7 @@ class DLTModel(CameraModel):
         return dlt_kernel.project_world(p, R, t, self.K())
 
     def unproject_head(self, q):
-        d = dlt_kernel.unproject(np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 2), self.K())
-        return np.zeros_like(d), d
+        return dlt_kernel.unproject(np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 2), self.K())
 
     def in_domain(self, p_head):
         return p_head[..., 2] > 0

@@ -37,8 +37,7 @@ class EquirectModel(CameraModel):
         return equirect_kernel.project_world(p, R, t, W, H)
 
     def unproject_head(self, q):
-        d = equirect_kernel.unproject(np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 2), *self.image_size)
-        return np.zeros_like(d), d
+        return equirect_kernel.unproject(np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 2), *self.image_size)
 
     @classmethod
     def fit(cls, p_world, q, image_size, robust=False, noise_px=0.3, covariance=True):

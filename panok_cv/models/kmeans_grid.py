@@ -35,6 +35,8 @@ from .base import BUILD_AFTER_POINTS, IDENTITY, ZERO, CameraModel
 from .equirect import EquirectModel
 from .registry import register
 from ..kernels import kmeans_grid as grid_kernel
+from ..kernels.elementary import SINCOS_MAX
+from ..kernels.pose import MAX_COORDINATE
 
 PER_NODE = ("tx", "ty", "tz", "ox", "oy", "oz")
 # Weak Gaussian priors about zero: a few px of correction, ray offsets of the size of a head (cm), and the
@@ -264,10 +266,14 @@ class KMeansGridModel(CameraModel):
         if table is not None:   # per point in the compiled kernel, through the table (0.1 s to build)
             return grid_kernel.project(np.ascontiguousarray(p).reshape(-1, 3), IDENTITY, ZERO,
                                        *self._cache["kernel_args"], PROJECTION_ITERATIONS)
+        # few points, new values (a fit's evaluations): the same model per point, in numpy; the points the
+        # kernels do not project (kernels.pose.projectable) solved as (0, 0, 1) instead, their answers NaN
+        ok = _rows_within(p.reshape(-1, 3), MAX_COORDINATE)
+        p = np.where(ok[:, None], p.reshape(-1, 3), [0.0, 0.0, 1.0])
         v = self._direction(p)
-        if not jacobian:   # few points, new values (a fit's evaluations): the same model per point
+        if not jacobian:
             _, t, _ = self._field(v, node_weights=False)
-            return pano.pano_from_head(v + t, self.image_size)
+            return _nan_rows(pano.pano_from_head(v + t, self.image_size), ok)
         W, t, o, t_v, o_v = self._field(v, derivative=True)
         q, J_P = pano.pano_from_head(v + t, self.image_size, jacobian=True)
         g = p - o
@@ -281,14 +287,15 @@ class KMeansGridModel(CameraModel):
         J_i = np.zeros((len(p), 2, k, 6))
         J_i[:, :, :, 0:3] = np.einsum("ncd,nj->ncjd", J_P, W)
         J_i[:, :, :, 3:6] = -np.einsum("ncd,nde,nj->ncje", Jv, MN, W)
-        return q, J_p, J_i.reshape(len(p), 2, 6 * k)
+        return _nan_rows(q, ok), _nan_rows(J_p, ok), _nan_rows(J_i.reshape(len(p), 2, 6 * k), ok)
 
     def unproject_head(self, q):
         q = np.asarray(q, dtype=np.float64)
         if self._table_if_reused(len(q)) is not None:   # per pixel in the compiled kernel, through the table
             return grid_kernel.unproject(np.ascontiguousarray(q).reshape(-1, 2), *self._cache["kernel_args"],
                                          UNPROJECTION_ITERATIONS)
-        d = pano.sphere_from_pano(q, self.image_size, radius=1.0)
+        ok = _rows_within(pano.lonlat_from_pano(q.reshape(-1, 2), self.image_size), SINCOS_MAX)   # as the kernel
+        d = pano.sphere_from_pano(np.where(ok[:, None], q.reshape(-1, 2), 0.0), self.image_size, radius=1.0)
         v = d
         for _ in range(UNPROJECTION_ITERATIONS):
             _, t, _ = self._field(v, node_weights=False)
@@ -301,7 +308,7 @@ class KMeansGridModel(CameraModel):
             if step < FIXED_POINT_TOL:
                 break
         _, _, o = self._field(v, node_weights=False)
-        return o, v
+        return _nan_rows(o, ok), _nan_rows(v, ok)
 
     # ---- fit --------------------------------------------------------------------------------------
     @classmethod
@@ -369,6 +376,19 @@ class KMeansGridModel(CameraModel):
         level = max(noise_px, fit.rms_px / np.sqrt(2.0))
         return refine(fit.model, p_world, q, free=free, prior_sigma=sigma, prior_mean=np.zeros(6 * n_nodes),
                       robust=robust, noise_px=level, covariance=covariance)
+
+
+def _rows_within(a, limit):
+    """(N,) whether every entry of row i of a (N, k) is finite and below limit in size (NaN compares false)."""
+    return np.all(np.abs(a) < limit, axis=1)
+
+
+def _nan_rows(a, ok):
+    """a with its rows (first axis) where not ok set to NaN."""
+    if not ok.all():
+        a = np.array(a, dtype=np.float64)
+        a[~ok] = np.nan
+    return a
 
 
 def grid_line_nodes(centres, centre_depth):

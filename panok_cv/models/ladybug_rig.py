@@ -553,9 +553,12 @@ class LadybugRigModel(CameraModel):
     def _intrinsics_jacobian(self, Jc, own):
         """d(u, v)/d intrinsics (N, 2, n) from the kernel's camera columns (kernels.rig.jacobians) of each
         point's own camera: its rotation, centre and lens parameters, the head scale (it scales every
-        camera's nominal centre, and so its ray's start and its stitch origin) and the inverse radius."""
+        camera's nominal centre, and so its ray's start and its stitch origin) and the inverse radius. A
+        point with no camera (own -1: it is not projectable, kernels.pose.projectable) has NaN rows."""
         n = len(own)
         J = np.zeros((n, 2, self.n_intrinsics))
+        none = own < 0
+        own = np.where(none, 0, own)
         rows, base = np.arange(n), len(PER_CAMERA) * own
         for c in range(len(PER_CAMERA)):   # rx ry rz, x y z, k0 k1: the kernel's first columns, in that order
             J[rows, :, base + c] = Jc[:, :, c]
@@ -563,6 +566,7 @@ class LadybugRigModel(CameraModel):
             Jc[:, :, rig_kernel.JAC_ORIGIN:rig_kernel.JAC_ORIGIN + 3]
         J[:, :, SCALE] = np.einsum("nrc,nc->nr", moves, self.nominal_centres[own])
         J[:, :, INV_RADIUS] = Jc[:, :, rig_kernel.JAC_RHO]
+        J[none] = np.nan
         return J
 
     def _rotation_derivatives(self):
