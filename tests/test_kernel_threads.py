@@ -1,5 +1,6 @@
 """The kernels' threads (kernels/threads.py): every block done exactly once, the answers independent of
-the thread count, and calls from several Python threads at once (a Dask worker's, a user's pool) safe."""
+the thread count, and calls from several Python threads at once (a Dask worker's, a user's pool) safe;
+and their caches on disk (kernels/jit.py) dropped when a kernel source changed."""
 import threading
 import warnings
 from concurrent.futures import ThreadPoolExecutor
@@ -104,3 +105,36 @@ def test_calls_from_several_python_threads_at_once_give_the_serial_answers(rig, 
             concurrent = list(pool.map(model.project_world, batches))
             for a, b in zip(serial, concurrent):
                 assert np.array_equal(a, b, equal_nan=True)
+
+
+def test_kernel_caches_are_dropped_when_any_kernel_source_changes(tmp_path):
+    """numba checks a kernel's cache against its own file only; jit.drop_stale_caches drops the folder's
+    caches when any source changed (a helper inlined from another file), and keeps them otherwise."""
+    import os
+    from panok_cv.kernels import jit
+    sources, cache = tmp_path / "kernels", tmp_path / "kernels" / "__pycache__"
+    sources.mkdir()
+    for name in ("rig.py", "elementary.py"):
+        (sources / name).write_text("x = 1\n")
+    cache.mkdir()
+
+    def cached(name):
+        for ext in (".nbi", ".nbc"):
+            (cache / (name + ext)).write_bytes(b"code")
+
+    cached("rig.project-1.py312")
+    (cache / "rig.cpython-312.pyc").write_bytes(b"pyc")
+    assert jit.drop_stale_caches(sources, cache)                      # no stamp yet: dropped
+    assert sorted(p.name for p in cache.iterdir()) == ["panok-kernel-sources.sha1", "rig.cpython-312.pyc"]
+    cached("rig.project-1.py312")
+    assert not jit.drop_stale_caches(sources, cache)                  # nothing changed: kept
+    assert (cache / "rig.project-1.py312.nbc").exists()
+    (sources / "elementary.py").write_text("x = 22\n")                # a helper's file alone
+    assert jit.drop_stale_caches(sources, cache)
+    assert not (cache / "rig.project-1.py312.nbc").exists() and (cache / "rig.cpython-312.pyc").exists()
+    cached("rig.project-1.py312")
+    st = (sources / "rig.py").stat()
+    os.utime(sources / "rig.py", ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))   # touched: same size
+    assert jit.drop_stale_caches(sources, cache) and not (cache / "rig.project-1.py312.nbi").exists()
+    assert not jit.drop_stale_caches(sources, cache)
+    assert jit.kernels_cache_folder() is not None                     # this numba says where its caches are

@@ -1,2 +1,9 @@
 """Compiled per-point kernels of the models (numba, cached on disk: a second process does not compile
-again). Each model's per-point work is written once here; numpy only orchestrates."""
+again). Each model's per-point work is written once here; numpy only orchestrates. Importing the package
+drops the caches if any kernel source changed since they were written (jit.drop_stale_caches)."""
+from pathlib import Path
+
+from .jit import drop_stale_caches, kernels_cache_folder
+
+if kernels_cache_folder() is not None:
+    drop_stale_caches(Path(__file__).resolve().parent, kernels_cache_folder())

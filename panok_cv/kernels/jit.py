@@ -11,6 +11,9 @@ model calls (``*_blocks``) keep numba's defaults: they allocate their outputs an
 ``prefetch`` asks the processor for an array element's cache line ahead of its use (LLVM's prefetch
 intrinsic; numba has none): a loop that gathers from a table at random (kmeans-grid's cells) waits for
 one miss after another, while a loop of prefetches over the same rows first has them all in flight."""
+import hashlib
+from pathlib import Path
+
 import numpy as np
 from llvmlite import ir
 from numba import njit, types
@@ -60,3 +63,39 @@ def prefetch(typingctx, array, index):
         builder.call(fn, [builder.bitcast(ptr, byte), i32(0), i32(3), i32(1)])   # read, high locality, data
         return context.get_dummy_value()
     return types.void(array, index), codegen
+
+
+def drop_stale_caches(sources, cache):
+    """Delete the numba caches (``*.nbi``, ``*.nbc``) in the folder ``cache`` unless the kernels' sources
+    (the ``*.py`` files in the folder ``sources``) are as they were when the stamp file beside them was
+    written; then write it. Why: numba keys a kernel's cached machine code on its own source file's time
+    and size alone, not on the helpers it inlines from the other files (elementary.py's sincos in the
+    rig's kernels): after one of those changes alone (a ``git pull`` into the README's editable install),
+    a kernel would load code compiled from the old helper. Returns whether it deleted. A cache folder
+    that cannot be written is left alone (numba writes none there either)."""
+    sources, cache = Path(sources), Path(cache)
+    files = sorted(sources.glob("*.py"))
+    stamp = hashlib.sha1(repr([(f.name, f.stat().st_mtime_ns, f.stat().st_size) for f in files]).encode()).hexdigest()
+    mark = cache / "panok-kernel-sources.sha1"
+    try:
+        if mark.read_text() == stamp:
+            return False
+    except OSError:
+        pass
+    try:
+        for f in list(cache.glob("*.nbi")) + list(cache.glob("*.nbc")):
+            f.unlink(missing_ok=True)
+        cache.mkdir(parents=True, exist_ok=True)
+        mark.write_text(stamp)
+    except OSError:
+        return False
+    return True
+
+
+def kernels_cache_folder():
+    """Where numba keeps this folder's kernels' caches (next to them, or under NUMBA_CACHE_DIR), or None
+    if this numba does not say."""
+    try:
+        return Path(scratch._cache._cache_path)
+    except AttributeError:
+        return None
