@@ -5,6 +5,7 @@ import sys
 import warnings
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st, HealthCheck
@@ -196,6 +197,16 @@ def test_api_errors_are_value_errors(room, tmp_path):
     # batch calls return NaN for points a model cannot project, never raise
     q_nan, _ = m.projectPoints(np.array([[0.0, 0, 0], [0, 0, 1]]), jacobian=False)
     assert np.all(np.isnan(q_nan[0])) and np.all(np.isfinite(q_nan[1]))
+    # a depth is a distance (it gave maps of NaN, or of points the rays do not reach), central models too
+    non_central = pk.model_class("kmeans-grid")((2048, 1024))
+    assert not non_central.central
+    for model in (m, non_central):
+        for depth in (0.0, -1.0, np.nan, np.inf, "far"):
+            with pytest.raises(pk.InputError, match="depth"):
+                model.initUndistortRectifyMap(None, None, (64, 32), cv2.CV_32FC1, depth=depth)
+            with pytest.raises(pk.InputError, match="depth"):
+                model.undistortPoints(np.array([[5.0, 7.0]]), depth=depth)
+        assert np.all(np.isfinite(model.initUndistortRectifyMap(None, None, (64, 32), cv2.CV_32FC1, depth=2.5)[0]))
 
 
 def test_non_convergence_is_exit_3(room, tmp_path, monkeypatch):

@@ -94,7 +94,8 @@ def test_a_corrupt_image_is_named_the_others_written_exit_2(model, images, tmp_p
     err = capsys.readouterr().err
     assert code == 2 and "pano_bad.png" in err and "cannot be read" in err
     assert sorted(_files(tmp_path / "out")) == sorted(Path(p).name for p in inputs if "bad" not in p)
-    for bad_args, why in ((["--scheduler", "nowhere"], "--scheduler"), (["--workers", "0"], "--workers")):
+    for bad_args, why in ((["--scheduler", "nowhere"], "--scheduler"), (["--workers", "0"], "--workers"),
+                          (["--depth", "-1"], "depth"), (["--depth", "nan"], "depth")):
         assert main(["remap", str(model_file), *inputs[:2], "-o", str(tmp_path / "x"), *bad_args]) == 2
         assert why in capsys.readouterr().err and not (tmp_path / "x").exists()
 

@@ -6,6 +6,7 @@ model declares ``name``, its intrinsic parameter names, and implements the same 
 OpenCV-compatible methods below only reshape and chain the pose in. Conventions: docs/conventions.md.
 """
 import copy
+import math
 
 import cv2
 import numpy as np
@@ -283,9 +284,21 @@ class CameraModel:
 
     # ---- helpers --------------------------------------------------------------------------------
     def _depth(self, depth):
+        """The depth (m) at which undistortPoints and the maps place each ray's point: ``depth``, or the
+        model's default (its stitching sphere) for None; None for a central model (every depth gives the
+        same pixels). A depth must be a distance, finite and > 0 (InputError otherwise: NaN gave maps of
+        NaN, 0 or a negative one maps of points the rays do not reach or the mirror's)."""
+        if depth is not None:
+            try:
+                d = float(depth)
+            except (TypeError, ValueError):
+                d = math.nan
+            if not (math.isfinite(d) and d > 0.0):
+                raise InputError(f"depth: expected a distance in metres, finite and > 0 (a far scene: a large one, "
+                                 f"such as 1e6), got {depth!r}")
         if self.central:
             return None
-        return self.default_depth() if depth is None else float(depth)
+        return self.default_depth() if depth is None else d
 
     def _chunked(self, fn, p, *shapes):
         """fn over blocks of p, its results (one per shape: the per-point shape) into preallocated arrays."""
