@@ -271,6 +271,7 @@ def test_points_and_pixels_a_model_cannot_take_come_back_nan(name, fitted, rng):
             q_ref, J_ref = m.projectPoints(good_p, jacobian=jacobian)
             q_all = q_all.reshape(-1, 2)
             assert np.isnan(q_all[bad_rows_p]).all(), (name, built, jacobian)
+            assert not m.in_domain(m.head_from_world(p)[bad_rows_p]).any()
             np.testing.assert_allclose(np.delete(q_all, bad_rows_p, axis=0), q_ref.reshape(-1, 2), rtol=0, atol=1e-9)
             if jacobian:
                 J_all = J_all.reshape(len(p), 2, -1)

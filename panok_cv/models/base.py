@@ -14,6 +14,7 @@ import numpy as np
 from .._checks import as_points, as_vector, as_image_size, as_matrix
 from ..errors import InputError
 from ..geometry import pano, rotation, point_on_ray_at_distance
+from ..kernels.pose import MAX_COORDINATE
 from ..maps import MapView, interpolated_map
 
 IDENTITY, ZERO = np.eye(3), np.zeros(3)   # the pose of head-frame points, for kernels that take one
@@ -61,8 +62,9 @@ class CameraModel:
         raise NotImplementedError
 
     def in_domain(self, p_head):
-        """(N,) bool: points whose pixel unprojects to a ray pointing at them (all, for most models)."""
-        return np.all(np.isfinite(p_head), axis=-1)
+        """(N,) bool: points whose pixel unprojects to a ray pointing at them (for most models all that they
+        project: finite coordinates within kernels.pose.MAX_COORDINATE, docs/conventions.md)."""
+        return np.all(np.abs(p_head) < MAX_COORDINATE, axis=-1)
 
     def camera_of_point(self, p_head):
         """(N,) index of the physical camera each head-frame point reaches the panorama through, or None

@@ -48,7 +48,7 @@ class DLTModel(CameraModel):
         return dlt_kernel.unproject(np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 2), self.K())
 
     def in_domain(self, p_head):
-        return p_head[..., 2] > 0
+        return (p_head[..., 2] > 0) & super().in_domain(p_head)
 
     @classmethod
     def fit(cls, p_world, q, image_size, covariance=True):
