@@ -12,6 +12,7 @@ model calls (``*_blocks``) keep numba's defaults: they allocate their outputs an
 intrinsic; numba has none): a loop that gathers from a table at random (kmeans-grid's cells) waits for
 one miss after another, while a loop of prefetches over the same rows first has them all in flight."""
 import hashlib
+import os
 from pathlib import Path
 
 import numpy as np
@@ -86,7 +87,9 @@ def drop_stale_caches(sources, cache):
         for f in list(cache.glob("*.nbi")) + list(cache.glob("*.nbc")):
             f.unlink(missing_ok=True)
         cache.mkdir(parents=True, exist_ok=True)
-        mark.write_text(stamp)
+        part = mark.with_name(f"{mark.name}.{os.getpid()}")   # whole or not at all (several processes at once)
+        part.write_text(stamp)
+        os.replace(part, mark)
     except OSError:
         return False
     return True
