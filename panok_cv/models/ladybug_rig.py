@@ -611,9 +611,10 @@ class LadybugRigModel(CameraModel):
         points at seams can fall in a stitching gap or appear twice)."""
         _, C, _, _, _ = self._unpack()
         p = np.asarray(p_head, dtype=np.float64)
-        r = np.linalg.norm(p, axis=-1)
+        with np.errstate(over="ignore", invalid="ignore"):   # points it cannot project: not in it (below)
+            r = np.linalg.norm(p, axis=-1)
         _, consistent = self._owners_for(p, with_consistency=True)
-        return (r > 2.0 * np.max(np.linalg.norm(C, axis=1))) & consistent
+        return (r > 2.0 * np.max(np.linalg.norm(C, axis=1))) & consistent & super().in_domain(p)
 
     # ---- fit --------------------------------------------------------------------------------------
     @classmethod
