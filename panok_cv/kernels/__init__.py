@@ -5,5 +5,6 @@ from pathlib import Path
 
 from .jit import drop_stale_caches, kernels_cache_folder
 
-if kernels_cache_folder() is not None:
-    drop_stale_caches(Path(__file__).resolve().parent, kernels_cache_folder())
+_CACHE = kernels_cache_folder()
+if _CACHE is not None:
+    drop_stale_caches(Path(__file__).resolve().parent, _CACHE)

@@ -103,12 +103,11 @@ MAX_LANDING_STEP = 1e-3   # table steps: a Newton step longer than this is alway
 
 
 @helper
-def _prefetch_cells(S, m, cells, n_lon):
+def _prefetch_cells(S, m, cells, n_lon, n_lat):
     """The cache lines of the m points' cells at z asked for at once, ahead of the loop that reads them (a
     cell's row is 192 bytes: three lines, all asked for: the columns read later, at the answer, are mostly
     in the same cell). Read one point after another, a table that is not in the caches (12.4 MB; at
     random) costs a miss at a time."""
-    n_lat = cells.shape[0] // n_lon + 1
     for j in range(m):
         c = _cell(S[ZU, j], S[ZV, j], n_lon, n_lat)[0]
         for k in range(0, cells.shape[1], 8):
@@ -116,12 +115,11 @@ def _prefetch_cells(S, m, cells, n_lon):
 
 
 @helper
-def _read_cells(S, m, cells, n_lon, first):
+def _read_cells(S, m, cells, n_lon, n_lat, first):
     """Columns first .. first + 2 of the table at z, bilinear in z's cell, with their slopes d/dzu, d/dzv
     and cross coefficients, into the rows G, GU, GV, CROSS of m points: a loop that reads the table
     (gathers: not vectorised), kept apart from the arithmetic after it (vectorised)."""
-    _prefetch_cells(S, m, cells, n_lon)
-    n_lat = cells.shape[0] // n_lon + 1
+    _prefetch_cells(S, m, cells, n_lon, n_lat)
     for j in range(m):
         c, f, g = _cell(S[ZU, j], S[ZV, j], n_lon, n_lat)
         S[G0, j], S[GU0, j], S[GV0, j], S[CROSS, j] = _value_and_slopes(cells, first, c, f, g)
@@ -130,9 +128,9 @@ def _read_cells(S, m, cells, n_lon, first):
 
 
 @helper
-def _origins(S, m, cells, n_lon):
+def _origins(S, m, cells, n_lon, n_lat):
     """Projection's g: g(z) = x - o(z) (o bilinear in the table cell at z) and its slopes, for m points."""
-    _read_cells(S, m, cells, n_lon, 3)
+    _read_cells(S, m, cells, n_lon, n_lat, 3)
     for j in range(m):
         for k in range(3):
             S[G0 + k, j] = S[X0 + k, j] - S[G0 + k, j]
@@ -142,12 +140,12 @@ def _origins(S, m, cells, n_lon):
 
 
 @helper
-def _bearings(S, m, cells, n_lon):
+def _bearings(S, m, cells, n_lon, n_lat):
     """Unprojection's g: the unit g(z) = lam d - t(z) with g + t(z) parallel to the pixel's bearing d
     (lam = d.t + sqrt((d.t)^2 - |t|^2 + 1)), and its slopes, for m pixels. Two loops: the one that writes
     lam, its slopes and CURV, CURV2, then the one that writes g and its slopes (one loop writing all thirteen rows
     ran point by point: the compiler does not vectorise a loop with that many stores into one array)."""
-    _read_cells(S, m, cells, n_lon, 0)
+    _read_cells(S, m, cells, n_lon, n_lat, 0)
     for j in range(m):
         t0, t1, t2 = S[G0, j], S[G1, j], S[G2, j]
         tu0, tu1, tu2 = S[GU0, j], S[GU1, j], S[GU2, j]
@@ -235,6 +233,13 @@ def _newton_step(S, m, n_lon, n_lat, step, tol):
     return left
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _in_cell(value, slope_u, slope_v, cross, du, dv):
+    """A bilinear table column at (f + du, g + dv) of the cell whose value, slopes and cross coefficient at
+    (f, g) are given: exactly value + du d/dfu + dv d/dfv + d du dv."""
+    return value + slope_u * du + slope_v * dv + cross * (du * dv)
+
+
 @helper
 def _land_origins(S, m):
     """g at z + dz for the m points done there (DONE 2), from what the evaluation at z read: in the cell
@@ -243,7 +248,7 @@ def _land_origins(S, m):
         du, dv = S[DU, j], S[DV, j]
         here = S[DONE, j] == 2.0
         for k in range(3):
-            g = S[G0 + k, j] + S[GU0 + k, j] * du + S[GV0 + k, j] * dv + S[CROSS + k, j] * du * dv
+            g = _in_cell(S[G0 + k, j], S[GU0 + k, j], S[GV0 + k, j], S[CROSS + k, j], du, dv)
             S[G0 + k, j] = g if here else S[G0 + k, j]
 
 
@@ -252,12 +257,12 @@ def _land_bearings(S, m):
     """As _land_origins for the unprojection's g = lam d - t: t and its slopes again from g's (t = lam d
     - g), t at z + dz exactly, then g = lam d - t there (lam again)."""
     for j in range(m):
-        du, dv, duv = S[DU, j], S[DV, j], S[DU, j] * S[DV, j]
+        du, dv = S[DU, j], S[DV, j]
         lam, lu, lv = S[LAM, j], S[LU, j], S[LV, j]
         d0, d1, d2 = S[X0, j], S[X1, j], S[X2, j]
-        t0 = lam * d0 - S[G0, j] + (lu * d0 - S[GU0, j]) * du + (lv * d0 - S[GV0, j]) * dv + S[CROSS, j] * duv
-        t1 = lam * d1 - S[G1, j] + (lu * d1 - S[GU1, j]) * du + (lv * d1 - S[GV1, j]) * dv + S[CROSS + 1, j] * duv
-        t2 = lam * d2 - S[G2, j] + (lu * d2 - S[GU2, j]) * du + (lv * d2 - S[GV2, j]) * dv + S[CROSS + 2, j] * duv
+        t0 = _in_cell(lam * d0 - S[G0, j], lu * d0 - S[GU0, j], lv * d0 - S[GV0, j], S[CROSS, j], du, dv)
+        t1 = _in_cell(lam * d1 - S[G1, j], lu * d1 - S[GU1, j], lv * d1 - S[GV1, j], S[CROSS + 1, j], du, dv)
+        t2 = _in_cell(lam * d2 - S[G2, j], lu * d2 - S[GU2, j], lv * d2 - S[GV2, j], S[CROSS + 2, j], du, dv)
         dt = d0 * t0 + d1 * t1 + d2 * t2
         lam = dt + math.sqrt(dt * dt - (t0 * t0 + t1 * t1 + t2 * t2) + 1.0)
         here = S[DONE, j] == 2.0
@@ -301,9 +306,9 @@ def _solve(S, m, bearings, cells, n_lon, n_lat, step, tol, max_iterations):
     active = m
     for it in range(max(1, max_iterations)):   # one evaluation at least: it sets G and F
         if bearings:
-            _bearings(S, active, cells, n_lon)
+            _bearings(S, active, cells, n_lon, n_lat)
         else:
-            _origins(S, active, cells, n_lon)
+            _origins(S, active, cells, n_lon, n_lat)
         left = _newton_step(S, active, n_lon, n_lat, step, tol)
         if left < active and bearings:
             _land_bearings(S, active)

@@ -17,6 +17,12 @@ from ..geometry import pano, rotation, point_on_ray_at_distance
 from ..kernels.pose import MAX_COORDINATE
 from ..maps import MapView, interpolated_map
 
+def rows_within(a, limit):
+    """(...,) whether every entry of the last axis of a is finite and below limit in size (NaN compares
+    false): the rule of the points and pixels a model takes (docs/conventions.md)."""
+    return np.all(np.abs(a) < limit, axis=-1)
+
+
 IDENTITY, ZERO = np.eye(3), np.zeros(3)   # the pose of head-frame points, for kernels that take one
 NO_TURN = np.zeros((3, 3, 3))             # ... and its rotation's derivatives (unused: the tvec columns are d/dp_head)
 BUILD_AFTER_POINTS = 4096   # a model's derived kernel data is built once its calls with the same values reach this
@@ -64,7 +70,7 @@ class CameraModel:
     def in_domain(self, p_head):
         """(N,) bool: points whose pixel unprojects to a ray pointing at them (for most models all that they
         project: finite coordinates within kernels.pose.MAX_COORDINATE, docs/conventions.md)."""
-        return np.all(np.abs(p_head) < MAX_COORDINATE, axis=-1)
+        return rows_within(p_head, MAX_COORDINATE)
 
     def camera_of_point(self, p_head):
         """(N,) index of the physical camera each head-frame point reaches the panorama through, or None

@@ -31,7 +31,7 @@ from ..fitting import refine, free_mask
 from ..geometry import pano, elliptic_from_sphere, lonlat_from_sphere, sphere_from_lonlat
 from ..kmeans import kmeans_segmentation, choose_k, DISTANCES
 from ..photogrammetry import principal_frame
-from .base import BUILD_AFTER_POINTS, IDENTITY, ZERO, CameraModel
+from .base import BUILD_AFTER_POINTS, IDENTITY, ZERO, CameraModel, rows_within
 from .equirect import EquirectModel
 from .registry import register
 from ..kernels import kmeans_grid as grid_kernel
@@ -268,7 +268,7 @@ class KMeansGridModel(CameraModel):
                                        *self._cache["kernel_args"], PROJECTION_ITERATIONS)
         # few points, new values (a fit's evaluations): the same model per point, in numpy; the points the
         # kernels do not project (kernels.pose.projectable) solved as (0, 0, 1) instead, their answers NaN
-        ok = _rows_within(p.reshape(-1, 3), MAX_COORDINATE)
+        ok = rows_within(p.reshape(-1, 3), MAX_COORDINATE)
         p = np.where(ok[:, None], p.reshape(-1, 3), [0.0, 0.0, 1.0])
         v = self._direction(p)
         if not jacobian:
@@ -294,7 +294,7 @@ class KMeansGridModel(CameraModel):
         if self._table_if_reused(len(q)) is not None:   # per pixel in the compiled kernel, through the table
             return grid_kernel.unproject(np.ascontiguousarray(q).reshape(-1, 2), *self._cache["kernel_args"],
                                          UNPROJECTION_ITERATIONS)
-        ok = _rows_within(pano.lonlat_from_pano(q.reshape(-1, 2), self.image_size), SINCOS_MAX)   # as the kernel
+        ok = rows_within(pano.lonlat_from_pano(q.reshape(-1, 2), self.image_size), SINCOS_MAX)   # as the kernel
         d = pano.sphere_from_pano(np.where(ok[:, None], q.reshape(-1, 2), 0.0), self.image_size, radius=1.0)
         v = d
         for _ in range(UNPROJECTION_ITERATIONS):
@@ -376,11 +376,6 @@ class KMeansGridModel(CameraModel):
         level = max(noise_px, fit.rms_px / np.sqrt(2.0))
         return refine(fit.model, p_world, q, free=free, prior_sigma=sigma, prior_mean=np.zeros(6 * n_nodes),
                       robust=robust, noise_px=level, covariance=covariance)
-
-
-def _rows_within(a, limit):
-    """(N,) whether every entry of row i of a (N, k) is finite and below limit in size (NaN compares false)."""
-    return np.all(np.abs(a) < limit, axis=1)
 
 
 def _nan_rows(a, ok):
