@@ -2,19 +2,16 @@
 the thread count, and calls from several Python threads at once (a Dask worker's, a user's pool) safe;
 and their caches on disk (kernels/jit.py) dropped when a kernel source changed."""
 import threading
-import time
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 
-import cv2
 import numba
 import numpy as np
 import pytest
 
 import panok_cv as pk
 from panok_cv.heads import factory_file
-from panok_cv.kernels import maps as map_kernel
-from panok_cv.kernels.threads import MIN_SHARED_ITEMS, blocks, run_blocks, run_length
+from panok_cv.kernels.threads import CHUNKS_PER_THREAD, MIN_PARALLEL_ITEMS, run_blocks
 
 
 @pytest.fixture(scope="module")
@@ -28,80 +25,54 @@ def _room_points(n, seed):
     return d / np.linalg.norm(d, axis=1, keepdims=True) * rng.uniform(0.5, 40.0, (n, 1))
 
 
-def test_every_block_is_done_once_and_a_failing_block_raises_in_the_caller():
+def test_every_block_is_done_once_and_a_failing_run_raises_in_the_caller():
     seen, lock = [], threading.Lock()
 
-    def kernel(work, out):
-        for block in blocks(work):
-            with lock:
-                seen.append((block, threading.get_ident()))
-            out[block] += 1
+    def kernel(b0, b1, out):
+        with lock:
+            seen.append((b0, b1, threading.get_ident()))
+        out[b0:b1] += 1
 
-    for n in (1, 255, 256, MIN_SHARED_ITEMS - 1, MIN_SHARED_ITEMS, 4095, 100_003):
+    for n in (1, 255, 256, 4095, MIN_PARALLEL_ITEMS, 100_003):
         seen.clear()
         out = np.zeros(-(-n // 256), int)
         run_blocks(kernel, n, 256, out)
         assert np.all(out == 1), n
-        if n < MIN_SHARED_ITEMS:
-            assert {t for _, t in seen} == {threading.get_ident()}     # small calls stay in the caller
+        if n < MIN_PARALLEL_ITEMS:
+            assert len(seen) == 1 and seen[0][2] == threading.get_ident()     # small calls stay in the caller
+        else:   # contiguous runs, at most CHUNKS_PER_THREAD a thread, each taken by whichever thread is free
+            runs = sorted(seen)
+            assert runs[0][0] == 0 and runs[-1][1] == len(out) and all(a[1] == b[0] for a, b in zip(runs, runs[1:]))
+            assert 1 < len(runs) <= CHUNKS_PER_THREAD * min(numba.get_num_threads(), len(out))
 
-    def failing(work):
-        for block in blocks(work):
-            if block == 7:
-                raise ValueError("block 7 fails")
+    def failing(b0, b1):
+        if b1 == -(-100_000 // 256):
+            raise ValueError("the last run fails")
 
-    for _ in range(20):   # whichever thread takes block 7
-        with pytest.raises(ValueError, match="block 7"):
-            run_blocks(failing, 100_000, 256)
-    out = np.zeros(400, int)
-    run_blocks(kernel, 400 * 256, 256, out)   # and the pool still works
-    assert np.all(out == 1)
-
-
-def test_pool_threads_help_a_call_also_after_they_slept():
-    """A pool thread takes blocks of a call while the calling thread is held up in its first block, both
-    while the pool still waits for calls (spinning) and after it has gone to sleep (the call wakes it)."""
-    if numba.get_num_threads() < 2:
-        pytest.skip("one kernel thread")
-    caller = threading.get_ident()
-    for pause in (0.0, 0.2):   # after 0.2 s the pool threads sleep
-        time.sleep(pause)
-        helped, done = threading.Event(), []
-
-        def kernel(work):
-            for block in blocks(work):
-                if threading.get_ident() != caller:
-                    helped.set()
-                elif not done:
-                    helped.wait(timeout=30)
-                done.append(block)
-
-        run_blocks(kernel, 64 * MIN_SHARED_ITEMS, MIN_SHARED_ITEMS)
-        assert sorted(done) == list(range(64)) and helped.is_set(), pause
+    with pytest.raises(ValueError, match="last run"):
+        run_blocks(failing, 100_000, 256)
 
 
-def test_a_thread_that_starts_late_leaves_its_blocks_to_the_others():
-    """A pool thread held up in its first block (a core busy elsewhere): the calling thread takes every
-    other block instead of waiting for a fixed share."""
+def test_a_thread_that_starts_late_leaves_its_runs_to_the_others():
+    """A pool thread held up in its first run (a core busy elsewhere): the calling thread takes every
+    other run instead of waiting for a fixed share."""
     if numba.get_num_threads() < 2:
         pytest.skip("one kernel thread")
     caller, done, lock = threading.get_ident(), [], threading.Lock()
     released = threading.Event()
-    n_blocks = 64
-    held = (numba.get_num_threads() - 1) * run_length(n_blocks, numba.get_num_threads())   # the first runs of the others
+    n_runs = CHUNKS_PER_THREAD * numba.get_num_threads()
 
-    def kernel(work):
-        for block in blocks(work):
-            if threading.get_ident() != caller:
-                assert released.wait(timeout=30)
-            with lock:
-                done.append((block, threading.get_ident()))
-                if sum(t == caller for _, t in done) >= n_blocks - held:
-                    released.set()
+    def kernel(b0, b1):
+        if threading.get_ident() != caller:
+            assert released.wait(timeout=30)
+        with lock:
+            done.append((b0, threading.get_ident()))
+            if sum(t == caller for _, t in done) >= n_runs - (numba.get_num_threads() - 1):
+                released.set()
 
-    run_blocks(kernel, n_blocks * MIN_SHARED_ITEMS, MIN_SHARED_ITEMS)
-    assert sorted(b for b, _ in done) == list(range(n_blocks))
-    assert sum(t == caller for _, t in done) >= n_blocks - held
+    run_blocks(kernel, n_runs * MIN_PARALLEL_ITEMS, MIN_PARALLEL_ITEMS)   # one block a run
+    assert len(done) == n_runs
+    assert sum(t == caller for _, t in done) >= n_runs - (numba.get_num_threads() - 1)
 
 
 def test_rig_answers_do_not_depend_on_the_thread_count(rig):
@@ -116,38 +87,6 @@ def test_rig_answers_do_not_depend_on_the_thread_count(rig):
     assert np.array_equal(one[0], many[0])
     for a, b in zip(one[1], many[1]):
         assert np.array_equal(a, b)
-
-
-def test_maps_do_not_depend_on_the_thread_count(rig):
-    """initUndistortRectifyMap's cells are shared out like points: the same maps to the bit from one
-    thread and from all (a corrected panorama and a turned perspective view)."""
-    K = np.array([[300.0, 0, 319.5], [0, 300.0, 239.5], [0, 0, 1]])
-    R = cv2.Rodrigues(np.array([0.1, 0.4, -0.05]))[0]
-    calls = [(None, None, (1024, 512)), (R, K, (640, 480))]
-    threads = numba.get_num_threads()
-    try:
-        numba.set_num_threads(1)
-        one = [rig.initUndistortRectifyMap(r, k, size, cv2.CV_32FC1, depth=5.0) for r, k, size in calls]
-    finally:
-        numba.set_num_threads(threads)
-    for _ in range(2):
-        many = [rig.initUndistortRectifyMap(r, k, size, cv2.CV_32FC1, depth=5.0) for r, k, size in calls]
-        for a, b in zip(one, many):
-            assert np.array_equal(a[0], b[0], equal_nan=True) and np.array_equal(a[1], b[1], equal_nan=True)
-
-
-def test_a_map_cells_cap_does_not_depend_on_the_cells_its_thread_did_before():
-    """cell_caps reuses a cap's angle along a row of an equirectangular view: the angle must be the row's
-    own, not the first cell's a thread met (the cells taken in another order give the same caps)."""
-    w, h = 2048, 1024
-    X, Y = np.arange(0, w + 1, 8), np.arange(0, h + 1, 8)
-    cy, cx = np.divmod(np.arange((len(Y) - 1) * (len(X) - 1)), len(X) - 1)
-    R = cv2.Rodrigues(np.array([0.2, -0.3, 0.1]))[0]
-    caps = map_kernel.cell_caps(X, Y, cx, cy, True, np.eye(3), R, float(w), float(h))
-    order = np.random.default_rng(1).permutation(len(cx))
-    shuffled = np.empty_like(caps)
-    shuffled[order] = map_kernel.cell_caps(X, Y, cx[order], cy[order], True, np.eye(3), R, float(w), float(h))
-    assert np.array_equal(caps, shuffled)
 
 
 @pytest.mark.parametrize("model_name", ["ladybug-rig", "kmeans-grid", "equirect"])

@@ -9,22 +9,21 @@ import numpy as np
 from numba import njit
 
 from .pose import MAX_COORDINATE, chain_pose, projectable
-from .threads import blocks, run_blocks
+from .threads import run_blocks
 
 BLOCK = 1024
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _project_blocks(work, p, R, t, fx, fy, skew, cx, cy, q):
-    for block in blocks(work):
-        for i in range(block * BLOCK, min(p.shape[0], (block + 1) * BLOCK)):
-            x0, x1, x2 = p[i, 0], p[i, 1], p[i, 2]
-            X = R[0, 0] * x0 + R[0, 1] * x1 + R[0, 2] * x2 + t[0]
-            Y = R[1, 0] * x0 + R[1, 1] * x1 + R[1, 2] * x2 + t[1]
-            Z = R[2, 0] * x0 + R[2, 1] * x1 + R[2, 2] * x2 + t[2]
-            x, y = (X / Z, Y / Z) if projectable(X, Y, Z) else (np.nan, np.nan)
-            q[i, 0] = fx * x + skew * y + cx
-            q[i, 1] = fy * y + cy
+def _project_blocks(b0, b1, p, R, t, fx, fy, skew, cx, cy, q):
+    for i in range(b0 * BLOCK, min(p.shape[0], b1 * BLOCK)):
+        x0, x1, x2 = p[i, 0], p[i, 1], p[i, 2]
+        X = R[0, 0] * x0 + R[0, 1] * x1 + R[0, 2] * x2 + t[0]
+        Y = R[1, 0] * x0 + R[1, 1] * x1 + R[1, 2] * x2 + t[1]
+        Z = R[2, 0] * x0 + R[2, 1] * x1 + R[2, 2] * x2 + t[2]
+        x, y = (X / Z, Y / Z) if projectable(X, Y, Z) else (np.nan, np.nan)
+        q[i, 0] = fx * x + skew * y + cx
+        q[i, 1] = fy * y + cy
 
 
 def project_world(p, R, t, K):
@@ -37,22 +36,21 @@ def project_world(p, R, t, K):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _jacobian_blocks(work, p, R, t, dR, fx, fy, skew, cx, cy, full, q, J):
-    for block in blocks(work):
-        for i in range(block * BLOCK, min(p.shape[0], (block + 1) * BLOCK)):
-            p0, p1, p2 = p[i, 0], p[i, 1], p[i, 2]
-            X = R[0, 0] * p0 + R[0, 1] * p1 + R[0, 2] * p2 + t[0]
-            Y = R[1, 0] * p0 + R[1, 1] * p1 + R[1, 2] * p2 + t[1]
-            Z = R[2, 0] * p0 + R[2, 1] * p1 + R[2, 2] * p2 + t[2]
-            # one: 1 for a projectable point, else NaN (so that its whole rows are NaN, the constant columns too)
-            x, y, iz, one = (X / Z, Y / Z, 1.0 / Z, 1.0) if projectable(X, Y, Z) else (np.nan, np.nan, np.nan, np.nan)
-            zero = 0.0 * one
-            q[i, 0] = fx * x + skew * y + cx
-            q[i, 1] = fy * y + cy
-            chain_pose(J, i, fx * iz, skew * iz, -(fx * x + skew * y) * iz, zero, fy * iz, -fy * y * iz, dR, p0, p1, p2)
-            if full:
-                J[i, 0, 6], J[i, 0, 7], J[i, 0, 8], J[i, 0, 9], J[i, 0, 10] = x, zero, y, one, zero
-                J[i, 1, 6], J[i, 1, 7], J[i, 1, 8], J[i, 1, 9], J[i, 1, 10] = zero, y, zero, zero, one
+def _jacobian_blocks(b0, b1, p, R, t, dR, fx, fy, skew, cx, cy, full, q, J):
+    for i in range(b0 * BLOCK, min(p.shape[0], b1 * BLOCK)):
+        p0, p1, p2 = p[i, 0], p[i, 1], p[i, 2]
+        X = R[0, 0] * p0 + R[0, 1] * p1 + R[0, 2] * p2 + t[0]
+        Y = R[1, 0] * p0 + R[1, 1] * p1 + R[1, 2] * p2 + t[1]
+        Z = R[2, 0] * p0 + R[2, 1] * p1 + R[2, 2] * p2 + t[2]
+        # one: 1 for a projectable point, else NaN (so that its whole rows are NaN, the constant columns too)
+        x, y, iz, one = (X / Z, Y / Z, 1.0 / Z, 1.0) if projectable(X, Y, Z) else (np.nan, np.nan, np.nan, np.nan)
+        zero = 0.0 * one
+        q[i, 0] = fx * x + skew * y + cx
+        q[i, 1] = fy * y + cy
+        chain_pose(J, i, fx * iz, skew * iz, -(fx * x + skew * y) * iz, zero, fy * iz, -fy * y * iz, dR, p0, p1, p2)
+        if full:
+            J[i, 0, 6], J[i, 0, 7], J[i, 0, 8], J[i, 0, 9], J[i, 0, 10] = x, zero, y, one, zero
+            J[i, 1, 6], J[i, 1, 7], J[i, 1, 8], J[i, 1, 9], J[i, 1, 10] = zero, y, zero, zero, one
 
 
 def jacobian(p, R, t, dR, K, full):
@@ -67,20 +65,19 @@ def jacobian(p, R, t, dR, K, full):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _unproject_blocks(work, q, Kinv, o, d):
-    for block in blocks(work):
-        for i in range(block * BLOCK, min(q.shape[0], (block + 1) * BLOCK)):
-            u, v = q[i, 0], q[i, 1]
-            d0 = Kinv[0, 0] * u + Kinv[0, 1] * v + Kinv[0, 2]
-            d1 = Kinv[1, 0] * u + Kinv[1, 1] * v + Kinv[1, 2]
-            d2 = Kinv[2, 0] * u + Kinv[2, 1] * v + Kinv[2, 2]
-            a = max(abs(d0), abs(d1), abs(d2))
-            s = 1.0 / a if a > MAX_COORDINATE else 1.0          # a pixel that far: its squares would overflow
-            d0, d1, d2 = d0 * s, d1 * s, d2 * s
-            n = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            d[i, 0], d[i, 1], d[i, 2] = d0 / n, d1 / n, d2 / n
-            origin = 0.0 if n == n and n < np.inf else np.nan    # a pixel not finite: NaN
-            o[i, 0], o[i, 1], o[i, 2] = origin, origin, origin
+def _unproject_blocks(b0, b1, q, Kinv, o, d):
+    for i in range(b0 * BLOCK, min(q.shape[0], b1 * BLOCK)):
+        u, v = q[i, 0], q[i, 1]
+        d0 = Kinv[0, 0] * u + Kinv[0, 1] * v + Kinv[0, 2]
+        d1 = Kinv[1, 0] * u + Kinv[1, 1] * v + Kinv[1, 2]
+        d2 = Kinv[2, 0] * u + Kinv[2, 1] * v + Kinv[2, 2]
+        a = max(abs(d0), abs(d1), abs(d2))
+        s = 1.0 / a if a > MAX_COORDINATE else 1.0          # a pixel that far: its squares would overflow
+        d0, d1, d2 = d0 * s, d1 * s, d2 * s
+        n = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        d[i, 0], d[i, 1], d[i, 2] = d0 / n, d1 / n, d2 / n
+        origin = 0.0 if n == n and n < np.inf else np.nan    # a pixel not finite: NaN
+        o[i, 0], o[i, 1], o[i, 2] = origin, origin, origin
 
 
 def unproject(q, K):

@@ -10,18 +10,18 @@ from numba import njit
 
 from . import pano
 from .pose import chain_pose, projectable
-from .threads import blocks, run_blocks
+from .threads import run_blocks
 
 BLOCK = 1024
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _project_blocks(work, p, R, t, W, H, q):
+def _project_blocks(b0, b1, p, R, t, W, H, q):
     """Block by block, stage by stage: the head-frame points, then each angle in a loop of its own over the
     block (those loops vectorise), then the pixels."""
     x, y, z = np.empty(BLOCK), np.empty(BLOCK), np.empty(BLOCK)
     centre = np.empty(BLOCK, np.bool_)
-    for b in blocks(work):
+    for b in range(b0, b1):
         lo = b * BLOCK
         m = min(p.shape[0] - lo, BLOCK)
         for j in range(m):
@@ -47,24 +47,23 @@ def project_world(p, R, t, W, H):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _pose_jacobian_blocks(work, p, R, t, dR, W, H, J):
+def _pose_jacobian_blocks(b0, b1, p, R, t, dR, W, H, J):
     """dq/d[rvec, tvec] per point: dq/dp_head (geometry.pano.pano_from_head's), chained through the pose."""
     ku0, kv0 = W / (2.0 * math.pi), H / math.pi
-    for block in blocks(work):
-        for i in range(block * BLOCK, min(p.shape[0], (block + 1) * BLOCK)):
-            p0, p1, p2 = p[i, 0], p[i, 1], p[i, 2]
-            x = R[0, 0] * p0 + R[0, 1] * p1 + R[0, 2] * p2 + t[0]
-            y = R[1, 0] * p0 + R[1, 1] * p1 + R[1, 2] * p2 + t[1]
-            z = R[2, 0] * p0 + R[2, 1] * p1 + R[2, 2] * p2 + t[2]
-            rho2 = x * x + z * z
-            if rho2 == 0.0 or not projectable(x, y, z):
-                for a in range(2):
-                    for k in range(6):
-                        J[i, a, k] = np.nan
-                continue
-            rho = math.sqrt(rho2)
-            ku, kv = ku0 / rho2, kv0 / (rho * (rho2 + y * y))
-            chain_pose(J, i, ku * z, 0.0, -ku * x, -kv * x * y, kv * rho2, -kv * z * y, dR, p0, p1, p2)
+    for i in range(b0 * BLOCK, min(p.shape[0], b1 * BLOCK)):
+        p0, p1, p2 = p[i, 0], p[i, 1], p[i, 2]
+        x = R[0, 0] * p0 + R[0, 1] * p1 + R[0, 2] * p2 + t[0]
+        y = R[1, 0] * p0 + R[1, 1] * p1 + R[1, 2] * p2 + t[1]
+        z = R[2, 0] * p0 + R[2, 1] * p1 + R[2, 2] * p2 + t[2]
+        rho2 = x * x + z * z
+        if rho2 == 0.0 or not projectable(x, y, z):
+            for a in range(2):
+                for k in range(6):
+                    J[i, a, k] = np.nan
+            continue
+        rho = math.sqrt(rho2)
+        ku, kv = ku0 / rho2, kv0 / (rho * (rho2 + y * y))
+        chain_pose(J, i, ku * z, 0.0, -ku * x, -kv * x * y, kv * rho2, -kv * z * y, dR, p0, p1, p2)
 
 
 def pose_jacobian(p, R, t, dR, W, H):
@@ -76,12 +75,11 @@ def pose_jacobian(p, R, t, dR, W, H):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _unproject_blocks(work, q, W, H, o, d):
-    for block in blocks(work):
-        for i in range(block * BLOCK, min(q.shape[0], (block + 1) * BLOCK)):
-            d[i, 0], d[i, 1], d[i, 2] = pano.direction(q[i, 0], q[i, 1], W, H)
-            origin = 0.0 if d[i, 1] == d[i, 1] else np.nan     # a pixel pano.direction does not take: NaN
-            o[i, 0], o[i, 1], o[i, 2] = origin, origin, origin
+def _unproject_blocks(b0, b1, q, W, H, o, d):
+    for i in range(b0 * BLOCK, min(q.shape[0], b1 * BLOCK)):
+        d[i, 0], d[i, 1], d[i, 2] = pano.direction(q[i, 0], q[i, 1], W, H)
+        origin = 0.0 if d[i, 1] == d[i, 1] else np.nan     # a pixel pano.direction does not take: NaN
+        o[i, 0], o[i, 1], o[i, 2] = origin, origin, origin
 
 
 def unproject(q, W, H):

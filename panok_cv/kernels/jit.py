@@ -10,15 +10,9 @@ model calls (``*_blocks``) keep numba's defaults: they allocate their outputs an
 
 ``prefetch`` asks the processor for an array element's cache line ahead of its use (LLVM's prefetch
 intrinsic; numba has none): a loop that gathers from a table at random (kmeans-grid's cells) waits for
-one miss after another, while a loop of prefetches over the same rows first has them all in flight.
-
-``fetch_add``, ``load_acquire`` and ``store_release`` are the atomic operations on an int64 array that the
-kernels' threads share a call's blocks by (kernels/threads.py; numba has none): an atomic add that
-returns the value before it, and a load and a store that order the memory accesses around them (what a
-thread wrote before a release store is seen by the thread whose acquire load sees the store)."""
+one miss after another, while a loop of prefetches over the same rows first has them all in flight."""
 import hashlib
 import os
-import platform
 from pathlib import Path
 
 import numpy as np
@@ -70,75 +64,6 @@ def prefetch(typingctx, array, index):
         builder.call(fn, [builder.bitcast(ptr, byte), i32(0), i32(3), i32(1)])   # read, high locality, data
         return context.get_dummy_value()
     return types.void(array, index), codegen
-
-
-def _int64_pointer(context, builder, signature, args):
-    """The address of args[0][args[1]] (a 1-D int64 array, an integer index) in a codegen."""
-    ary_type, index_type = signature.args[0], signature.args[1]
-    ary = context.make_array(ary_type)(context, builder, args[0])
-    index = context.cast(builder, args[1], index_type, types.intp)
-    return cgutils.get_item_pointer(context, builder, ary_type, ary, [index], wraparound=False)
-
-
-def _is_int64_vector(array, index):
-    return (isinstance(array, types.Array) and array.ndim == 1 and array.dtype == types.int64
-            and isinstance(index, types.Integer))
-
-
-@intrinsic
-def fetch_add(typingctx, array, index, value):
-    """array[index] += value atomically (any number of threads at once); returns the value before."""
-    if not (_is_int64_vector(array, index) and isinstance(value, types.Integer)):
-        return None
-
-    def codegen(context, builder, signature, args):
-        add = context.cast(builder, args[2], signature.args[2], types.int64)
-        return builder.atomic_rmw("add", _int64_pointer(context, builder, signature, args), add, "seq_cst")
-    return types.int64(array, index, value), codegen
-
-
-@intrinsic
-def load_acquire(typingctx, array, index):
-    """array[index], read with acquire order (and read again at every call: a loop waiting for another
-    thread's store sees it)."""
-    if not _is_int64_vector(array, index):
-        return None
-
-    def codegen(context, builder, signature, args):
-        return builder.load_atomic(_int64_pointer(context, builder, signature, args), "acquire", 8)
-    return types.int64(array, index), codegen
-
-
-@intrinsic
-def store_release(typingctx, array, index, value):
-    """array[index] = value with release order: a thread that reads it by load_acquire sees every store
-    made before it."""
-    if not (_is_int64_vector(array, index) and isinstance(value, types.Integer)):
-        return None
-
-    def codegen(context, builder, signature, args):
-        v = context.cast(builder, args[2], signature.args[2], types.int64)
-        builder.store_atomic(v, _int64_pointer(context, builder, signature, args), "release", 8)
-        return context.get_dummy_value()
-    return types.void(array, index, value), codegen
-
-
-_PAUSE = {"x86_64": ("llvm.x86.sse2.pause", []), "AMD64": ("llvm.x86.sse2.pause", []),
-          "aarch64": ("llvm.aarch64.hint", [1]), "arm64": ("llvm.aarch64.hint", [1])}.get(platform.machine())
-
-
-@intrinsic
-def spin_pause(typingctx):
-    """The processor's hint that this thread is in a wait loop (x86 PAUSE, Arm YIELD; nothing elsewhere): the
-    core's other hardware thread (a host's SMT sibling of a virtual processor) gets its execution units."""
-    def codegen(context, builder, signature, args):
-        if _PAUSE is not None:
-            name, imm = _PAUSE
-            i32 = ir.IntType(32)
-            fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i32] * len(imm)), name)
-            builder.call(fn, [ir.Constant(i32, v) for v in imm])
-        return context.get_dummy_value()
-    return types.void(), codegen
 
 
 def drop_stale_caches(sources, cache):

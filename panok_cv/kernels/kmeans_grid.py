@@ -14,7 +14,7 @@ from . import pano
 from .elementary import atan2
 from .jit import helper, prefetch, scratch
 from .pose import projectable
-from .threads import blocks, run_blocks
+from .threads import run_blocks
 
 BLOCK = 256   # points per block: each stage of the fixed point runs over the block's points
 COEFFICIENTS = 4   # a cell's column m is a + b f + c g + d f g: cells[cell, 4 m: 4 m + 4] = (a, b, c, d)
@@ -351,11 +351,11 @@ def _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iteratio
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _project_blocks(work, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations, q):
-    """project's work on the blocks its thread takes (threads.blocks)."""
+def _project_blocks(b0, b1, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations, q):
+    """project's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n = p.shape[0]
     S = scratch(SCRATCH_ROWS, BLOCK)
-    for block in blocks(work):
+    for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
         qb = q[lo:hi]
         _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iterations)
@@ -401,15 +401,15 @@ def _along(a, b, du0, du2, dv0, dv1, dv2):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _pose_jacobian_blocks(work, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, q, J):
-    """pose_jacobian's work on the blocks its thread takes (threads.blocks), stage by
+def _pose_jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, q, J):
+    """pose_jacobian's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks), stage by
     stage over each block's points: the fixed point, the table at it (gathers), the chain (vectorised),
     the pixels."""
     n = p.shape[0]
     S = scratch(SCRATCH_ROWS, BLOCK)
     D = scratch(CHAIN_ROWS, BLOCK)
     fu, fv = W / (2.0 * math.pi), H / math.pi
-    for block in blocks(work):
+    for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
         m = hi - lo
         pb, qb, Jb = p[lo:hi], q[lo:hi], J[lo:hi]
@@ -510,11 +510,11 @@ def pose_jacobian(p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterati
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _unproject_blocks(work, q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, origins, dirs):
-    """unproject's work on the blocks its thread takes (threads.blocks)."""
+def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, origins, dirs):
+    """unproject's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n = q.shape[0]
     S = scratch(SCRATCH_ROWS, BLOCK)
-    for block in blocks(work):
+    for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
         qb, ob, db = q[lo:hi], origins[lo:hi], dirs[lo:hi]
         for j in range(hi - lo):   # the pixels into two rows, then their bearings (a loop that vectorises)

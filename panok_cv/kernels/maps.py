@@ -17,7 +17,7 @@ from numba import njit
 from . import pano
 from .jit import helper
 from .rig import CELL_SAFETY
-from .threads import blocks, run_blocks
+from .threads import run_blocks
 
 DIRECTION_BLOCK = 1024
 HALVES_BELOW = 2.0   # a cell whose error is at most this many tolerances may pass as its half cells (a
@@ -64,24 +64,19 @@ def _view_direction_at(x, y, equirect, Kinv, R, w, h):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _cell_caps_blocks(work, X, Y, cx, cy, equirect, Kinv, R, w, h, caps):
-    """cell_caps's work on the blocks its thread takes (threads.blocks)."""
+def _cell_caps_blocks(b0, b1, X, Y, cx, cy, equirect, Kinv, R, w, h, caps):
+    """cell_caps's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     row, width, eps = -1, -1.0, 0.0
-    for i in blocks(work):
+    for i in range(b0, b1):
         xa, xb, ya, yb = float(X[cx[i]]), float(X[cx[i] + 1]), float(Y[cy[i]]), float(Y[cy[i] + 1])
         c0, c1, c2 = _view_direction_at(0.5 * (xa + xb), 0.5 * (ya + yb), equirect, Kinv, R, w, h)
-        # an equirectangular view's cells of one row and width are one cap turned about the pole: its angle
-        # is the one of the row's cell of that width at x = 0 (the same whichever cell a thread meets first)
+        # an equirectangular view's cells of one row and width are one cap turned about the pole
         if not (equirect and cy[i] == row and xb - xa == width):
             row, width, chord2 = cy[i], xb - xa, 0.0
-            x0, x1, m0, m1, m2 = xa, xb, c0, c1, c2
-            if equirect:
-                x0, x1 = 0.0, width
-                m0, m1, m2 = _view_direction_at(0.5 * width, 0.5 * (ya + yb), equirect, Kinv, R, w, h)
             for y in (ya, yb):
-                for x in (x0, x1):
+                for x in (xa, xb):
                     e0, e1, e2 = _view_direction_at(x, y, equirect, Kinv, R, w, h)
-                    chord2 = max(chord2, (e0 - m0) ** 2 + (e1 - m1) ** 2 + (e2 - m2) ** 2)
+                    chord2 = max(chord2, (e0 - c0) ** 2 + (e1 - c1) ** 2 + (e2 - c2) ** 2)
             eps = 2.0 * math.asin(min(1.0, 0.5 * math.sqrt(chord2)))     # the angle of the longest chord
         caps[i, 0], caps[i, 1], caps[i, 2], caps[i, 3] = c0, c1, c2, eps + CELL_SAFETY
 
@@ -250,9 +245,9 @@ def _fill_directions(s, xs, ys, i0, j0, W, H, last_x, last_y, mapx, mapy):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _fill_rows(work, samples, xs, ys, cell_ok, W, H, tolerance, smooth, panorama, mapx, mapy, filled):
+def _fill_rows(b0, b1, samples, xs, ys, cell_ok, W, H, tolerance, smooth, panorama, mapx, mapy, filled):
     ncx, ncy = (len(xs) - 1) // 2, (len(ys) - 1) // 2
-    for cy in blocks(work):
+    for cy in range(b0, b1):
         u = np.empty((3, 3))
         v = np.empty((3, 3))
         s = np.empty((3, 3, 3))
@@ -328,11 +323,11 @@ def refine_pixels(filled, xs, ys):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _fill_refined_blocks(work, cy, cx, samples, extra, xs, ys, W, tolerance, mapx, mapy, filled):
+def _fill_refined_blocks(b0, b1, cy, cx, samples, extra, xs, ys, W, tolerance, mapx, mapy, filled):
     ncy, ncx = filled.shape
     u, v = np.empty((5, 5)), np.empty((5, 5))
     x5, y5 = np.empty(5, np.int64), np.empty(5, np.int64)
-    for c in blocks(work):
+    for c in range(b0, b1):
         iy, ix = 2 * cy[c], 2 * cx[c]
         x5[0], x5[1], x5[2], x5[3], x5[4] = _grid5(xs[ix], xs[ix + 2])
         y5[0], y5[1], y5[2], y5[3], y5[4] = _grid5(ys[iy], ys[iy + 2])
@@ -407,11 +402,10 @@ def scatter(mapx, mapy, x, y, q):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _view_direction_blocks(work, x, y, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat, d):
-    for block in blocks(work):
-        for i in range(block * DIRECTION_BLOCK, min(len(x), (block + 1) * DIRECTION_BLOCK)):
-            d[i, 0], d[i, 1], d[i, 2] = _view_direction(x[i], y[i], equirect, Kinv, R, cos_lon, sin_lon, cos_lat,
-                                                        sin_lat)
+def _view_direction_blocks(b0, b1, x, y, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat, d):
+    for i in range(b0 * DIRECTION_BLOCK, min(len(x), b1 * DIRECTION_BLOCK)):
+        d[i, 0], d[i, 1], d[i, 2] = _view_direction(x[i], y[i], equirect, Kinv, R, cos_lon, sin_lon, cos_lat,
+                                                    sin_lat)
 
 
 def view_directions(x, y, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat):

@@ -22,7 +22,7 @@ from .elementary import atan2, sincos
 from . import pano
 from .jit import helper, prefetch, scratch
 from .pose import projectable
-from .threads import blocks, run_blocks
+from .threads import run_blocks
 
 NOT_SEEN = -3.0
 HALF_PI_LESS_ONE = 0.5 * math.pi - 1.0
@@ -306,10 +306,10 @@ def _through_pairs(x, pair_point, pair_cam, n_pairs, d, C, A, EA, K0, K1, B, rho
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _project_blocks(work, n, p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen, cand_r, cand_gap,
+def _project_blocks(b0, b1, n, p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen, cand_r, cand_gap,
                     blind_r, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB,
                     rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, chosen, q, consistent):
-    """project_by_owner's work on the blocks its thread takes (threads.blocks)."""
+    """project_by_owner's work on its blocks b0 .. b1 - 1 (one thread's run, threads.run_blocks)."""
     n_cam = C.shape[0]
     c_norm, stitch, lipschitz, surely_angle = _general_bounds(C, B, rho, surely_cos)
     # scratch once per chunk of blocks (not per point, not (N, n_cam) arrays)
@@ -325,7 +325,7 @@ def _project_blocks(work, n, p, R, T, count_owners, F, sure_cam, sure_r, cand, c
     d = scratch(7, BLOCK * MAX_CANDIDATES)   # _through_pairs' rows
     x = np.empty((BLOCK, 3))
     cell_of = np.empty(BLOCK, np.int64)
-    for block in blocks(work):
+    for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
         pb = p[lo:hi]                      # a view indexed from 0 (an index lo + j stays scalar)
         n_pairs = 0
@@ -512,16 +512,16 @@ def _unbent_finish(th, step, tp, k0, k1):
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _unproject_blocks(work, q, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis,
+def _unproject_blocks(b0, b1, q, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis,
                       rho2_BB, rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, owner,
                       origins, dirs):
-    """unproject's work on the blocks its thread takes (threads.blocks)."""
+    """unproject's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n, n_cam = q.shape[0], C.shape[0]
     sc = np.empty(n_cam)
     # S or the camera-frame ray (3), |its xy|, theta, theta' (first the pixel's u), the last Newton step (first
     # its v), the camera's k0, k1
     d = scratch(9, BLOCK)
-    for block in blocks(work):
+    for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
         m = hi - lo
         # the block's rows as views, indexed from 0 (an index lo + j the compiler cannot prove
@@ -596,11 +596,11 @@ def unproject(q, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _regions_blocks(work, S, cams, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB, focal, lens_k1,
+def _regions_blocks(b0, b1, S, cams, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB, focal, lens_k1,
                     principal, sensor, surely_cos, view_cos, owner, margin):
-    """regions's work on the blocks its thread takes (threads.blocks)."""
+    """regions's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n, n_cam = S.shape[0], C.shape[0]
-    for block in blocks(work):
+    for block in range(b0, b1):
         sc = np.empty(n_cam)
         for i in range(block * BLOCK, min(n, (block + 1) * BLOCK)):
             s0, s1, s2 = S[i, 0], S[i, 1], S[i, 2]
@@ -627,10 +627,10 @@ def regions(S, cams, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB,
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _project_through_blocks(work, p, R, T, cams, C, A, EA, K0, K1, B, rho, W, H, q):
-    """project_through's work on the blocks its thread takes (threads.blocks)."""
+def _project_through_blocks(b0, b1, p, R, T, cams, C, A, EA, K0, K1, B, rho, W, H, q):
+    """project_through's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n = p.shape[0]
-    for i in blocks(work):
+    for i in range(b0, b1):
         P0, P1, P2 = p[i, 0], p[i, 1], p[i, 2]
         x0 = R[0, 0] * P0 + R[0, 1] * P1 + R[0, 2] * P2 + T[0]
         x1 = R[1, 0] * P0 + R[1, 1] * P1 + R[1, 2] * P2 + T[1]
@@ -666,15 +666,15 @@ CHAIN_ROWS = 64
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _jacobians_blocks(work, p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, W, H, intrinsics, J, Jc):
-    """jacobians's work on the blocks its thread takes (threads.blocks), stage by stage
+def _jacobians_blocks(b0, b1, p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, W, H, intrinsics, J, Jc):
+    """jacobians's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks), stage by stage
     over each block's points: the camera frame and the camera's constants (gathers), the angles, the
     chain (vectorised), the outputs, the camera columns."""
     n = p.shape[0]
     D = scratch(CHAIN_ROWS, BLOCK)
     valid = np.empty(BLOCK, np.bool_)       # a camera (cams >= 0) and a projectable point: else NaN rows
     fu, fv = W / (2.0 * math.pi), H / math.pi
-    for block in blocks(work):
+    for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
         m = hi - lo
         pb, cb, Jb = p[lo:hi], cams[lo:hi], J[lo:hi]    # views indexed from 0 (an index lo + j stays scalar)
@@ -997,16 +997,16 @@ def _outscored(j, sc, reach, X0, X1, X2, L, gfar, C, A, M, K0, K1, axis, rot_nor
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _owner_cells_blocks(work, F, depths, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB,
+def _owner_cells_blocks(b0, b1, F, depths, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB,
                         rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, sure_cam, sure_r,
                         cand, cand_seen, cand_r, cand_gap, blind_r):
-    """owner_cells's work on the blocks its thread takes (threads.blocks)."""
+    """owner_cells's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n_cell, n_cam = 6 * F * F, C.shape[0]
     # small types (the sure tier's two arrays stay in a core's cache: 5 bytes a cell); the depths are exact
     # in float32 (LadybugRigModel.CELL_DEPTHS), so a comparison with them is the proof's
     c_norm, l_hit, gfar, surely_angle, view_angle, L = _proof_bounds(C, axis, rho_B, rho_far, surely_cos, view_cos)
     far = 1e12
-    for cell in blocks(work):
+    for cell in range(b0, b1):
         c0, c1, c2, eps = _cell_cap(cell, F)
         sc = np.empty(n_cam)
         # each camera's image S_j of the cell's far centre and the scores there
@@ -1116,12 +1116,12 @@ def owner_cells(F, depths, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rh
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _direction_cells_blocks(work, F, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal,
+def _direction_cells_blocks(b0, b1, F, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal,
                             lens_k1, principal, sensor, surely_cos, view_cos, owner):
-    """direction_cells's work on the blocks its thread takes (threads.blocks)."""
+    """direction_cells's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n_cell, n_cam = 6 * F * F, C.shape[0]
     _, _, gfar, surely_angle, view_angle, L = _proof_bounds(C, axis, rho_B, rho_far, surely_cos, view_cos)
-    for cell in blocks(work):
+    for cell in range(b0, b1):
         c0, c1, c2, eps = _cell_cap(cell, F)
         sc = np.empty(n_cam)
         _scores(c0, c1, c2, axis, rho_B, rho_B_axis, rho2_BB, sc)
@@ -1160,14 +1160,14 @@ def direction_cells(F, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_B
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _cap_owners_blocks(work, caps, depth, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB,
+def _cap_owners_blocks(b0, b1, caps, depth, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB,
                        rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, owner):
-    """cap_owners's work on the blocks its thread takes (threads.blocks)."""
+    """cap_owners's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n_cam = C.shape[0]
     _, l_hit, gfar, surely_angle, view_angle, L = _proof_bounds(C, axis, rho_B, rho_far, surely_cos, view_cos)
     sc = np.empty(n_cam)
     rad, theta, sight = np.empty(n_cam), np.empty(n_cam), np.empty(n_cam, np.int64)
-    for i in blocks(work):
+    for i in range(b0, b1):
         x0, x1, x2, eps = depth * caps[i, 0], depth * caps[i, 1], depth * caps[i, 2], caps[i, 3]
         owner[i] = -1
         near = True
@@ -1257,9 +1257,9 @@ def cap_owners(caps, depth, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, r
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
-def _sure_cap_blocks(work, caps, depth, F, sure_cam, sure_r, owner):
-    """sure_cap_cameras's work on the blocks its thread takes (threads.blocks)."""
-    for i in blocks(work):
+def _sure_cap_blocks(b0, b1, caps, depth, F, sure_cam, sure_r, owner):
+    """sure_cap_cameras's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
+    for i in range(b0, b1):
         c0, c1, c2, eps = caps[i, 0], caps[i, 1], caps[i, 2], caps[i, 3]
         owner[i] = -1
         a0, a1, a2 = abs(c0), abs(c1), abs(c2)
