@@ -5,12 +5,14 @@ import threading
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 
+import cv2
 import numba
 import numpy as np
 import pytest
 
 import panok_cv as pk
 from panok_cv.heads import factory_file
+from panok_cv.kernels import maps as map_kernel
 from panok_cv.kernels.threads import CHUNKS_PER_THREAD, MIN_PARALLEL_ITEMS, run_blocks
 
 
@@ -87,6 +89,37 @@ def test_rig_answers_do_not_depend_on_the_thread_count(rig):
     assert np.array_equal(one[0], many[0])
     for a, b in zip(one[1], many[1]):
         assert np.array_equal(a, b)
+
+
+def test_maps_do_not_depend_on_the_thread_count(rig):
+    """initUndistortRectifyMap's cells are shared out like points: the same maps to the bit from one
+    thread and from all (a corrected panorama and a turned perspective view)."""
+    K = np.array([[300.0, 0, 319.5], [0, 300.0, 239.5], [0, 0, 1]])
+    R = cv2.Rodrigues(np.array([0.1, 0.4, -0.05]))[0]
+    calls = [(None, None, (1024, 512)), (R, K, (640, 480))]
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = [rig.initUndistortRectifyMap(r, k, size, cv2.CV_32FC1, depth=5.0) for r, k, size in calls]
+    finally:
+        numba.set_num_threads(threads)
+    many = [rig.initUndistortRectifyMap(r, k, size, cv2.CV_32FC1, depth=5.0) for r, k, size in calls]
+    for a, b in zip(one, many):
+        assert np.array_equal(a[0], b[0], equal_nan=True) and np.array_equal(a[1], b[1], equal_nan=True)
+
+
+def test_a_map_cells_cap_does_not_depend_on_the_cells_computed_before_it():
+    """cell_caps reuses a cap's angle along a row of an equirectangular view: the angle must be the row's
+    own, not that of the first cell a run of cells met (the cells taken in another order: the same caps)."""
+    w, h = 2048, 1024
+    X, Y = np.arange(0, w + 1, 8), np.arange(0, h + 1, 8)
+    cy, cx = np.divmod(np.arange((len(Y) - 1) * (len(X) - 1)), len(X) - 1)
+    R = cv2.Rodrigues(np.array([0.2, -0.3, 0.1]))[0]
+    caps = map_kernel.cell_caps(X, Y, cx, cy, True, np.eye(3), R, float(w), float(h))
+    order = np.random.default_rng(1).permutation(len(cx))
+    shuffled = np.empty_like(caps)
+    shuffled[order] = map_kernel.cell_caps(X, Y, cx[order], cy[order], True, np.eye(3), R, float(w), float(h))
+    assert np.array_equal(caps, shuffled)
 
 
 @pytest.mark.parametrize("model_name", ["ladybug-rig", "kmeans-grid", "equirect"])

@@ -70,13 +70,19 @@ def _cell_caps_blocks(b0, b1, X, Y, cx, cy, equirect, Kinv, R, w, h, caps):
     for i in range(b0, b1):
         xa, xb, ya, yb = float(X[cx[i]]), float(X[cx[i] + 1]), float(Y[cy[i]]), float(Y[cy[i] + 1])
         c0, c1, c2 = _view_direction_at(0.5 * (xa + xb), 0.5 * (ya + yb), equirect, Kinv, R, w, h)
-        # an equirectangular view's cells of one row and width are one cap turned about the pole
+        # an equirectangular view's cells of one row and width are one cap turned about the pole: its angle
+        # is the one of the row's cell of that width at x = 0 (not of the first cell a run meets: the caps
+        # would then depend on where the runs start, so on the thread count, by rounding)
         if not (equirect and cy[i] == row and xb - xa == width):
             row, width, chord2 = cy[i], xb - xa, 0.0
+            x0, x1, m0, m1, m2 = xa, xb, c0, c1, c2
+            if equirect:
+                x0, x1 = 0.0, width
+                m0, m1, m2 = _view_direction_at(0.5 * width, 0.5 * (ya + yb), equirect, Kinv, R, w, h)
             for y in (ya, yb):
-                for x in (xa, xb):
+                for x in (x0, x1):
                     e0, e1, e2 = _view_direction_at(x, y, equirect, Kinv, R, w, h)
-                    chord2 = max(chord2, (e0 - c0) ** 2 + (e1 - c1) ** 2 + (e2 - c2) ** 2)
+                    chord2 = max(chord2, (e0 - m0) ** 2 + (e1 - m1) ** 2 + (e2 - m2) ** 2)
             eps = 2.0 * math.asin(min(1.0, 0.5 * math.sqrt(chord2)))     # the angle of the longest chord
         caps[i, 0], caps[i, 1], caps[i, 2], caps[i, 3] = c0, c1, c2, eps + CELL_SAFETY
 
