@@ -27,6 +27,7 @@ from .threads import run_blocks
 NOT_SEEN = -3.0
 HALF_PI_LESS_ONE = 0.5 * math.pi - 1.0
 BLOCK = 256   # points per block: its steps run stage by stage over the block
+SHARE_FROM = 10_000   # points: a smaller projection or unprojection runs on one thread (5000: 0.75x cv2 on one, 0.89x on two)
 
 
 # The steps of a point through camera k, each written once; _through composes them for one point, and
@@ -448,7 +449,7 @@ def project_by_owner(p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen
     run_blocks(_project_blocks, n, BLOCK, n, p, R, T, bool(count_owners), int(F), sure_cam, sure_r, cand, cand_seen,
                cand_r, cand_gap, blind_r, int(FD), dir_owner, C, A, EA, M, K0, K1, B, axis, float(rho),
                float(rho_far), rho_B, rho_B_axis, rho2_BB, rot_norm, focal, lens_k1, principal, sensor, surely_cos,
-               view_cos, float(W), float(H), chosen, q, consistent)
+               view_cos, float(W), float(H), chosen, q, consistent, min_items=SHARE_FROM)
     return chosen, q, consistent
 
 
@@ -591,7 +592,7 @@ def unproject(q, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_
     dirs = np.empty((n, 3))
     run_blocks(_unproject_blocks, n, BLOCK, q, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B,
                rho_B_axis, rho2_BB, rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, owner,
-               origins, dirs)
+               origins, dirs, min_items=SHARE_FROM)
     return owner, origins, dirs
 
 

@@ -8,8 +8,13 @@ numba's default threading layer (workqueue) must not be entered from two threads
 threaded caller (a Dask worker, a user's thread pool) does. Here the compiled functions are plain, their
 machine code cached like every kernel's, and any number of threads may call them at once.
 
-Small calls run in the calling thread: handing work to a thread costs tens of microseconds, more than
-MIN_PARALLEL_ITEMS items take. The thread count is numba's (``numba.get_num_threads()``:
+Small calls run in the calling thread: handing work to a pool thread costs 45-160 us on the README's
+machine (its idle virtual processor woken), more than MIN_PARALLEL_ITEMS items take; kernels that take
+less time a point pass a larger ``min_items`` (measured in developer session 19, one thread against
+two in one process, ratios to cv2.fisheye.projectPoints: equirect's projection 0.14 against 0.58x at
+5000 points, 0.13 against 0.16x at 50 000; the rig's 0.75 against 0.89x at 5000, even at 10 000;
+kmeans-grid's, whose table reads two threads overlap, 0.88 against 0.85x at 5000 and its pose jacobian
+1.15 against 0.94x). The thread count is numba's (``numba.get_num_threads()``:
 NUMBA_NUM_THREADS, or ``numba.set_num_threads``), so one setting governs every kernel."""
 import itertools
 from concurrent.futures import ThreadPoolExecutor
