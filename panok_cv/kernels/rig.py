@@ -27,7 +27,8 @@ from .threads import run_blocks
 NOT_SEEN = -3.0
 HALF_PI_LESS_ONE = 0.5 * math.pi - 1.0
 BLOCK = 256   # points per block: its steps run stage by stage over the block
-SHARE_FROM = 10_000   # points: a smaller projection or unprojection runs on one thread (5000: 0.75x cv2 on one, 0.89x on two)
+SHARE_FROM = 10_000   # points: a smaller projection, jacobian or unprojection runs on one thread (5000: 0.75x cv2 on
+                      # one thread, 0.89x on two; its pose jacobian 1.12x and 1.49x)
 
 
 # The steps of a point through camera k, each written once; _through composes them for one point, and
@@ -835,7 +836,8 @@ def jacobians(p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, W, H, intrinsics
     n = p.shape[0]
     J = np.empty((n, 2, 6))
     Jc = np.empty((n if intrinsics else 0, 2, JAC_CAMERA_COLUMNS))
-    run_blocks(_jacobians_blocks, n, BLOCK, p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, W, H, intrinsics, J, Jc)
+    run_blocks(_jacobians_blocks, n, BLOCK, p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, W, H, intrinsics, J, Jc,
+               min_items=SHARE_FROM)
     return J, Jc
 
 
