@@ -13,8 +13,8 @@ machine (its idle virtual processor woken), more than MIN_PARALLEL_ITEMS items t
 less time a point pass a larger ``min_items`` (measured in developer session 19, one thread against
 two in one process, ratios to cv2.fisheye.projectPoints: equirect's projection 0.14 against 0.58x at
 5000 points, 0.13 against 0.16x at 50 000; the rig's 0.75 against 0.89x at 5000, even at 10 000;
-kmeans-grid's, whose table reads two threads overlap, 0.88 against 0.85x at 5000 and its pose jacobian
-1.15 against 0.94x). The thread count is numba's (``numba.get_num_threads()``:
+kmeans-grid's at 5000 in two measurements 0.88 and 0.81x on one thread against 0.85 and 1.05x on two,
+its pose jacobian 1.15 and 1.11x against 0.94 and 1.29x: it keeps 4096). The thread count is numba's (``numba.get_num_threads()``:
 NUMBA_NUM_THREADS, or ``numba.set_num_threads``), so one setting governs every kernel."""
 import itertools
 from concurrent.futures import ThreadPoolExecutor
