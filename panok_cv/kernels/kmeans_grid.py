@@ -16,7 +16,7 @@ from .jit import helper, prefetch, scratch
 from .pose import projectable
 from .threads import run_blocks
 
-BLOCK = 256   # points per block: each stage of the fixed point runs over the block's points
+BLOCK = 512   # points per block: each stage of the fixed point runs over the block's points (256: 1-7 % slower, 1024 no faster)
 COEFFICIENTS = 4   # a cell's column m is a + b f + c g + d f g: cells[cell, 4 m: 4 m + 4] = (a, b, c, d)
 
 
