@@ -9,10 +9,9 @@ import numpy as np
 from numba import njit
 
 from .pose import MAX_COORDINATE, chain_pose, projectable
-from .threads import run_blocks
+from .threads import MIN_PARALLEL_ITEMS_FAST, run_blocks
 
 BLOCK = 1024
-SHARE_FROM = 65_536   # points: a smaller call runs on one thread (its 10-25 ns a point, as equirect's)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -32,7 +31,7 @@ def project_world(p, R, t, K):
     intrinsics K (3, 3, upper triangular)."""
     q = np.empty((p.shape[0], 2))
     run_blocks(_project_blocks, p.shape[0], BLOCK, p, R, t, float(K[0, 0]), float(K[1, 1]), float(K[0, 1]),
-               float(K[0, 2]), float(K[1, 2]), q, min_items=SHARE_FROM)
+               float(K[0, 2]), float(K[1, 2]), q, min_items=MIN_PARALLEL_ITEMS_FAST)
     return q
 
 
@@ -61,7 +60,8 @@ def jacobian(p, R, t, dR, K, full):
     q = np.empty((p.shape[0], 2))
     J = np.empty((p.shape[0], 2, 11 if full else 6))
     run_blocks(_jacobian_blocks, p.shape[0], BLOCK, p, R, t, np.ascontiguousarray(dR), float(K[0, 0]),
-               float(K[1, 1]), float(K[0, 1]), float(K[0, 2]), float(K[1, 2]), bool(full), q, J, min_items=SHARE_FROM)
+               float(K[1, 1]), float(K[0, 1]), float(K[0, 2]), float(K[1, 2]), bool(full), q, J,
+               min_items=MIN_PARALLEL_ITEMS_FAST)
     return q, J
 
 
@@ -86,5 +86,5 @@ def unproject(q, K):
     order) through the intrinsics K (3, 3); NaN rows for pixels not finite."""
     o, d = np.empty((q.shape[0], 3)), np.empty((q.shape[0], 3))
     run_blocks(_unproject_blocks, q.shape[0], BLOCK, q, np.ascontiguousarray(np.linalg.inv(K)), o, d,
-               min_items=SHARE_FROM)
+               min_items=MIN_PARALLEL_ITEMS_FAST)
     return o, d

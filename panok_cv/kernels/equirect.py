@@ -10,10 +10,9 @@ from numba import njit
 
 from . import pano
 from .pose import chain_pose, projectable
-from .threads import run_blocks
+from .threads import MIN_PARALLEL_ITEMS_FAST, run_blocks
 
 BLOCK = 1024
-SHARE_FROM = 65_536   # points: a smaller call runs on one thread (20-40 ns a point; one was faster up to 50 000: threads.py)
 
 
 @njit(cache=True, error_model="numpy", nogil=True)
@@ -43,7 +42,7 @@ def _project_blocks(b0, b1, p, R, t, W, H, q):
 def project_world(p, R, t, W, H):
     """(N, 2) pixels of room points p (N, 3, float64, C order) for the pose p_head = R p + t, panorama W x H."""
     q = np.empty((p.shape[0], 2))
-    run_blocks(_project_blocks, p.shape[0], BLOCK, p, R, t, float(W), float(H), q, min_items=SHARE_FROM)
+    run_blocks(_project_blocks, p.shape[0], BLOCK, p, R, t, float(W), float(H), q, min_items=MIN_PARALLEL_ITEMS_FAST)
     return q
 
 
@@ -72,7 +71,7 @@ def pose_jacobian(p, R, t, dR, W, H):
     p_head = R p + t (dR (3, 3, 3): dR/dr_k in [:, :, k]), panorama W x H."""
     J = np.empty((p.shape[0], 2, 6))
     run_blocks(_pose_jacobian_blocks, p.shape[0], BLOCK, p, R, t, np.ascontiguousarray(dR), float(W), float(H), J,
-               min_items=SHARE_FROM)
+               min_items=MIN_PARALLEL_ITEMS_FAST)
     return project_world(p, R, t, W, H), J
 
 
@@ -89,5 +88,5 @@ def unproject(q, W, H):
     float64, C order) of a W x H panorama (geometry.pano.sphere_from_pano's); NaN rows for pixels not
     finite or beyond sincos's range."""
     o, d = np.empty((q.shape[0], 3)), np.empty((q.shape[0], 3))
-    run_blocks(_unproject_blocks, q.shape[0], BLOCK, q, float(W), float(H), o, d, min_items=SHARE_FROM)
+    run_blocks(_unproject_blocks, q.shape[0], BLOCK, q, float(W), float(H), o, d, min_items=MIN_PARALLEL_ITEMS_FAST)
     return o, d

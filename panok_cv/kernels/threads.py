@@ -10,18 +10,20 @@ machine code cached like every kernel's, and any number of threads may call them
 
 Small calls run in the calling thread: handing work to a pool thread costs 45-160 us on the README's
 machine (its idle virtual processor woken), more than MIN_PARALLEL_ITEMS items take; kernels that take
-less time a point pass a larger ``min_items`` (measured in developer session 19, one thread against
-two in one process, ratios to cv2.fisheye.projectPoints: equirect's projection 0.14 against 0.58x at
-5000 points, 0.13 against 0.16x at 50 000; the rig's 0.75 against 0.89x at 5000, even at 10 000;
-kmeans-grid's at 5000 in two measurements 0.88 and 0.81x on one thread against 0.85 and 1.05x on two,
-its pose jacobian 1.15 and 1.11x against 0.94 and 1.29x: it keeps 4096). The thread count is numba's (``numba.get_num_threads()``:
-NUMBA_NUM_THREADS, or ``numba.set_num_threads``), so one setting governs every kernel."""
+less time a point pass a larger ``min_items`` (MIN_PARALLEL_ITEMS_FAST, or the rig's own). Measured in
+developer session 19, one thread against two in one process, ratios to cv2.fisheye.projectPoints:
+equirect's projection 0.14 against 0.58x at 5000 points, 0.13 against 0.16x at 50 000; the rig's 0.75
+against 0.89x at 5000, even at 10 000; kmeans-grid's at 5000 in two measurements 0.88 and 0.81x on one
+thread against 0.85 and 1.05x on two, its pose jacobian 1.15 and 1.11x against 0.94 and 1.29x: it keeps
+4096. The thread count is numba's (``numba.get_num_threads()``: NUMBA_NUM_THREADS, or
+``numba.set_num_threads``), so one setting governs every kernel."""
 import itertools
 from concurrent.futures import ThreadPoolExecutor
 
 import numba
 
 MIN_PARALLEL_ITEMS = 4096
+MIN_PARALLEL_ITEMS_FAST = 65_536   # for kernels of 10-40 ns a point (equirect's, dlt's)
 CHUNKS_PER_THREAD = 4
 _pool = None
 

@@ -17,6 +17,7 @@ from ..geometry import pano, rotation, point_on_ray_at_distance
 from ..kernels.pose import MAX_COORDINATE
 from ..maps import MapView, interpolated_map
 
+
 def rows_within(a, limit):
     """(...,) whether every entry of the last axis of a is finite and below limit in size (NaN compares
     false): the rule of the points and pixels a model takes (docs/conventions.md)."""
