@@ -352,6 +352,26 @@ def test_kmeans_grid_pose_kernel_equals_the_numpy_chain(fitted, rng):
     np.testing.assert_allclose(J[ok], J_numpy[ok, :, :6], rtol=1e-8, atol=1e-8 * np.abs(J_numpy[ok, :, :6]).max())
 
 
+def test_kmeans_grid_one_point_calls_reach_the_kernels(fitted, rng):
+    """A script that projects or unprojects one point a call: until the table is built each call goes the
+    node path (about 0.45 ms a call, 100x the kernels'); the table's rent-or-buy counts such a call as
+    NODE_PATH_CALL_POINTS, so the table is built within 64 calls, not 4096 (before: still the node path
+    after 64), and the answers of both paths are the same model's."""
+    from panok_cv.models.kmeans_grid import NODE_PATH_CALL_POINTS
+    m = fitted["kmeans-grid"].copy_with()
+    p = random_directions(rng, NODE_PATH_CALL_POINTS) * rng.uniform(0.8, 20.0, (NODE_PATH_CALL_POINTS, 1))
+    q_node = np.vstack([m.projectPoints(p[i:i + 1], jacobian=False)[0][:, 0] for i in range(len(p))])
+    assert "table_key" in m._cache                          # built, for these values
+    q_kernel = m.projectPoints(p, jacobian=False)[0][:, 0]
+    assert np.max(wrapped_pixel_error(q_node, q_kernel, m.image_size[0])) < 1e-9
+    u = m.copy_with()
+    rays_node = [u.unprojectPoints(q_kernel[i:i + 1]) for i in range(len(p))]
+    assert "table_key" in u._cache
+    o, d = u.unprojectPoints(q_kernel)
+    np.testing.assert_allclose(np.vstack([r[1] for r in rays_node]), d, atol=1e-12)
+    np.testing.assert_allclose(np.vstack([r[0] for r in rays_node]), o, atol=1e-12)
+
+
 @pytest.mark.parametrize("name", pk.model_names())
 def test_projectpoints_in_batch_blocks_equals_one_call(fitted, rng, name, monkeypatch):
     """projectPoints splits large calls into blocks of the model's batch_points (its working memory stays

@@ -52,6 +52,10 @@ BACKGROUND_WIDTHS = 2.0    # the correction fades beyond this many kernel widths
 FIXED_POINT_TOL = 1e-13    # rad: projection and unprojection iterate to this (3e-11 px)
 PROJECTION_ITERATIONS, UNPROJECTION_ITERATIONS = 50, 60   # at most (they take 2-3)
 TABLE_STEP_DEG = 1.0        # the lookup table's spacing in longitude and latitude (poles included)
+# A call on the node path (no table yet) costs about 0.45 ms before its points (the fixed point's numpy
+# steps; then 7-14 us a point): the table's rent-or-buy counts a call as at least this many points, so
+# that one-point calls build the table (0.12 s) after 64 of them, not after 4096 (2 s of calls)
+NODE_PATH_CALL_POINTS = 64
 
 
 def table_shape():
@@ -204,11 +208,12 @@ class KMeansGridModel(CameraModel):
         return grid_kernel.pose_jacobian(p, R, t, np.ascontiguousarray(dR), *self._kernel_table())
 
     def _table_if_reused(self, n):
-        """The table when it pays (base._worth_building: calls of 4096 points with the same values; a fit's
-        evaluations each have new values: they never build it); else None."""
+        """The table when it pays (base._worth_building: calls of 4096 points with the same values, a call
+        counted as NODE_PATH_CALL_POINTS at least; a fit's evaluations each have new values: they never
+        build it); else None."""
         if self._table_built():
             return self._cache["table"]
-        return self.table() if self._worth_building("table", n) else None
+        return self.table() if self._worth_building("table", max(n, NODE_PATH_CALL_POINTS)) else None
 
     def _field(self, v, derivative=False, node_weights=True):
         """(W (N, k) or None, t (N, 3), o (N, 3)[, dt/dv, do/dv (N, 3, 3)]) at directions v: the corners'
