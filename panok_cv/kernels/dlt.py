@@ -6,15 +6,15 @@ pixels' unit rays K^-1 (u, v, 1) / |K^-1 (u, v, 1)|."""
 import math
 
 import numpy as np
-from numba import njit
 
+from .jit import kernel
 from .pose import MAX_COORDINATE, chain_pose, projectable
 from .threads import MIN_PARALLEL_ITEMS_FAST, run_blocks
 
 BLOCK = 1024
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def _project_blocks(b0, b1, p, R, t, fx, fy, skew, cx, cy, q):
     for i in range(b0 * BLOCK, min(p.shape[0], b1 * BLOCK)):
         x0, x1, x2 = p[i, 0], p[i, 1], p[i, 2]
@@ -35,7 +35,7 @@ def project_world(p, R, t, K):
     return q
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def _jacobian_blocks(b0, b1, p, R, t, dR, fx, fy, skew, cx, cy, full, q, J):
     for i in range(b0 * BLOCK, min(p.shape[0], b1 * BLOCK)):
         p0, p1, p2 = p[i, 0], p[i, 1], p[i, 2]
@@ -65,7 +65,7 @@ def jacobian(p, R, t, dR, K, full):
     return q, J
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def _unproject_blocks(b0, b1, q, Kinv, o, d):
     for i in range(b0 * BLOCK, min(q.shape[0], b1 * BLOCK)):
         u, v = q[i, 0], q[i, 1]

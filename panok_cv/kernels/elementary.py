@@ -14,7 +14,8 @@ import math
 from fractions import Fraction
 
 import numpy as np
-from numba import njit
+
+from .jit import kernel
 
 ATAN_COEFFICIENTS = (1.0, -0.3333333333333312, 0.19999999999941018, -0.14285714279252076, 0.1111111074455775,
                      -0.09090896787175635, 0.07692044757287382, -0.06662943379594273, 0.05846804104101468,
@@ -79,7 +80,7 @@ def cos_coefficients():
     return economised([Fraction((-1) ** k, math.factorial(2 * k)) for k in range(20)], 7, Fraction(62, 100))
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def _atan_ratio(lo, hi):
     """atan(lo / hi) for 0 <= lo <= hi (0 / 0 -> 0, inf / inf -> pi / 4). One division, the argument
     reduced with it: z = lo / hi, or (lo - hi) / (lo + hi) = (a - 1) / (a + 1) above tan(pi/8), where
@@ -105,7 +106,7 @@ def _atan_ratio(lo, hi):
     return z * h + big * (0.25 * math.pi)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def atan2(y, x):
     """The angle of (x, y) in [-pi, pi], as C's atan2 (signed zeros included)."""
     if x != x or y != y:
@@ -119,7 +120,7 @@ def atan2(y, x):
     return math.copysign(r, y)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def sincos(x):
     """(sin x, cos x) for |x| < 1e5 (angles: the kernels' are within a few pi): x = k pi/2 + r with
     |r| <= pi/4 (Cody and Waite's two-part pi/2), the polynomials SIN_COEFFICIENTS and COS_COEFFICIENTS in

@@ -6,16 +6,16 @@ for a point at the head centre, as geometry.pano.pano_from_sphere, and for one t
 import math
 
 import numpy as np
-from numba import njit
 
 from . import pano
+from .jit import kernel
 from .pose import chain_pose, projectable
 from .threads import MIN_PARALLEL_ITEMS_FAST, run_blocks
 
 BLOCK = 1024
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def _project_blocks(b0, b1, p, R, t, W, H, q):
     """Block by block, stage by stage: the head-frame points, then each angle in a loop of its own over the
     block (those loops vectorise), then the pixels."""
@@ -46,7 +46,7 @@ def project_world(p, R, t, W, H):
     return q
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def _pose_jacobian_blocks(b0, b1, p, R, t, dR, W, H, J):
     """dq/d[rvec, tvec] per point: dq/dp_head (geometry.pano.pano_from_head's), chained through the pose."""
     ku0, kv0 = W / (2.0 * math.pi), H / math.pi
@@ -75,7 +75,7 @@ def pose_jacobian(p, R, t, dR, W, H):
     return project_world(p, R, t, W, H), J
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def _unproject_blocks(b0, b1, q, W, H, o, d):
     for i in range(b0 * BLOCK, min(q.shape[0], b1 * BLOCK)):
         d[i, 0], d[i, 1], d[i, 2] = pano.direction(q[i, 0], q[i, 1], W, H)

@@ -1,4 +1,8 @@
-"""How a kernel's per-point helpers are compiled.
+"""How the kernels are compiled: every one with the same options (``kernel``), its per-point helpers
+without reference counting (``helper``).
+
+``kernel``'s options (docs/kernels.md, "Compile options"): cached on disk, numpy's error model, and
+multiplies and adds contracted into fused instructions (FMA).
 
 numba counts references to every array it passes to a compiled function: a helper that takes arrays pays
 an atomic increment and decrement of each array's count at every call (inlined or not: numba's own
@@ -28,12 +32,21 @@ from numba.extending import intrinsic
 ROW_PAD = 8
 
 
+OPTIONS = dict(cache=True, error_model="numpy", fastmath={"contract"})
+
+
+def kernel(**options):
+    """numba.njit with the kernels' OPTIONS and these (nogil=True for the entry points threads run,
+    inline="always" for the small formulas)."""
+    return njit(**OPTIONS, **options)
+
+
 def helper(fn):
-    """A per-point helper (no array allocated inside): compiled, cached, without reference counting."""
-    return njit(cache=True, error_model="numpy", _nrt=False)(fn)
+    """A per-point helper (no array allocated inside): a kernel without reference counting."""
+    return kernel(_nrt=False)(fn)
 
 
-@njit(cache=True)
+@kernel()
 def scratch(rows, columns):
     """A block's scratch: rows x columns float64 (one column a point), each row ROW_PAD longer."""
     return np.empty((rows, columns + ROW_PAD))

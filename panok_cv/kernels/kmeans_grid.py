@@ -8,11 +8,10 @@ Newton's step in the table's coordinates (``_solve``), stage by stage over block
 import math
 
 import numpy as np
-from numba import njit
 
 from . import pano
 from .elementary import atan2
-from .jit import helper, prefetch, scratch
+from .jit import helper, kernel, prefetch, scratch
 from .pose import projectable
 from .threads import run_blocks
 
@@ -43,7 +42,7 @@ def line_aligned(a, line=64):
     return out
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def _coordinates(g0, g1, g2, n_lat, per_step):
     """The table coordinates (fu, fv) of the direction of g (any length): longitude and latitude in table
     steps (per_step = 1 / the step) from (-180, -90) deg, fv clipped into the last row of cells."""
@@ -52,7 +51,7 @@ def _coordinates(g0, g1, g2, n_lat, per_step):
     return fu, min(max(fv, 0.0), n_lat - 1 - 1e-9)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def _cell(fu, fv, n_lon, n_lat):
     """The cell at table coordinates (fu, fv) (fu in [-1, n_lon], as _coordinates gives to rounding): its
     row in cell_table and the position (f, g) inside it. The longitude wraps by a compare, not an integer
@@ -233,7 +232,7 @@ def _newton_step(S, m, n_lon, n_lat, step, tol):
     return left
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def _in_cell(value, slope_u, slope_v, cross, du, dv):
     """A bilinear table column at (f + du, g + dv) of the cell whose value, slopes and cross coefficient at
     (f, g) are given: exactly value + du d/dfu + dv d/dfv + d du dv."""
@@ -350,7 +349,7 @@ def _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iteratio
     _solve(S, hi - lo, False, cells, n_lon, n_lat, step, tol, max_iterations)
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def _project_blocks(b0, b1, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations, q):
     """project's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n = p.shape[0]
@@ -393,14 +392,14 @@ JAC_AT = 27             # 12 rows: dq/d(rvec, tvec), row u then row v
 CHAIN_ROWS = 39
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def _along(a, b, du0, du2, dv0, dv1, dv2):
     """A table column's gradient along v from its slopes a = d/dfu, b = d/dfv (rows 3 c + 1, 3 c + 2 of
     the table's reads): a du + b dv, du = (du0, 0, du2)."""
     return a * du0 + b * dv0, b * dv1, a * du2 + b * dv2
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def _pose_jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, q, J):
     """pose_jacobian's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks), stage by
     stage over each block's points: the fixed point, the table at it (gathers), the chain (vectorised),
@@ -509,7 +508,7 @@ def pose_jacobian(p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterati
     return q, J
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, origins, dirs):
     """unproject's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n = q.shape[0]

@@ -12,10 +12,9 @@ five inner samples allows it (``fill``); every other pixel is computed exactly b
 import math
 
 import numpy as np
-from numba import njit
 
 from . import pano
-from .jit import helper
+from .jit import helper, kernel
 from .rig import CELL_SAFETY
 from .threads import run_blocks
 
@@ -63,7 +62,7 @@ def _view_direction_at(x, y, equirect, Kinv, R, w, h):
     return _head_from_view(R, d0, d1, d2)
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def _cell_caps_blocks(b0, b1, X, Y, cx, cy, equirect, Kinv, R, w, h, caps):
     """cell_caps's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     row, width, eps = -1, -1.0, 0.0
@@ -99,7 +98,7 @@ def cell_caps(X, Y, cx, cy, equirect, Kinv, R, w, h):
     return caps
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def _near(u, ref, W):
     """u moved by whole panorama widths next to ref (W = 0: not a panorama coordinate)."""
     if W > 0.0:
@@ -107,7 +106,7 @@ def _near(u, ref, W):
     return u
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def _bilinear(fx, fy, a00, a10, a01, a11):
     return (1 - fy) * ((1 - fx) * a00 + fx * a10) + fy * ((1 - fx) * a01 + fx * a11)
 
@@ -180,7 +179,7 @@ def _fill_halves(u, v, xs, ys, ix, iy, W, last_x, last_y, mapx, mapy):
                        v[a, b], v[a, b + 1], v[a + 1, b], v[a + 1, b + 1], W)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def _horizontal(s, a, b):
     """The horizontal part of s[a, b] (x, z) as a unit vector and its length r (0, 0, 0 at a pole)."""
     r = math.sqrt(s[a, b, 0] * s[a, b, 0] + s[a, b, 2] * s[a, b, 2])
@@ -250,7 +249,7 @@ def _fill_directions(s, xs, ys, i0, j0, W, H, last_x, last_y, mapx, mapy):
             mapy[y, x] = pv
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def _fill_rows(b0, b1, samples, xs, ys, cell_ok, W, H, tolerance, smooth, panorama, mapx, mapy, filled):
     ncx, ncy = (len(xs) - 1) // 2, (len(ys) - 1) // 2
     for cy in range(b0, b1):
@@ -310,7 +309,7 @@ def _grid5(X0, X1):
     return X0, (X0 + Xm) // 2, Xm, (Xm + X1) // 2, X1
 
 
-@njit(cache=True, error_model="numpy")
+@kernel()
 def refine_pixels(filled, xs, ys):
     """The cells ``fill`` marked 2: (cy, cx) (M,), and their half cells' samples not on the cells' own
     3 x 3 grid: (x, y) (16 M,), per cell row by row of its 5 x 5 grid (``fill_refined`` reads them so)."""
@@ -328,7 +327,7 @@ def refine_pixels(filled, xs, ys):
     return cy.astype(np.int64), cx.astype(np.int64), x, y
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def _fill_refined_blocks(b0, b1, cy, cx, samples, extra, xs, ys, W, tolerance, mapx, mapy, filled):
     ncy, ncx = filled.shape
     u, v = np.empty((5, 5)), np.empty((5, 5))
@@ -375,7 +374,7 @@ def _cell_span(c, corners, n):
     return lo, (n if hi == n - 1 else hi)
 
 
-@njit(cache=True, error_model="numpy")
+@kernel()
 def unfilled_pixels(filled, xs, ys, w, h):
     """(x, y) (M,) int64: the pixels of the cells ``fill`` left (filled 0), row by row of cells."""
     ncy, ncx = filled.shape
@@ -400,14 +399,14 @@ def unfilled_pixels(filled, xs, ys, w, h):
     return x, y
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def scatter(mapx, mapy, x, y, q):
     """mapx[y, x], mapy[y, x] = q (M, 2) (memory-bound: one thread)."""
     for i in range(len(x)):
         mapx[y[i], x[i]], mapy[y[i], x[i]] = q[i, 0], q[i, 1]
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def _view_direction_blocks(b0, b1, x, y, equirect, Kinv, R, cos_lon, sin_lon, cos_lat, sin_lat, d):
     for i in range(b0 * DIRECTION_BLOCK, min(len(x), b1 * DIRECTION_BLOCK)):
         d[i, 0], d[i, 1], d[i, 2] = _view_direction(x[i], y[i], equirect, Kinv, R, cos_lon, sin_lon, cos_lat,

@@ -5,30 +5,30 @@ unit direction of a pixel of a W x H panorama."""
 import math
 
 import numpy as np
-from numba import njit
 
 from .elementary import atan2, sincos
+from .jit import kernel
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def pixel_u(s0, s2, W):
     """The column u of the direction s (its longitude; any length)."""
     return W * (atan2(s0, s2) / (2.0 * math.pi) + 0.5) - 0.5
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def pixel_v(s0, s1, s2, H):
     """The row v of the direction s (its latitude; any length)."""
     return H * (atan2(s1, math.sqrt(s0 * s0 + s2 * s2)) / math.pi + 0.5) - 0.5
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def pixel(s0, s1, s2, W, H):
     """The pixel (u, v) of the direction s (any length)."""
     return pixel_u(s0, s2, W), pixel_v(s0, s1, s2, H)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def direction(u, v, W, H):
     """The unit direction of the pixel (u, v); NaN where u or v is not finite or beyond sincos's range."""
     s_lon, c_lon = sincos(((u + 0.5) / W - 0.5) * (2.0 * math.pi))

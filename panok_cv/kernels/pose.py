@@ -1,7 +1,7 @@
 """The head-frame point of a room point, per point, compiled (numba): which points a kernel projects
 (``projectable``), and the pose's columns of a projection's jacobian: a model's kernel computes dq/dp_head
 (2 x 3) and ``chain_pose`` chains it through p_head = R p + t (rotation.chain_pose, per point)."""
-from numba import njit
+from .jit import kernel
 
 # m: a head-frame point with a coordinate beyond this, or not finite, projects to NaN in every model (its
 # pixel and jacobian rows; docs/conventions.md, "Points a model cannot project"): the squares of its norm,
@@ -9,14 +9,14 @@ from numba import njit
 MAX_COORDINATE = 1e150
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def projectable(x0, x1, x2):
     """Whether the head-frame point x has finite coordinates within MAX_COORDINATE (NaN compares false;
     no branch: the kernels' loops stay vectorised)."""
     return (abs(x0) < MAX_COORDINATE) & (abs(x1) < MAX_COORDINATE) & (abs(x2) < MAX_COORDINATE)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def chain_pose(J, i, a00, a01, a02, a10, a11, a12, dR, p0, p1, p2):
     """J[i, :, 0:6] = dq/d[rvec, tvec] from dq/dp_head = [[a00, a01, a02], [a10, a11, a12]] at the room point
     p: the tvec columns are dq/dp_head, rvec column k is dq/dp_head (dR_k p), dR[:, :, k] = dR/dr_k."""

@@ -16,11 +16,10 @@ owning camera's ray), and ``owner_cells`` / ``direction_cells`` (the cells' proo
 import math
 
 import numpy as np
-from numba import njit
 
 from .elementary import atan2, sincos
 from . import pano
-from .jit import helper, prefetch, scratch
+from .jit import helper, kernel, prefetch, scratch
 from .pose import projectable
 from .threads import run_blocks
 
@@ -42,7 +41,7 @@ def _to_camera(x0, x1, x2, k, C, A):
             a0 * A[k, 0, 2] + a1 * A[k, 1, 2] + a2 * A[k, 2, 2])
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def _bent(d0, d1, radial, theta, k0, k1):
     """The lens mismatch theta' = theta (1 + k0 + k1 theta^2) about the axis of the camera-frame direction d
     (radial = |d0, d1|, theta its angle off the axis): the unit direction (x, y, z)."""
@@ -182,7 +181,7 @@ def _camera_image(x0, x1, x2, k, image, sc, C, A, EA, M, K0, K1, B, axis, rho, r
     return image[k, 0] == 1.0
 
 
-@njit(cache=True, error_model="numpy")
+@kernel()
 def _general_bounds(C, B, rho, surely_cos):
     """_project_general's per-camera bounds: the centres' distances |c_k|, the stitch's angle asin(rho |B_k|),
     the seam margins' change per radian of S (2 / (1 - rho max |B_k|)), the angle within which k surely sees."""
@@ -307,7 +306,7 @@ def _through_pairs(x, pair_point, pair_cam, n_pairs, d, C, A, EA, K0, K1, B, rho
         d[4, t] = pano.pixel_v(d[0, t], d[1, t], d[2, t], H)
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def _project_blocks(b0, b1, n, p, R, T, count_owners, F, sure_cam, sure_r, cand, cand_seen, cand_r, cand_gap,
                     blind_r, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB,
                     rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, chosen, q, consistent):
@@ -482,7 +481,7 @@ UNBENT_STEP = 1e-15      # rad: _unbent's Newton iterates until its step is belo
 UNBENT_ITERATIONS = 40
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def _unbent_start(tp, k0, k1):
     """The lens mismatch inverted, its first part: theta with theta (1 + k0 + k1 theta^2) = tp from the
     series inverse x (1 - c x^2 + 3 c^2 x^4 - 12 c^3 x^6), x = tp / a, c = k1 / a, a = 1 + k0 (within 1e-3
@@ -501,7 +500,7 @@ def _unbent_start(tp, k0, k1):
     return th - step, step
 
 
-@njit(cache=True, error_model="numpy")
+@kernel()
 def _unbent_finish(th, step, tp, k0, k1):
     """_unbent_start's theta after Newton's steps until one is below UNBENT_STEP."""
     a = 1.0 + k0
@@ -513,7 +512,7 @@ def _unbent_finish(th, step, tp, k0, k1):
     return th
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def _unproject_blocks(b0, b1, q, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis,
                       rho2_BB, rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, owner,
                       origins, dirs):
@@ -597,7 +596,7 @@ def unproject(q, FD, dir_owner, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_
     return owner, origins, dirs
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def _regions_blocks(b0, b1, S, cams, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB, focal, lens_k1,
                     principal, sensor, surely_cos, view_cos, owner, margin):
     """regions's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
@@ -628,7 +627,7 @@ def regions(S, cams, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB,
     return owner, margin
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def _project_through_blocks(b0, b1, p, R, T, cams, C, A, EA, K0, K1, B, rho, W, H, q):
     """project_through's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n = p.shape[0]
@@ -667,7 +666,7 @@ CH_DW, CH_W, CH_Q, CH_BETA, CH_PJ, CH_PW = 46, 52, 55, 56, 57, 62   # what the c
 CHAIN_ROWS = 64
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def _jacobians_blocks(b0, b1, p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, W, H, intrinsics, J, Jc):
     """jacobians's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks), stage by stage
     over each block's points: the camera frame and the camera's constants (gathers), the angles, the
@@ -847,7 +846,7 @@ MAX_CANDIDATES = 4   # the most cameras of a cell's candidate masks (their level
 MAX_CELL_CAMERAS = 63   # the candidate masks' bits (and sure_cam's int8: -2 - k for k < 63)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def _cube_cell(d0, d1, d2, F):
     """The cube-map cell (F x F per face, 6 faces) holding the direction d (any length > 0): the face of
     its largest component, then the gnomonic coordinates of the other two."""
@@ -863,7 +862,7 @@ def _cube_cell(d0, d1, d2, F):
     return (face * F + i) * F + j
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def _face_direction(face, s, t):
     """The unit direction of gnomonic coordinates (s, t) on a cube face (_cube_cell's numbering)."""
     if face < 2:
@@ -876,7 +875,7 @@ def _face_direction(face, s, t):
     return x0 / n, x1 / n, x2 / n
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@kernel(inline="always")
 def _angle(a0, a1, a2, b0, b1, b2):
     """The angle between two directions (atan2 of cross and dot: accurate at every angle)."""
     c0, c1, c2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
@@ -899,7 +898,7 @@ def _cell_cap(cell, F):
     return c0, c1, c2, eps + CELL_SAFETY
 
 
-@njit(cache=True, error_model="numpy")
+@kernel()
 def _lens_lipschitz(theta_max, k0, k1):
     """How much the lens mismatch theta' = theta (1 + k0 + k1 theta^2) can stretch angles between directions
     within theta_max of the axis (inf beyond 2.8 rad): radially |1 + k0 + 3 k1 theta^2|, across
@@ -912,7 +911,7 @@ def _lens_lipschitz(theta_max, k0, k1):
     return max(radial, 1.0 + tc * (abs(k0) + abs(k1) * theta_max * theta_max))
 
 
-@njit(cache=True, error_model="numpy")
+@kernel()
 def _margin_lipschitz(axis, rho_B):
     """(n_cam, n_cam): L[j, m] bounds how fast the seam margin score_j - score_m changes per radian of the
     unit stitched direction S (docs/kernels.md, "Owner cells"): min(|a_j - a_m| + e_j + e_m, 2 / (1 - b)),
@@ -932,7 +931,7 @@ def _margin_lipschitz(axis, rho_B):
 
 
 
-@njit(cache=True, error_model="numpy")
+@kernel()
 def _proof_bounds(C, axis, rho_B, rho_far, surely_cos, view_cos):
     """The per-camera bounds the cell and cap proofs share: |c_k|; the sphere hit's stretch of angles
     (1 + b) / sqrt(1 - b^2), b = |rho B_k|; gfar_k, which turns an angle of S into one seen from c_k at the
@@ -999,7 +998,7 @@ def _outscored(j, sc, reach, X0, X1, X2, L, gfar, C, A, M, K0, K1, axis, rot_nor
     return bound
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def _owner_cells_blocks(b0, b1, F, depths, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB,
                         rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, sure_cam, sure_r,
                         cand, cand_seen, cand_r, cand_gap, blind_r):
@@ -1118,7 +1117,7 @@ def owner_cells(F, depths, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rh
     return sure_cam, sure_r, cand, cand_seen, cand_r, cand_gap, blind_r
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def _direction_cells_blocks(b0, b1, F, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_BB, rot_norm, focal,
                             lens_k1, principal, sensor, surely_cos, view_cos, owner):
     """direction_cells's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
@@ -1162,7 +1161,7 @@ def direction_cells(F, C, A, M, K0, K1, axis, rho_far, rho_B, rho_B_axis, rho2_B
     return owner
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def _cap_owners_blocks(b0, b1, caps, depth, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, rho_B_axis, rho2_BB,
                        rot_norm, focal, lens_k1, principal, sensor, surely_cos, view_cos, W, H, owner):
     """cap_owners's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
@@ -1259,7 +1258,7 @@ def cap_owners(caps, depth, C, A, EA, M, K0, K1, B, axis, rho, rho_far, rho_B, r
     return owner
 
 
-@njit(cache=True, error_model="numpy", nogil=True)
+@kernel(nogil=True)
 def _sure_cap_blocks(b0, b1, caps, depth, F, sure_cam, sure_r, owner):
     """sure_cap_cameras's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     for i in range(b0, b1):
