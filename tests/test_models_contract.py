@@ -352,11 +352,13 @@ def test_kmeans_grid_pose_kernel_equals_the_numpy_chain(fitted, rng):
     np.testing.assert_allclose(J[ok], J_numpy[ok, :, :6], rtol=1e-8, atol=1e-8 * np.abs(J_numpy[ok, :, :6]).max())
 
 
-def test_kmeans_grid_one_point_calls_reach_the_kernels(fitted, rng):
-    """A script that projects or unprojects one point a call: until the table is built each call goes the
-    node path (about 0.45 ms a call, 100x the kernels'); the table's rent-or-buy counts such a call as
-    NODE_PATH_CALL_POINTS, so the table is built within 64 calls, not 4096 (before: still the node path
-    after 64), and the answers of both paths are the same model's."""
+def test_kmeans_grid_small_calls_reach_the_kernels(fitted, rng):
+    """A script that projects or unprojects one point a call, or refines a pose through pose-jacobian
+    calls: until the table is built each call goes the node path (about 0.45 ms a call, 100x the
+    kernels'); the table's rent-or-buy counts such a call as NODE_PATH_CALL_POINTS at least, so the table
+    is built within 64 calls, not 4096 (before: still the node path after 64; pose-jacobian calls never
+    counted), and the answers of both paths are the same model's."""
+    from panok_cv.models.base import BUILD_AFTER_POINTS
     from panok_cv.models.kmeans_grid import NODE_PATH_CALL_POINTS
     m = fitted["kmeans-grid"].copy_with()
     p = random_directions(rng, NODE_PATH_CALL_POINTS) * rng.uniform(0.8, 20.0, (NODE_PATH_CALL_POINTS, 1))
@@ -370,6 +372,14 @@ def test_kmeans_grid_one_point_calls_reach_the_kernels(fitted, rng):
     o, d = u.unprojectPoints(q_kernel)
     np.testing.assert_allclose(np.vstack([r[1] for r in rays_node]), d, atol=1e-12)
     np.testing.assert_allclose(np.vstack([r[0] for r in rays_node]), o, atol=1e-12)
+    # a pose refined through repeated pose-jacobian calls (before: the node path's full chain, 1.5 ms a
+    # call of 20 points, for ever)
+    j = m.copy_with()
+    calls = [j.projectPoints(p[:20], jacobian="pose") for _ in range(BUILD_AFTER_POINTS // NODE_PATH_CALL_POINTS)]
+    assert "table_key" in j._cache
+    (q0, J0), (q1, J1) = calls[0], j.projectPoints(p[:20], jacobian="pose")
+    assert np.max(wrapped_pixel_error(q0[:, 0], q1[:, 0], m.image_size[0])) < 1e-9
+    np.testing.assert_allclose(J1, J0, rtol=1e-8, atol=1e-8 * np.abs(J0).max())
 
 
 @pytest.mark.parametrize("name", pk.model_names())

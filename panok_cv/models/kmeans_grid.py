@@ -195,12 +195,18 @@ class KMeansGridModel(CameraModel):
         return self._cache["kernel_args"] + (max_iterations,)
 
     def project_world(self, p_world, rvec=None, tvec=None, jacobian=False):
-        """As the base class; once the table is built (or pays at once: BUILD_AFTER_POINTS), without a
-        jacobian and with the pose jacobian in the compiled kernels (the pose applied there too:
-        kernels.kmeans_grid.project, pose_jacobian)."""
+        """As the base class; once the table is built (or pays: _table_if_reused), without a jacobian and
+        with the pose jacobian in the compiled kernels (the pose applied there too:
+        kernels.kmeans_grid.project, pose_jacobian). The pose jacobian's calls count toward the table
+        like the plain ones (a pose refined through repeated calls has the same intrinsics each time);
+        the full jacobian's intrinsics columns are the nodes' numpy chain."""
         p = np.asarray(p_world, dtype=np.float64)
-        if jacobian not in (False, "pose") or not (self._table_built() or len(p) >= BUILD_AFTER_POINTS):
-            return super().project_world(p_world, rvec, tvec, jacobian)   # project_head counts the call
+        if jacobian == "pose":
+            through_table = self._table_if_reused(len(p)) is not None
+        else:   # a plain call is counted by project_head on the node path
+            through_table = not jacobian and (self._table_built() or len(p) >= BUILD_AFTER_POINTS)
+        if not through_table:
+            return super().project_world(p_world, rvec, tvec, jacobian)
         R, dR, t = self._pose(rvec, tvec)
         p = np.ascontiguousarray(p).reshape(-1, 3)
         if not jacobian:
