@@ -227,9 +227,11 @@ class CameraModel:
         """cv2.projectPoints-style: -> (imagePoints (N,1,2) float64, jacobian (2N, 6 + n) or None).
 
         rvec, tvec default to the calibrated pose. Rows of the jacobian alternate u, v per point as in
-        OpenCV; columns are rvec (3), tvec (3), then the intrinsics. jacobian: True, "pose" or False.
-        Points the model cannot project come back NaN. Exact (each model's compiled kernel); memory
-        beyond the output stays constant in N.
+        OpenCV; columns are rvec (3), tvec (3), then the intrinsics. jacobian: True, "pose" or False:
+        pass False when only the pixels are wanted (a script that drops the jacobian, as many do with
+        cv2.projectPoints): the full jacobian of a model with many intrinsics costs far more than its
+        pixels (kmeans-grid with k nodes: 2 x (6 + 6 k) numbers a point). Points the model cannot project
+        come back NaN. Exact (each model's compiled kernel); memory beyond the output stays constant in N.
         """
         p = as_points(objectPoints, 3, "objectPoints")
         if not jacobian:
