@@ -167,16 +167,21 @@ class KMeansGridModel(CameraModel):
         """The lookup table (n_lat * n_lon, 6): direction correction and ray origin at each table node,
         the Gaussian field of the K-Means nodes' values sampled there (cached for the current values)."""
         if not self._table_built():
-            A, O = self._values()
-            W = self.node_weights(table_directions())
-            table = np.ascontiguousarray(np.hstack([W @ A, W @ O]))
-            n_lon, n_lat = table_shape()
-            cells = grid_kernel.cell_table(table, n_lon, n_lat)
-            self._cache["table"], self._cache["cells"] = table, cells
-            self._cache["kernel_args"] = (cells, n_lon, n_lat, np.deg2rad(TABLE_STEP_DEG), float(self.image_size[0]),
-                                          float(self.image_size[1]), FIXED_POINT_TOL)
-            self._cache["table_key"] = self.intrinsics.tobytes()
+            self._build_table()
         return self._cache["table"]
+
+    def _build_table(self):
+        """The table for the current values, its cells and the kernels' arguments after the points (the
+        cells, n_lon, n_lat, step, W, H, tol) into the cache."""
+        A, O = self._values()
+        W = self.node_weights(table_directions())
+        table = np.ascontiguousarray(np.hstack([W @ A, W @ O]))
+        n_lon, n_lat = table_shape()
+        cells = grid_kernel.cell_table(table, n_lon, n_lat)
+        self._cache["table"], self._cache["cells"] = table, cells
+        self._cache["kernel_args"] = (cells, n_lon, n_lat, np.deg2rad(TABLE_STEP_DEG), float(self.image_size[0]),
+                                      float(self.image_size[1]), FIXED_POINT_TOL)
+        self._cache["table_key"] = self.intrinsics.tobytes()
 
     def _table_built(self):
         """The table is built for the current values."""
@@ -188,38 +193,37 @@ class KMeansGridModel(CameraModel):
         before (the node-weight chain holds arrays of the block's size times the nodes)."""
         return 1 << 20 if self._table_built() else CameraModel.batch_points
 
-    def _kernel_table(self, max_iterations=PROJECTION_ITERATIONS):
-        """(the table's cells, n_lon, n_lat, step, W, H, tol, max_iterations): the kernels' arguments after
-        the points (the table built if it is not)."""
-        self.table()
-        return self._cache["kernel_args"] + (max_iterations,)
-
     def project_world(self, p_world, rvec=None, tvec=None, jacobian=False):
-        """As the base class; once the table is built (or pays: _table_if_reused), without a jacobian and
+        """As the base class; once the table is built (or pays: _kernel_args_if_reused), without a jacobian and
         with the pose jacobian in the compiled kernels (the pose applied there too:
         kernels.kmeans_grid.project, pose_jacobian). The pose jacobian's calls count toward the table
         like the plain ones (a pose refined through repeated calls has the same intrinsics each time);
         the full jacobian's intrinsics columns are the nodes' numpy chain."""
         p = np.asarray(p_world, dtype=np.float64)
-        if jacobian == "pose":
-            through_table = self._table_if_reused(len(p)) is not None
-        else:   # a plain call is counted by project_head on the node path
-            through_table = not jacobian and (self._table_built() or len(p) >= BUILD_AFTER_POINTS)
-        if not through_table:
+        if jacobian == "pose" or (not jacobian and len(p) >= BUILD_AFTER_POINTS):
+            args = self._kernel_args_if_reused(len(p))
+        elif not jacobian:   # a plain call on the node path is counted by project_head
+            args = self._cache["kernel_args"] if self._table_built() else None
+        else:
+            args = None
+        if args is None:
             return super().project_world(p_world, rvec, tvec, jacobian)
         R, dR, t = self._pose(rvec, tvec)
         p = np.ascontiguousarray(p).reshape(-1, 3)
         if not jacobian:
-            return grid_kernel.project(p, R, t, *self._kernel_table())
-        return grid_kernel.pose_jacobian(p, R, t, np.ascontiguousarray(dR), *self._kernel_table())
+            return grid_kernel.project(p, R, t, *args, PROJECTION_ITERATIONS)
+        return grid_kernel.pose_jacobian(p, R, t, np.ascontiguousarray(dR), *args, PROJECTION_ITERATIONS)
 
-    def _table_if_reused(self, n):
-        """The table when it pays (base._worth_building: calls of 4096 points with the same values, a call
-        counted as NODE_PATH_CALL_POINTS at least; a fit's evaluations each have new values: they never
-        build it); else None."""
-        if self._table_built():
-            return self._cache["table"]
-        return self.table() if self._worth_building("table", max(n, NODE_PATH_CALL_POINTS)) else None
+    def _kernel_args_if_reused(self, n):
+        """The kernels' arguments after the points (the table's cells, n_lon, n_lat, step, W, H, tol) when
+        the table is built or pays (base._worth_building: calls of 4096 points with the same values, a
+        call counted as NODE_PATH_CALL_POINTS at least; a fit's evaluations each have new values: they
+        never build it); else None."""
+        if not self._table_built():
+            if not self._worth_building("table", max(n, NODE_PATH_CALL_POINTS)):
+                return None
+            self._build_table()
+        return self._cache["kernel_args"]
 
     def _field(self, v, derivative=False, node_weights=True):
         """(W (N, k) or None, t (N, 3), o (N, 3)[, dt/dv, do/dv (N, 3, 3)]) at directions v: the corners'
@@ -273,10 +277,10 @@ class KMeansGridModel(CameraModel):
 
     def project_head(self, p_head, jacobian=False):
         p = np.asarray(p_head, dtype=np.float64)
-        table = None if jacobian else self._table_if_reused(len(p))
-        if table is not None:   # per point in the compiled kernel, through the table (0.1 s to build)
-            return grid_kernel.project(np.ascontiguousarray(p).reshape(-1, 3), IDENTITY, ZERO,
-                                       *self._cache["kernel_args"], PROJECTION_ITERATIONS)
+        args = None if jacobian else self._kernel_args_if_reused(len(p))
+        if args is not None:   # per point in the compiled kernel, through the table (0.1 s to build)
+            return grid_kernel.project(np.ascontiguousarray(p).reshape(-1, 3), IDENTITY, ZERO, *args,
+                                       PROJECTION_ITERATIONS)
         # few points, new values (a fit's evaluations): the same model per point, in numpy; the points the
         # kernels do not project (kernels.pose.projectable) solved as (0, 0, 1) instead, their answers NaN
         ok = rows_within(p.reshape(-1, 3), MAX_COORDINATE)
@@ -302,9 +306,9 @@ class KMeansGridModel(CameraModel):
 
     def unproject_head(self, q):
         q = np.asarray(q, dtype=np.float64)
-        if self._table_if_reused(len(q)) is not None:   # per pixel in the compiled kernel, through the table
-            return grid_kernel.unproject(np.ascontiguousarray(q).reshape(-1, 2), *self._cache["kernel_args"],
-                                         UNPROJECTION_ITERATIONS)
+        args = self._kernel_args_if_reused(len(q))
+        if args is not None:   # per pixel in the compiled kernel, through the table
+            return grid_kernel.unproject(np.ascontiguousarray(q).reshape(-1, 2), *args, UNPROJECTION_ITERATIONS)
         ok = rows_within(pano.lonlat_from_pano(q.reshape(-1, 2), self.image_size), SINCOS_MAX)   # as the kernel
         d = pano.sphere_from_pano(np.where(ok[:, None], q.reshape(-1, 2), 0.0), self.image_size, radius=1.0)
         v = d
