@@ -26,8 +26,8 @@ from .threads import run_blocks
 NOT_SEEN = -3.0
 HALF_PI_LESS_ONE = 0.5 * math.pi - 1.0
 BLOCK = 256   # points per block: its steps run stage by stage over the block
-SHARE_FROM = 10_000   # points: a smaller projection, jacobian or unprojection runs on one thread (5000: 0.75x cv2 on
-                      # one thread, 0.89x on two; its pose jacobian 1.12x and 1.49x)
+SHARE_FROM = 10_000   # points: a smaller projection, jacobian or unprojection runs on one thread (measured:
+                      # kernels/threads.py; the pose jacobian at 5000 1.12x cv2 on one thread, 1.49x on two)
 
 
 # The steps of a point through camera k, each written once; _through composes them for one point, and
