@@ -72,3 +72,26 @@ def test_sincos_within_two_ulp_and_1e16_of_the_c_library(rng):
         for bad in (np.nan, np.inf, -np.inf, elementary.SINCOS_MAX, -1e300):   # beyond its range too
             assert np.all(np.isnan(_sincos_all(np.array([bad]))))
     assert np.all(np.isfinite(_sincos_all(np.nextafter(elementary.SINCOS_MAX, 0) * np.array([-1.0, 1.0]))))
+
+
+@njit(error_model="numpy")
+def _exp_all(x):
+    out = np.empty(len(x))
+    for i in range(len(x)):
+        out[i] = elementary.exp(x[i])
+    return out
+
+
+def test_exp_within_two_ulp_of_the_c_library(rng):
+    """exp over its whole range (EXP_MIN .. EXP_MAX), densely near 0 (the Gaussian weights' exponents
+    of kmeans-grid's jacobian), at the reduction's boundaries (odd multiples of ln 2 / 2) and its
+    special values: 0 below the range, inf above, NaN in NaN out, exp(0) = 1 exactly."""
+    half_ln2 = np.log(2.0) / 2
+    x = np.concatenate([rng.uniform(-40.0, 0.0, 300_000), rng.uniform(elementary.EXP_MIN, elementary.EXP_MAX, 100_000),
+                        -(10.0 ** rng.uniform(-300, 0, 1000)), np.arange(-41, 42, 2) * half_ln2,
+                        np.nextafter(np.arange(-41, 42, 2) * half_ln2, np.inf), [elementary.EXP_MIN, elementary.EXP_MAX]])
+    assert np.max(ulp_error(_exp_all(x), np.exp(x))) <= 2.0
+    assert _exp_all(np.array([0.0, -0.0])).tolist() == [1.0, 1.0]
+    special = _exp_all(np.array([np.nan, -np.inf, np.nextafter(elementary.EXP_MIN, -np.inf), -1e300,
+                                 np.inf, np.nextafter(elementary.EXP_MAX, np.inf), 1e300]))
+    assert np.isnan(special[0]) and special[1:4].tolist() == [0.0] * 3 and special[4:].tolist() == [np.inf] * 3

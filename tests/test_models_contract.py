@@ -6,7 +6,9 @@ import pytest
 
 import panok_cv as pk
 from panok_cv.geometry import wrapped_pixel_error
+from panok_cv.kernels import kmeans_grid as grid_kernel
 from panok_cv.models.base import CameraModel
+from panok_cv.models.kmeans_grid import PROJECTION_ITERATIONS
 from conftest import random_directions, seam_and_pole_directions
 
 
@@ -338,18 +340,29 @@ def test_kmeans_grid_kernels_solve_their_fixed_points_to_rounding(fitted, rng):
     assert np.max(np.abs(q_kernel[:, 1] - q_numpy[:, 1])) < 3e-11
 
 
-def test_kmeans_grid_pose_kernel_equals_the_numpy_chain(fitted, rng):
-    """Through its built table kmeans-grid projects room points and their pose jacobian in the compiled
-    kernels (kernels.kmeans_grid.project, pose_jacobian): the numpy chain's pixels and pose columns."""
+def test_kmeans_grid_kernels_equal_the_numpy_chain(fitted, rng):
+    """Through its built table kmeans-grid projects room points, their pose jacobian and their full one
+    in the compiled kernels (kernels.kmeans_grid.project, jacobian): the numpy chain's pixels and every
+    column (the nodes' t and o columns: their Gaussian weights at the cell's corners, bilinearly), points
+    at the seam and the poles among them."""
     m = fitted["kmeans-grid"].copy_with()
     m.table()
     p = np.vstack([random_directions(rng, 2000) * rng.uniform(0.8, 20.0, (2000, 1)), seam_and_pole_directions() * 3.0])
     q_numpy, J_numpy = CameraModel.project_world(m, p, jacobian=True)
+    R, dR, t = m._pose()
+    q_full, J_full = grid_kernel.jacobian(p, R, t, dR, *m._cache["kernel_args"], PROJECTION_ITERATIONS,
+                                          *m._cache["weight_args"], True)
     q, J = m.project_world(p, jacobian="pose")
     assert np.max(wrapped_pixel_error(q, q_numpy, m.image_size[0])) < 1e-9
+    assert np.max(wrapped_pixel_error(q_full, q_numpy, m.image_size[0])) < 1e-9
     assert np.max(wrapped_pixel_error(m.project_world(p), q_numpy, m.image_size[0])) < 1e-9
     ok = np.all(np.isfinite(J_numpy), axis=(1, 2))
+    assert ok.sum() == len(p) and J_full.shape == J_numpy.shape == (len(p), 2, 6 + m.n_intrinsics)
     np.testing.assert_allclose(J[ok], J_numpy[ok, :, :6], rtol=1e-8, atol=1e-8 * np.abs(J_numpy[ok, :, :6]).max())
+    np.testing.assert_allclose(J_full[:, :, :6], J, rtol=0, atol=0)
+    intrinsics = J_numpy[:, :, 6:]
+    np.testing.assert_allclose(J_full[:, :, 6:], intrinsics, rtol=1e-8, atol=1e-8 * np.abs(intrinsics).max())
+    np.testing.assert_allclose(m.project_world(p, jacobian=True)[1], J_full, rtol=0, atol=0)
 
 
 def test_kmeans_grid_small_calls_reach_the_kernels(fitted, rng):

@@ -9,13 +9,17 @@ where atan(z) = z h(z^2) with h the degree-11 polynomial ATAN_COEFFICIENTS (deri
 Taylor series of atan(sqrt t) / sqrt t, economised on [0, 0.172] by Chebyshev in exact rational
 arithmetic, ``atan_coefficients``). Within 3 ulp of numpy's arctan2 (tests/test_kernels_elementary.py);
 signed zeros as C's atan2; NaN in, NaN out.
+
+``exp(x)``: x = k ln 2 + r with |r| <= ln 2 / 2 (ln 2 in two parts), exp(r) by its Taylor polynomial of
+degree 13 (``EXP_COEFFICIENTS``), 2^k made from its exponent bits (jit.float_from_bits); for EXP_MIN <= x
+<= EXP_MAX, 0 below, inf above. Within 2 ulp of numpy's exp.
 """
 import math
 from fractions import Fraction
 
 import numpy as np
 
-from .jit import kernel
+from .jit import float_from_bits, kernel
 
 ATAN_COEFFICIENTS = (1.0, -0.3333333333333312, 0.19999999999941018, -0.14285714279252076, 0.1111111074455775,
                      -0.09090896787175635, 0.07692044757287382, -0.06662943379594273, 0.05846804104101468,
@@ -28,9 +32,17 @@ PIO2_HI = 1.5707963267341256
 PIO2_LO = 6.077100506506192e-11
 TWO_OVER_PI = 0.6366197723675814
 SINCOS_MAX = 1e5          # sincos's range: |k| < 2^20 keeps k PIO2_HI exact
+# ln 2 = LN2_HI + LN2_LO: LN2_HI has 32 significant bits, so k LN2_HI is exact for |k| < 2^21
+LN2_HI = 0.6931471803691238
+LN2_LO = 1.9082149292705877e-10
+EXP_MIN, EXP_MAX = -708.0, 709.0   # exp's range: its 2^k then a normal number (-1021 <= k <= 1023)
+# exp(r) on |r| <= ln 2 / 2: its Taylor polynomial of degree 13, 1 / k! rounded once (the next term is below
+# 4e-18 there, a fiftieth of an ulp)
+EXP_COEFFICIENTS = tuple(float(Fraction(1, math.factorial(k))) for k in range(14))
 _C0, _C1, _C2, _C3, _C4, _C5, _C6, _C7, _C8, _C9, _C10, _C11 = ATAN_COEFFICIENTS
 _S0, _S1, _S2, _S3, _S4, _S5, _S6 = SIN_COEFFICIENTS
 _K0, _K1, _K2, _K3, _K4, _K5, _K6, _K7 = COS_COEFFICIENTS
+_E0, _E1, _E2, _E3, _E4, _E5, _E6, _E7, _E8, _E9, _E10, _E11, _E12, _E13 = EXP_COEFFICIENTS
 
 
 def economised(taylor, degree, bound):
@@ -148,3 +160,29 @@ def sincos(x):
     odd = quadrant == 1.0 or quadrant == 3.0
     s_abs, c_abs = (cr if odd else sr), (sr if odd else cr)
     return (-s_abs if quadrant >= 2.0 else s_abs), (-c_abs if quadrant == 1.0 or quadrant == 2.0 else c_abs)
+
+
+@kernel(inline="always")
+def exp(x):
+    """e^x: 2^k exp(r), x = k ln 2 + r, |r| <= ln 2 / 2; branch-free, vectorises. For EXP_MIN <= x <=
+    EXP_MAX (e^x from 3.3e-308 to 8.2e307); 0 below, inf above (the last 0.8 of the float64 range at
+    either end left out: the kernels' exponents are the Gaussian weights', at most 0); NaN in, NaN out."""
+    y = EXP_MIN if x < EXP_MIN else EXP_MAX if x > EXP_MAX else x    # (NaN stays NaN)
+    k = np.floor(y * (1.0 / math.log(2.0)) + 0.5)
+    r = (y - k * LN2_HI) - k * LN2_LO
+    h = _E13 * r + _E12
+    h = h * r + _E11
+    h = h * r + _E10
+    h = h * r + _E9
+    h = h * r + _E8
+    h = h * r + _E7
+    h = h * r + _E6
+    h = h * r + _E5
+    h = h * r + _E4
+    h = h * r + _E3
+    h = h * r + _E2
+    h = h * r + _E1
+    h = h * r + _E0
+    two_k = float_from_bits((np.int64(k if k == k else 0.0) + 1023) << 52)
+    value = h * two_k
+    return 0.0 if x < EXP_MIN else math.inf if x > EXP_MAX else value

@@ -79,6 +79,18 @@ def prefetch(typingctx, array, index):
     return types.void(array, index), codegen
 
 
+@intrinsic
+def float_from_bits(typingctx, bits):
+    """The float64 whose IEEE-754 bits are the int64 bits (a reinterpretation, no conversion: the
+    compiler's bitcast, which vectorises; elementary.exp builds its 2^k with it)."""
+    if not isinstance(bits, types.Integer) or bits.bitwidth != 64:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+    return types.float64(bits), codegen
+
+
 def drop_stale_caches(sources, cache):
     """Delete the numba caches (``*.nbi``, ``*.nbc``) in the folder ``cache`` unless the kernels' sources
     (the ``*.py`` files in the folder ``sources``) are as they were when the stamp file beside them was

@@ -3,14 +3,14 @@ direction correction t(v) read bilinearly from the model's lookup table (KMeansG
 TABLE_STEP_DEG in longitude and latitude, longitude wrapping, the poles' rows included), here in its
 cells' form (``cell_table``: each cell's bilinear polynomial per column, one row a cell), the direction
 v = normalize(p - o(v)) (``_directions``), the pixel q = pano(v + t(v)); ``project`` and
-``pose_jacobian`` take room points and the pose, ``unproject`` pixels. Both fixed points are solved by
+``jacobian`` (the pose's columns, or all) take room points and the pose, ``unproject`` pixels. Both fixed points are solved by
 Newton's step in the table's coordinates (``_solve``), stage by stage over blocks of points."""
 import math
 
 import numpy as np
 
 from . import pano
-from .elementary import atan2
+from .elementary import atan2, exp
 from .jit import helper, kernel, prefetch, scratch
 from .pose import projectable
 from .threads import run_blocks
@@ -389,7 +389,8 @@ POINT_AT = 18           # 3 rows: the room point p
 GAP_AT = 21             # 3 rows: g = x - o(v)
 SUM_AT = 24             # 3 rows: s = v + t(v)
 JAC_AT = 27             # 12 rows: dq/d(rvec, tvec), row u then row v
-CHAIN_ROWS = 39
+PANO_AT = 39            # 5 rows: the panorama pixel's jacobian at s, du/ds (0, 2) and dv/ds (0, 1, 2) (du/ds1 = 0)
+CHAIN_ROWS = 44
 
 
 @kernel(inline="always")
@@ -399,14 +400,73 @@ def _along(a, b, du0, du2, dv0, dv1, dv2):
     return a * du0 + b * dv0, b * dv1, a * du2 + b * dv2
 
 
+@helper
+def _node_weights(u0, u1, u2, nodes, width2, e_bg, e):
+    """e[:k] = the k K-Means nodes' normalised Gaussian weights at the unit direction u, as
+    KMeansGridModel.node_weights: exp(u . n_j / s^2) over their sum and the background's exp(e_bg), each
+    exponent less the largest (no overflow). Loops of their own (the exponentials vectorise: elementary.exp)
+    and the sum in four parts (one sum waits on each addition in turn)."""
+    k = nodes.shape[0]
+    top = e_bg
+    for j in range(k):
+        e[j] = (u0 * nodes[j, 0] + u1 * nodes[j, 1] + u2 * nodes[j, 2]) / width2
+        top = max(top, e[j])
+    for j in range(k):
+        e[j] = exp(e[j] - top)
+    s0, s1, s2, s3 = exp(e_bg - top), 0.0, 0.0, 0.0
+    for j in range(0, k - 3, 4):
+        s0, s1, s2, s3 = s0 + e[j], s1 + e[j + 1], s2 + e[j + 2], s3 + e[j + 3]
+    for j in range(k - k % 4, k):
+        s0 += e[j]
+    total = (s0 + s1) + (s2 + s3)
+    for j in range(k):
+        e[j] /= total
+
+
+@helper
+def _intrinsic_columns(S, D, m, Jb, n_lon, n_lat, directions, nodes, width2, e_bg, e, w):
+    """The intrinsics' columns of m points' jacobians (Jb[:, :, 6:], node j's six at 6 + 6 j: t_j's
+    three, o_j's three), from the chain's rows: the table is linear in the nodes' values, t(v) = sum_j
+    W_j(v) t_j and o(v) = sum_j W_j(v) o_j with W(v) the nodes' weights at the four corners of v's cell
+    (directions: the table's nodes), bilinearly; so dq/dt_j = J_pano(s) W_j(v) and dq/do_j = -dq/dp
+    W_j(v) (v = normalize(p - o(v)) moves with o as with -p). Per point: its 4 k exponentials."""
+    k = nodes.shape[0]
+    for j in range(m):
+        c, f, g = _cell(S[OUT_F, j], S[OUT_F + 1, j], n_lon, n_lat)
+        row, col = c // n_lon, c % n_lon
+        east = col + 1 if col + 1 < n_lon else 0
+        for i in range(k):
+            w[i] = 0.0
+        for corner in range(4):     # the order of KMeansGridModel.table_cells: (i, j), (i + 1, j), (i, j + 1), (i + 1, j + 1)
+            node = (row + corner // 2) * n_lon + (east if corner % 2 else col)
+            bilinear = (f if corner % 2 else 1.0 - f) * (g if corner // 2 else 1.0 - g)
+            _node_weights(directions[node, 0], directions[node, 1], directions[node, 2], nodes, width2, e_bg, e)
+            for i in range(k):
+                w[i] += bilinear * e[i]
+        ok = S[VALID, j] == 1.0
+        for r in range(2):
+            x0, x1, x2 = (D[PANO_AT, j], 0.0, D[PANO_AT + 1, j]) if r == 0 else \
+                (D[PANO_AT + 2, j], D[PANO_AT + 3, j], D[PANO_AT + 4, j])
+            o = JAC_AT + 6 * r + 3      # dq/dp: the tvec columns
+            y0, y1, y2 = -D[o, j], -D[o + 1, j], -D[o + 2, j]
+            for i in range(k):
+                wi = w[i] if ok else np.nan
+                at = 6 + 6 * i
+                Jb[j, r, at], Jb[j, r, at + 1], Jb[j, r, at + 2] = x0 * wi, x1 * wi, x2 * wi
+                Jb[j, r, at + 3], Jb[j, r, at + 4], Jb[j, r, at + 5] = y0 * wi, y1 * wi, y2 * wi
+
+
 @kernel(nogil=True)
-def _pose_jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, q, J):
-    """pose_jacobian's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks), stage by
-    stage over each block's points: the fixed point, the table at it (gathers), the chain (vectorised),
-    the pixels."""
+def _jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, directions, nodes,
+                     width2, e_bg, q, J):
+    """jacobian's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks), stage by stage
+    over each block's points: the fixed point, the table at it (gathers), the chain (vectorised), the
+    pixels, and with J's intrinsics columns (J.shape[2] > 6) the nodes' weights."""
     n = p.shape[0]
     S = scratch(SCRATCH_ROWS, BLOCK)
     D = scratch(CHAIN_ROWS, BLOCK)
+    full = J.shape[2] > 6
+    exps, weights = np.empty(nodes.shape[0] if full else 0), np.empty(nodes.shape[0] if full else 0)
     fu, fv = W / (2.0 * math.pi), H / math.pi
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
@@ -458,6 +518,8 @@ def _pose_jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, 
             a_p = fv / (hxz * (hxz2 + s1 * s1))
             pu0, pu2 = fu * s2 / hxz2, -fu * s0 / hxz2
             pv0, pv1, pv2 = -s0 * s1 * a_p, hxz2 * a_p, -s2 * s1 * a_p
+            D[PANO_AT, j], D[PANO_AT + 1, j] = pu0, pu2
+            D[PANO_AT + 2, j], D[PANO_AT + 3, j], D[PANO_AT + 4, j] = pv0, pv1, pv2
             # dR_k p (column k), for dq/drvec_k
             P0, P1, P2 = D[POINT_AT, j], D[POINT_AT + 1, j], D[POINT_AT + 2, j]
             r00 = dR[0, 0, 0] * P0 + dR[0, 1, 0] * P1 + dR[0, 2, 0] * P2
@@ -491,20 +553,26 @@ def _pose_jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, 
         for j in range(m):
             ok = S[VALID, j] == 1.0                              # else NaN rows: a point that is not projectable
             qb[j, 0], qb[j, 1] = (S[FU, j], S[FV, j]) if ok else (np.nan, np.nan)
-            for e in range(6):
-                Jb[j, 0, e] = D[JAC_AT + e, j] if ok else np.nan
-                Jb[j, 1, e] = D[JAC_AT + 6 + e, j] if ok else np.nan
+            for c in range(6):
+                Jb[j, 0, c] = D[JAC_AT + c, j] if ok else np.nan
+                Jb[j, 1, c] = D[JAC_AT + 6 + c, j] if ok else np.nan
+        if full:
+            _intrinsic_columns(S, D, m, Jb, n_lon, n_lat, directions, nodes, width2, e_bg, exps, weights)
 
 
-def pose_jacobian(p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations):
-    """(q (N, 2), d q / d(rvec, tvec) (N, 2, 6)) of points p (N, 3) (head frame R p + T; dR (3, 3, 3),
-    [i, j, k] = dR_ij / dr_k): KMeansGridModel.project_head's analytic chain per point, dq/dp =
-    J_pano(v + t) (I + dt/dv) (I + N do/dv)^-1 N, N = (I - v v^T) / |p - o|, with t, o and their slopes
-    from the table's bilinear cell, then the pose."""
+def jacobian(p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, directions, nodes, width2, e_bg, full):
+    """(q (N, 2), J) of points p (N, 3) (head frame R p + T; dR (3, 3, 3), [i, j, k] = dR_ij / dr_k): J =
+    d q / d(rvec, tvec) (N, 2, 6), and with full the intrinsics' columns after them (N, 2, 6 + 6 k: the
+    k nodes' t then o, KMeansGridModel.intrinsic_names' order; _intrinsic_columns). KMeansGridModel.
+    project_head's analytic chain per point, dq/dp = J_pano(v + t) (I + dt/dv) (I + N do/dv)^-1 N, N =
+    (I - v v^T) / |p - o|, with t, o and their slopes from the table's bilinear cell, then the pose.
+    directions, nodes, width2, e_bg: the table's node directions, the K-Means nodes, the kernel width squared
+    and the background's exponent (KMeansGridModel.node_weights)."""
     n = p.shape[0]
     q = np.empty((n, 2))
-    J = np.empty((n, 2, 6))
-    run_blocks(_pose_jacobian_blocks, n, BLOCK, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, q, J)
+    J = np.empty((n, 2, 6 + 6 * nodes.shape[0] if full else 6))
+    run_blocks(_jacobian_blocks, n, BLOCK, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations,
+               directions, nodes, width2, e_bg, q, J)
     return q, J
 
 

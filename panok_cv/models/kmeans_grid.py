@@ -172,7 +172,8 @@ class KMeansGridModel(CameraModel):
 
     def _build_table(self):
         """The table for the current values, its cells and the kernels' arguments after the points (the
-        cells, n_lon, n_lat, step, W, H, tol) into the cache."""
+        cells, n_lon, n_lat, step, W, H, tol; the jacobian's node weights': the table's directions, the
+        nodes, s^2 and the background's exponent) into the cache."""
         A, O = self._values()
         W = self.node_weights(table_directions())
         table = np.ascontiguousarray(np.hstack([W @ A, W @ O]))
@@ -181,6 +182,9 @@ class KMeansGridModel(CameraModel):
         self._cache["table"], self._cache["cells"] = table, cells
         self._cache["kernel_args"] = (cells, n_lon, n_lat, np.deg2rad(TABLE_STEP_DEG), float(self.image_size[0]),
                                       float(self.image_size[1]), FIXED_POINT_TOL)
+        s2 = self.kernel_width ** 2   # the full jacobian's node weights, as node_weights
+        self._cache["weight_args"] = (table_directions(), np.ascontiguousarray(self.nodes), s2,
+                                      np.cos(BACKGROUND_WIDTHS * self.kernel_width) / s2)
         self._cache["table_key"] = self.intrinsics.tobytes()
 
     def _table_built(self):
@@ -194,25 +198,24 @@ class KMeansGridModel(CameraModel):
         return 1 << 20 if self._table_built() else CameraModel.batch_points
 
     def project_world(self, p_world, rvec=None, tvec=None, jacobian=False):
-        """As the base class; once the table is built (or pays: _kernel_args_if_reused), without a jacobian and
-        with the pose jacobian in the compiled kernels (the pose applied there too:
-        kernels.kmeans_grid.project, pose_jacobian). The pose jacobian's calls count toward the table
-        like the plain ones (a pose refined through repeated calls has the same intrinsics each time);
-        the full jacobian's intrinsics columns are the nodes' numpy chain."""
+        """As the base class; once the table is built (or pays: _kernel_args_if_reused) in the compiled
+        kernels, the pose applied there too (kernels.kmeans_grid.project, jacobian): the pixels, the pose
+        jacobian and the full one. Calls with a jacobian count toward the table like the plain ones (a
+        pose refined through repeated calls has the same intrinsics each time; a fit's evaluations each
+        have new values, so its jacobians stay the nodes' numpy chain, project_head)."""
         p = np.asarray(p_world, dtype=np.float64)
-        if jacobian == "pose" or (not jacobian and len(p) >= BUILD_AFTER_POINTS):
+        if jacobian or len(p) >= BUILD_AFTER_POINTS:
             args = self._kernel_args_if_reused(len(p))
-        elif not jacobian:   # a plain call on the node path is counted by project_head
+        else:   # a plain call on the node path is counted by project_head
             args = self._cache["kernel_args"] if self._table_built() else None
-        else:
-            args = None
         if args is None:
             return super().project_world(p_world, rvec, tvec, jacobian)
         R, dR, t = self._pose(rvec, tvec)
         p = np.ascontiguousarray(p).reshape(-1, 3)
         if not jacobian:
             return grid_kernel.project(p, R, t, *args, PROJECTION_ITERATIONS)
-        return grid_kernel.pose_jacobian(p, R, t, np.ascontiguousarray(dR), *args, PROJECTION_ITERATIONS)
+        return grid_kernel.jacobian(p, R, t, np.ascontiguousarray(dR), *args, PROJECTION_ITERATIONS,
+                                    *self._cache["weight_args"], jacobian != "pose")
 
     def _kernel_args_if_reused(self, n):
         """The kernels' arguments after the points (the table's cells, n_lon, n_lat, step, W, H, tol) when
