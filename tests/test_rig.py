@@ -270,8 +270,9 @@ def test_beyond_a_cameras_view_limit_nothing_lands_on_its_sensor(head, tmp_path)
 
 @pytest.mark.parametrize("head", ["ladybug2", "ladybug5p", "eight"])
 def test_compiled_full_jacobian_against_central_differences(head, tmp_path):
-    """kernels.rig.jacobians: every column (pose, each camera's rotation, centre and lens, the head scale,
-    the inverse radius) against central differences of the projection, on heads whose cameras are
+    """kernels.rig.jacobians and full_jacobian (which places each point's camera columns in the model's
+    vector): every column (pose, each camera's rotation, centre and lens, the head scale, the inverse
+    radius) against central differences of the projection, on heads whose cameras are
     turned, moved and bent well beyond a factory's (0.5 deg, 5 mm, 2 %), at 0.6 m to 40 m, sphere 4 m."""
     from panok_cv.geometry import pano
     from panok_cv.heads import load_head

@@ -840,6 +840,42 @@ def jacobians(p, R, T, dR, cams, C, A, EA, dEA, K0, K1, B, rho, W, H, intrinsics
     return J, Jc
 
 
+@kernel(nogil=True)
+def _full_jacobian_blocks(b0, b1, J, Jc, cams, per_camera, scale_column, rho_column, nominal_centres, out):
+    """full_jacobian's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
+    n = J.shape[0]
+    for block in range(b0, b1):
+        for i in range(block * BLOCK, min(n, (block + 1) * BLOCK)):
+            k = cams[i]
+            for r in range(2):
+                row = out[i, r]
+                if k < 0:
+                    row[:] = np.nan
+                    continue
+                row[:] = 0.0
+                for c in range(6):
+                    row[c] = J[i, r, c]
+                for c in range(per_camera):
+                    row[6 + per_camera * k + c] = Jc[i, r, c]
+                moves = 0.0
+                for c in range(3):
+                    moves += (Jc[i, r, JAC_CENTRE + c] + Jc[i, r, JAC_ORIGIN + c]) * nominal_centres[k, c]
+                row[6 + scale_column] = moves
+                row[6 + rho_column] = Jc[i, r, JAC_RHO]
+
+
+def full_jacobian(J, Jc, cams, per_camera, scale_column, rho_column, nominal_centres, n_intrinsics):
+    """d(u, v)/d(rvec, tvec, intrinsics) (N, 2, 6 + n_intrinsics) from jacobians' two answers: the pose's
+    columns, then each point's camera's first per_camera columns (rotation, centre, lens: the model's
+    per-camera parameters, in that order, camera k's at per_camera k), the head scale's (scale_column:
+    the centre's and the stitch origin's columns along the camera's nominal centre, which the scale
+    multiplies) and the inverse radius' (rho_column); zeros elsewhere, NaN rows where cams < 0."""
+    out = np.empty((J.shape[0], 2, 6 + n_intrinsics))
+    run_blocks(_full_jacobian_blocks, J.shape[0], BLOCK, J, Jc, cams, per_camera, scale_column, rho_column,
+               nominal_centres, out)
+    return out
+
+
 # ---- owner cells: which cameras can own the points of a cube-map cell of directions, proven per cell ----
 CELL_SAFETY = 1e-9   # rad and score units added to every bound of the cell proofs (rounding)
 MAX_CANDIDATES = 4   # the most cameras of a cell's candidate masks (their levels: at most 4, 3, 2, 1)

@@ -550,25 +550,6 @@ class LadybugRigModel(CameraModel):
         q, J = self.project_world(p_head, ZERO, ZERO, jacobian=True)   # the head pose: d/dt = d/dp_head
         return q, J[:, :, 3:6], J[:, :, 6:]
 
-    def _intrinsics_jacobian(self, Jc, own):
-        """d(u, v)/d intrinsics (N, 2, n) from the kernel's camera columns (kernels.rig.jacobians) of each
-        point's own camera: its rotation, centre and lens parameters, the head scale (it scales every
-        camera's nominal centre, and so its ray's start and its stitch origin) and the inverse radius. A
-        point with no camera (own -1: it is not projectable, kernels.pose.projectable) has NaN rows."""
-        n = len(own)
-        J = np.zeros((n, 2, self.n_intrinsics))
-        none = own < 0
-        own = np.where(none, 0, own)
-        rows, base = np.arange(n), len(PER_CAMERA) * own
-        for c in range(len(PER_CAMERA)):   # rx ry rz, x y z, k0 k1: the kernel's first columns, in that order
-            J[rows, :, base + c] = Jc[:, :, c]
-        moves = Jc[:, :, rig_kernel.JAC_CENTRE:rig_kernel.JAC_CENTRE + 3] + \
-            Jc[:, :, rig_kernel.JAC_ORIGIN:rig_kernel.JAC_ORIGIN + 3]
-        J[:, :, SCALE] = np.einsum("nrc,nc->nr", moves, self.nominal_centres[own])
-        J[:, :, INV_RADIUS] = Jc[:, :, rig_kernel.JAC_RHO]
-        J[none] = np.nan
-        return J
-
     def _rotation_derivatives(self):
         """dEA (n_cam, 3, 3, 3): d(E_k A_k)_ij / d(rotation mismatch_k)_m, for kernels.rig.jacobians."""
         rot = self._unpack()[0]
@@ -596,7 +577,11 @@ class LadybugRigModel(CameraModel):
         J, Jc = rig_kernel.jacobians(p, R, t, np.ascontiguousarray(dR), own, k.C, k.A, k.EA,
                                      self._rotation_derivatives() if full else NO_ROTATION_DERIVATIVES, k.K0, k.K1,
                                      k.B, k.rho, k.W, k.H, full)
-        return (q, np.concatenate([J, self._intrinsics_jacobian(Jc, own)], axis=2)) if full else (q, J)
+        if not full:
+            return q, J
+        n = self.n_intrinsics   # the camera columns placed: the model's parameter vector's layout
+        return q, rig_kernel.full_jacobian(J, Jc, own, len(PER_CAMERA), n + SCALE, n + INV_RADIUS,
+                                           np.ascontiguousarray(self.nominal_centres, dtype=np.float64), n)
 
     def unproject_head(self, q):
         """Rays (origins, unit directions; head frame) of panorama pixels q (N, 2): the owning camera's
