@@ -2,9 +2,9 @@
 direction correction t(v) read bilinearly from the model's lookup table (KMeansGridModel.table:
 TABLE_STEP_DEG in longitude and latitude, longitude wrapping, the poles' rows included), here in its
 cells' form (``cell_table``: each cell's bilinear polynomial per column, one row a cell), the direction
-v = normalize(p - o(v)) (``_directions``), the pixel q = pano(v + t(v)); ``project`` and
-``jacobian`` (the pose's columns, or all) take room points and the pose, ``unproject`` pixels. Both fixed points are solved by
-Newton's step in the table's coordinates (``_solve``), stage by stage over blocks of points."""
+v = normalize(p - o(v)) (``_directions``), the pixel q = pano(v + t(v)); ``project`` and ``jacobian``
+(the pose's columns, or all) take room points and the pose, ``unproject`` pixels. Both fixed points are
+solved by Newton's step in the table's coordinates (``_solve``), stage by stage over blocks of points."""
 import math
 
 import numpy as np
@@ -437,7 +437,7 @@ def _intrinsic_columns(S, D, m, Jb, n_lon, n_lat, directions, nodes, width2, e_b
         east = col + 1 if col + 1 < n_lon else 0
         for i in range(k):
             w[i] = 0.0
-        for corner in range(4):     # the order of KMeansGridModel.table_cells: (i, j), (i + 1, j), (i, j + 1), (i + 1, j + 1)
+        for corner in range(4):     # KMeansGridModel.table_cells' order: (i, j), (i + 1, j), (i, j + 1), (i + 1, j + 1)
             node = (row + corner // 2) * n_lon + (east if corner % 2 else col)
             bilinear = (f if corner % 2 else 1.0 - f) * (g if corner // 2 else 1.0 - g)
             _node_weights(directions[node, 0], directions[node, 1], directions[node, 2], nodes, width2, e_bg, e)
