@@ -66,7 +66,7 @@ def equirect_references(W, H):
 
 
 FULL_JACOBIAN_MAX_N = 1_000_000          # the full jacobian alone is gigabytes at 1e7
-SLOW_JACOBIAN_MAX_N = 100_000            # kmeans-grid's full jacobian is a numpy chain (30-50 us a point): 1e5 at most
+SLOW_JACOBIAN_MAX_N = 100_000            # kmeans-grid's full jacobian: 2 x 6 (k + 1) float64 a point (9.6 KB, 99 nodes): 1 GB at 1e5
 
 
 def bench_projection(models, room, sizes, repeats, rng):
@@ -96,7 +96,7 @@ def bench_projection(models, room, sizes, repeats, rng):
             cands[f"panok {name} jacobian=pose"] = (lambda m=m: m.projectPoints(p, jacobian="pose"))
             if n <= (SLOW_JACOBIAN_MAX_N if name == "kmeans-grid" else FULL_JACOBIAN_MAX_N):
                 full[f"panok {name} full jacobian"] = (lambda m=m: m.projectPoints(p, jacobian=True))
-        # two groups, each interleaved with its own cv2 reference: the full jacobians (numpy chains, 10-1000x
+        # two groups, each interleaved with its own cv2 reference: the full jacobians (up to 10-20x
         # longer, freeing megabytes a call) would otherwise leave whatever runs next in a cold machine
         for group in (cands, full):
             t = median_times(group, repeats if n < 1e6 else 5 if n < 1e7 else 3, warmup=5 if n < 4096 else 1)

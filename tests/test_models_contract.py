@@ -6,10 +6,8 @@ import pytest
 
 import panok_cv as pk
 from panok_cv.geometry import wrapped_pixel_error
-from panok_cv.kernels import kmeans_grid as grid_kernel
-from panok_cv.models.base import CameraModel
-from panok_cv.models.kmeans_grid import PROJECTION_ITERATIONS
 from conftest import random_directions, seam_and_pole_directions
+import kmeans_reference
 
 
 @pytest.fixture(scope="module")
@@ -226,24 +224,25 @@ def test_dlt_kernel_is_the_perspective_projection(n):
     assert np.isinf(q0[0]).all() and np.isnan(q0[1]).all()        # on the plane: infinite; the centre: 0/0
 
 
-def test_kmeans_grid_kernel_reads_the_same_table_as_the_fits(fitted, rng):
-    from panok_cv.geometry import pano
-    m = fitted["kmeans-grid"]
-    p = np.vstack([random_directions(rng, 3000) * rng.uniform(0.8, 20.0, (3000, 1)),
-                   seam_and_pole_directions() * 3.0])
-    q = m.project_head(p)                                    # compiled: the table, bilinear
-    v = m._direction(p)                                      # numpy: the same weights per point (fits)
-    _, t, _ = m._field(v)
-    assert np.max(wrapped_pixel_error(q, pano.pano_from_head(v + t, m.image_size), m.image_size[0])) < 1e-9
-
-
-def test_kmeans_grid_unprojection_kernel_equals_the_per_point_path(fitted, rng):
+def test_kmeans_grid_kernels_from_the_nodes_and_the_table_equal_the_numpy_reference(fitted, rng):
+    """kmeans-grid's kernels read a cell from the table once its values are reused, and compute it from
+    the nodes before (a fit's evaluations): both the model of tests/kmeans_reference.py (numpy, plain
+    iterations), in projection and unprojection, at random points, the seams and the poles."""
     m = fitted["kmeans-grid"].copy_with()                   # new values: no table yet
-    q = rng.uniform([-0.5, -0.5], [m.image_size[0] - 0.5, m.image_size[1] - 0.5], (3000, 2))
-    o_np, d_np = m.unproject_head(q)                        # the first call: per point (numpy)
-    o_k, d_k = m.unproject_head(q)                          # the second: the table, compiled
-    assert m._cache.get("table_key") is not None
-    assert np.max(np.abs(d_np - d_k)) < 1e-12 and np.max(np.abs(o_np - o_k)) < 1e-12
+    W, H = m.image_size
+    p = np.vstack([random_directions(rng, 1800) * rng.uniform(0.8, 20.0, (1800, 1)),
+                   seam_and_pole_directions() * 3.0])
+    q = rng.uniform([-0.5, -0.5], [W - 0.5, H - 0.5], (1800, 2))
+    q_ref = kmeans_reference.project_head(m, p)
+    o_ref, d_ref = kmeans_reference.unproject_head(m, q)
+    q_nodes, (o_nodes, d_nodes) = m.project_head(p), m.unproject_head(q)     # fewer than 4096 points: from the nodes
+    assert "table_key" not in m._cache
+    q_table, (o_table, d_table) = m.project_head(p), m.unproject_head(q)     # then they pay for the table
+    assert "table_key" in m._cache
+    for q_kernel in (q_nodes, q_table):
+        assert np.max(wrapped_pixel_error(q_kernel, q_ref, W)) < 1e-9
+    for o, d in ((o_nodes, d_nodes), (o_table, d_table)):
+        assert np.max(np.abs(d - d_ref)) < 1e-12 and np.max(np.abs(o - o_ref)) < 1e-12
 
 
 @pytest.mark.parametrize("name", ALL)
@@ -251,8 +250,8 @@ def test_points_and_pixels_a_model_cannot_take_come_back_nan(name, fitted, rng):
     """Room points whose head-frame coordinates are NaN, infinite or beyond kernels.pose.MAX_COORDINATE (the
     squares of their norm would overflow), and pixels that are not finite (or, on a panorama, beyond the
     angles sincos takes), come back as NaN rows from every model: pixels, pose and full jacobians, ray
-    origins and directions; before and after the model's kernel data is built (kmeans-grid's numpy path and
-    its kernels); the other rows as without them. (kmeans-grid's kernels read the table cell at such a
+    origins and directions; before and after the model's kernel data is built (kmeans-grid's cells from the
+    nodes and from its table); the other rows as without them. (kmeans-grid's kernels read the table cell at such a
     point's coordinates: outside the table, they crashed the process.)"""
     m0 = fitted[name]
     W, H = m0.image_size
@@ -323,74 +322,78 @@ def test_kmeans_grid_kernels_solve_their_fixed_points_to_rounding(fitted, rng):
     W, H = m.image_size
     edges = near_cell_edges(rng, 10000)
     q = np.vstack([rng.uniform([-0.5, -0.5], [W - 0.5, H - 0.5], (10000, 2)),
-                   pano.pano_from_head(edges + m.correction(edges)[0], m.image_size),
+                   pano.pano_from_head(edges + kmeans_reference.field(m, edges)[1], m.image_size),
                    pano.pano_from_sphere(seam_and_pole_directions(), m.image_size)])
     o, v = m.unproject_head(q)
-    _, t, o_at_v = m._field(v, node_weights=False)          # numpy, bilinear in the same table
+    _, t, o_at_v = kmeans_reference.field(m, v)              # numpy, bilinear in the same table
     s = (v + t) / np.linalg.norm(v + t, axis=1, keepdims=True)
     bearing = pano.sphere_from_pano(q, m.image_size, radius=1.0)
     assert np.max(np.linalg.norm(np.cross(s, bearing), axis=1)) < 3e-14     # v + t(v) parallel to the bearing
     assert np.max(np.abs(o - o_at_v)) < 1e-14
     p = o + rng.uniform(0.5, 30.0, (len(o), 1)) * v
-    v_np = m._direction(p)                                   # v = normalize(p - o(v)), iterated in numpy
-    _, t_np, _ = m._field(v_np, node_weights=False)
+    v_np = kmeans_reference.direction(m, p)                  # v = normalize(p - o(v)), iterated in numpy
+    _, t_np, _ = kmeans_reference.field(m, v_np)
     q_kernel, q_numpy = m.project_head(p), pano.pano_from_head(v_np + t_np, m.image_size)
     away = np.abs(v_np[:, 1]) < np.sin(np.deg2rad(80))     # (nearer a pole a pixel's u is 1/cos(lat) as sensitive)
     assert np.max(wrapped_pixel_error(q_kernel, q_numpy, W)[away]) < 3e-11
     assert np.max(np.abs(q_kernel[:, 1] - q_numpy[:, 1])) < 3e-11
 
 
-def test_kmeans_grid_kernels_equal_the_numpy_chain(fitted, rng):
-    """Through its built table kmeans-grid projects room points, their pose jacobian and their full one
-    in the compiled kernels (kernels.kmeans_grid.project, jacobian): the numpy chain's pixels and every
-    column (the nodes' t and o columns: their Gaussian weights at the cell's corners, bilinearly), points
-    at the seam and the poles among them."""
+def test_kmeans_grid_jacobians_equal_the_numpy_chain(fitted, rng):
+    """kmeans-grid's pose jacobian and full one (kernels.kmeans_grid.jacobian), through the table and from
+    the nodes (a fit's), against tests/kmeans_reference.py's numpy chain: the pixels and every column (the
+    nodes' t and o columns: their Gaussian weights at the cell's corners, bilinearly), points at the seam
+    and the poles among them."""
+    from panok_cv.geometry import rotation
     m = fitted["kmeans-grid"].copy_with()
-    m.table()
     p = np.vstack([random_directions(rng, 2000) * rng.uniform(0.8, 20.0, (2000, 1)), seam_and_pole_directions() * 3.0])
-    q_numpy, J_numpy = CameraModel.project_world(m, p, jacobian=True)
-    R, dR, t = m._pose()
-    q_full, J_full = grid_kernel.jacobian(p, R, t, dR, *m._cache["kernel_args"], PROJECTION_ITERATIONS,
-                                          *m._cache["weight_args"], True)
-    q, J = m.project_world(p, jacobian="pose")
-    assert np.max(wrapped_pixel_error(q, q_numpy, m.image_size[0])) < 1e-9
-    assert np.max(wrapped_pixel_error(q_full, q_numpy, m.image_size[0])) < 1e-9
-    assert np.max(wrapped_pixel_error(m.project_world(p), q_numpy, m.image_size[0])) < 1e-9
-    ok = np.all(np.isfinite(J_numpy), axis=(1, 2))
-    assert ok.sum() == len(p) and J_full.shape == J_numpy.shape == (len(p), 2, 6 + m.n_intrinsics)
-    np.testing.assert_allclose(J[ok], J_numpy[ok, :, :6], rtol=1e-8, atol=1e-8 * np.abs(J_numpy[ok, :, :6]).max())
-    np.testing.assert_allclose(J_full[:, :, :6], J, rtol=0, atol=0)
-    intrinsics = J_numpy[:, :, 6:]
-    np.testing.assert_allclose(J_full[:, :, 6:], intrinsics, rtol=1e-8, atol=1e-8 * np.abs(intrinsics).max())
-    np.testing.assert_allclose(m.project_world(p, jacobian=True)[1], J_full, rtol=0, atol=0)
+    R, dR, _ = m._pose()
+    q_ref, J_p, J_i = kmeans_reference.project_head(m, m.head_from_world(p), jacobian=True)
+    J_ref = np.concatenate([rotation.chain_pose(J_p, dR, p), J_i], axis=2)
+    assert np.all(np.isfinite(J_ref)) and J_ref.shape == (len(p), 2, 6 + m.n_intrinsics)
+    scale_pose, scale_nodes = np.abs(J_ref[:, :, :6]).max(), np.abs(J_ref[:, :, 6:]).max()
+    for built in (False, True):
+        if built:
+            m.table()
+        q, J = m.project_world(p, jacobian=True)
+        assert ("table_key" in m._cache) == built
+        q_pose, J_pose = m.project_world(p, jacobian="pose")
+        assert np.max(wrapped_pixel_error(q, q_ref, m.image_size[0])) < 1e-9
+        assert np.max(wrapped_pixel_error(m.project_world(p), q_ref, m.image_size[0])) < 1e-9
+        np.testing.assert_allclose(J[:, :, :6], J_ref[:, :, :6], rtol=1e-8, atol=1e-8 * scale_pose)
+        np.testing.assert_allclose(J[:, :, 6:], J_ref[:, :, 6:], rtol=1e-8, atol=1e-8 * scale_nodes)
+        np.testing.assert_array_equal(J_pose, J[:, :, :6])
+        np.testing.assert_array_equal(q_pose, q)
 
 
-def test_kmeans_grid_small_calls_reach_the_kernels(fitted, rng):
+def test_kmeans_grid_table_is_built_once_calls_reuse_its_values(fitted, rng):
     """A script that projects or unprojects one point a call, or refines a pose through pose-jacobian
-    calls: until the table is built each call goes the node path (about 0.45 ms a call, 100x the
-    kernels'); the table's rent-or-buy counts such a call as NODE_PATH_CALL_POINTS at least, so the table
-    is built within 64 calls, not 4096 (before: still the node path after 64; pose-jacobian calls never
-    counted), and the answers of both paths are the same model's."""
+    calls, runs in the kernels from the nodes (a few us a point) until its calls with the same values
+    have asked for BUILD_AFTER_POINTS points (the table's rent-or-buy), then through the table; the
+    answers of both the same model's. A fit's evaluations each have new values: they never build it."""
     from panok_cv.models.base import BUILD_AFTER_POINTS
-    from panok_cv.models.kmeans_grid import NODE_PATH_CALL_POINTS
     m = fitted["kmeans-grid"].copy_with()
-    p = random_directions(rng, NODE_PATH_CALL_POINTS) * rng.uniform(0.8, 20.0, (NODE_PATH_CALL_POINTS, 1))
-    q_node = np.vstack([m.projectPoints(p[i:i + 1], jacobian=False)[0][:, 0] for i in range(len(p))])
-    assert "table_key" in m._cache                          # built, for these values
-    q_kernel = m.projectPoints(p, jacobian=False)[0][:, 0]
-    assert np.max(wrapped_pixel_error(q_node, q_kernel, m.image_size[0])) < 1e-9
+    p = random_directions(rng, 64) * rng.uniform(0.8, 20.0, (64, 1))
+    q_nodes = np.vstack([m.projectPoints(p[i:i + 1], jacobian=False)[0][:, 0] for i in range(len(p))])
+    assert "table_key" not in m._cache
+    q_nodes_batch = m.projectPoints(p, jacobian=False)[0][:, 0]
+    np.testing.assert_array_equal(q_nodes, q_nodes_batch)         # a point's answer is its own: any batch
     u = m.copy_with()
-    rays_node = [u.unprojectPoints(q_kernel[i:i + 1]) for i in range(len(p))]
-    assert "table_key" in u._cache
-    o, d = u.unprojectPoints(q_kernel)
-    np.testing.assert_allclose(np.vstack([r[1] for r in rays_node]), d, atol=1e-12)
-    np.testing.assert_allclose(np.vstack([r[0] for r in rays_node]), o, atol=1e-12)
-    # a pose refined through repeated pose-jacobian calls (before: the node path's full chain, 1.5 ms a
-    # call of 20 points, for ever)
+    rays_nodes = [u.unprojectPoints(q_nodes[i:i + 1]) for i in range(len(p))]
     j = m.copy_with()
-    calls = [j.projectPoints(p[:20], jacobian="pose") for _ in range(BUILD_AFTER_POINTS // NODE_PATH_CALL_POINTS)]
-    assert "table_key" in j._cache
-    (q0, J0), (q1, J1) = calls[0], j.projectPoints(p[:20], jacobian="pose")
+    calls = [j.projectPoints(p[:16], jacobian="pose") for _ in range(BUILD_AFTER_POINTS // 16 - 1)]
+    for model in (m, u, j):
+        assert "table_key" not in model._cache
+    j.projectPoints(p[:16], jacobian="pose")
+    m.projectPoints(np.repeat(p, BUILD_AFTER_POINTS // len(p), axis=0), jacobian=False)
+    u.unprojectPoints(np.repeat(q_nodes, BUILD_AFTER_POINTS // len(p), axis=0))
+    for model in (m, u, j):
+        assert "table_key" in model._cache
+    assert np.max(wrapped_pixel_error(q_nodes, m.projectPoints(p, jacobian=False)[0][:, 0], m.image_size[0])) < 1e-9
+    o, d = u.unprojectPoints(q_nodes)
+    np.testing.assert_allclose(np.vstack([r[1] for r in rays_nodes]), d, atol=1e-12)
+    np.testing.assert_allclose(np.vstack([r[0] for r in rays_nodes]), o, atol=1e-12)
+    (q0, J0), (q1, J1) = calls[0], j.projectPoints(p[:16], jacobian="pose")
     assert np.max(wrapped_pixel_error(q0[:, 0], q1[:, 0], m.image_size[0])) < 1e-9
     np.testing.assert_allclose(J1, J0, rtol=1e-8, atol=1e-8 * np.abs(J0).max())
 

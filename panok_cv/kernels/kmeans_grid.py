@@ -17,6 +17,8 @@ from .threads import run_blocks
 
 BLOCK = 512   # points per block: each stage of the fixed point runs over the block's points (256: 1-7 % slower, 1024 no faster)
 COEFFICIENTS = 4   # a cell's column m is a + b f + c g + d f g: cells[cell, 4 m: 4 m + 4] = (a, b, c, d)
+COLUMNS = 6        # the table's columns: t (3), then o (3)
+NO_CELLS = np.empty((0, COEFFICIENTS * COLUMNS))   # the cells of a call without the table: from the nodes
 
 
 def cell_table(table, n_lon, n_lat):
@@ -102,34 +104,97 @@ MAX_LANDING_STEP = 1e-3   # table steps: a Newton step longer than this is alway
 
 
 @helper
-def _prefetch_cells(S, m, cells, n_lon, n_lat):
+def _prefetch_cells(S, row_u, row_v, m, cells, n_lon, n_lat):
     """The cache lines of the m points' cells at z asked for at once, ahead of the loop that reads them (a
     cell's row is 192 bytes: three lines, all asked for: the columns read later, at the answer, are mostly
     in the same cell). Read one point after another, a table that is not in the caches (12.4 MB; at
     random) costs a miss at a time."""
     for j in range(m):
-        c = _cell(S[ZU, j], S[ZV, j], n_lon, n_lat)[0]
+        c = _cell(S[row_u, j], S[row_v, j], n_lon, n_lat)[0]
         for k in range(0, cells.shape[1], 8):
             prefetch(cells, (c, k))
 
 
+@kernel()
+def _node_scratch(cells, nodal, weights):
+    """A thread's scratch for the nodes (e: k numbers) and, without the table, the block's cells computed
+    from them (buf: BLOCK rows of cell_table's width; else none). weights: the nodes' weights are wanted
+    even with the table (the full jacobian's columns)."""
+    k = nodal[1].shape[0]
+    without = cells.shape[0] == 0
+    return np.empty(k if without or weights else 0), np.empty((BLOCK if without else 0, COEFFICIENTS * COLUMNS))
+
+
 @helper
-def _read_cells(S, m, cells, n_lon, n_lat, first):
+def _cell_from_nodes(c, n_lon, nodal, e, buf, j):
+    """buf[j] = cell c's row of cell_table computed from the K-Means nodes (nodal: the table's node
+    directions, the nodes, their values (k, 6), s^2 and the background's exponent; e: k scratch numbers):
+    the nodes' weights at the cell's four corners (_node_weights), the six columns' values there, their
+    bilinear polynomial. The same numbers as the table's row, to rounding, without the table."""
+    directions, nodes, values, width2, e_bg = nodal
+    row, col = c // n_lon, c % n_lon
+    east = col + 1 if col + 1 < n_lon else 0
+    k = nodes.shape[0]
+    for corner in range(4):     # t00, t10, t01, t11: KMeansGridModel's table order, cell_table's corners
+        node = (row + corner // 2) * n_lon + (east if corner % 2 else col)
+        _node_weights(directions[node, 0], directions[node, 1], directions[node, 2], nodes, width2, e_bg, e)
+        for column in range(COLUMNS):
+            value = 0.0
+            for i in range(k):
+                value += e[i] * values[i, column]
+            buf[j, COEFFICIENTS * column + corner] = value
+    for column in range(COLUMNS):
+        at = COEFFICIENTS * column
+        t00, t10, t01, t11 = buf[j, at], buf[j, at + 1], buf[j, at + 2], buf[j, at + 3]
+        buf[j, at + 1], buf[j, at + 2], buf[j, at + 3] = t10 - t00, t01 - t00, t11 - t10 - t01 + t00
+
+
+@helper
+def _cells_at(S, row_u, row_v, m, cells, n_lon, n_lat, nodal, e, buf, ahead):
+    """The cells of m points at table coordinates (S[row_u], S[row_v]) made ready to read: with the table
+    (cells not empty) their cache lines asked for if ahead (_prefetch_cells); without it (a model whose
+    values change each call: a fit's) computed from the nodes into buf[j] (_cell_from_nodes). Point j's
+    cell is then read from _source(cells, buf) at row _row(j, c, cells). (A helper returns no array: it is
+    compiled without reference counts.)"""
+    if cells.shape[0] > 0:
+        if ahead:
+            _prefetch_cells(S, row_u, row_v, m, cells, n_lon, n_lat)
+        return
+    for j in range(m):
+        _cell_from_nodes(_cell(S[row_u, j], S[row_v, j], n_lon, n_lat)[0], n_lon, nodal, e, buf, j)
+
+
+@kernel(inline="always")
+def _source(cells, buf):
+    """Where _cells_at left the cells: the table, or without it the nodes' buffer."""
+    return cells if cells.shape[0] > 0 else buf
+
+
+@kernel(inline="always")
+def _row(j, c, cells):
+    """Point j's row in _source for its cell c: c in the table, j in the nodes' buffer."""
+    return c if cells.shape[0] > 0 else j
+
+
+@helper
+def _read_cells(S, m, cells, n_lon, n_lat, first, nodal, e, buf):
     """Columns first .. first + 2 of the table at z, bilinear in z's cell, with their slopes d/dzu, d/dzv
     and cross coefficients, into the rows G, GU, GV, CROSS of m points: a loop that reads the table
     (gathers: not vectorised), kept apart from the arithmetic after it (vectorised)."""
-    _prefetch_cells(S, m, cells, n_lon, n_lat)
+    _cells_at(S, ZU, ZV, m, cells, n_lon, n_lat, nodal, e, buf, True)
+    source = cells if cells.shape[0] > 0 else buf
     for j in range(m):
         c, f, g = _cell(S[ZU, j], S[ZV, j], n_lon, n_lat)
-        S[G0, j], S[GU0, j], S[GV0, j], S[CROSS, j] = _value_and_slopes(cells, first, c, f, g)
-        S[G1, j], S[GU1, j], S[GV1, j], S[CROSS + 1, j] = _value_and_slopes(cells, first + 1, c, f, g)
-        S[G2, j], S[GU2, j], S[GV2, j], S[CROSS + 2, j] = _value_and_slopes(cells, first + 2, c, f, g)
+        r = _row(j, c, cells)
+        S[G0, j], S[GU0, j], S[GV0, j], S[CROSS, j] = _value_and_slopes(source, first, r, f, g)
+        S[G1, j], S[GU1, j], S[GV1, j], S[CROSS + 1, j] = _value_and_slopes(source, first + 1, r, f, g)
+        S[G2, j], S[GU2, j], S[GV2, j], S[CROSS + 2, j] = _value_and_slopes(source, first + 2, r, f, g)
 
 
 @helper
-def _origins(S, m, cells, n_lon, n_lat):
+def _origins(S, m, cells, n_lon, n_lat, nodal, e, buf):
     """Projection's g: g(z) = x - o(z) (o bilinear in the table cell at z) and its slopes, for m points."""
-    _read_cells(S, m, cells, n_lon, n_lat, 3)
+    _read_cells(S, m, cells, n_lon, n_lat, 3, nodal, e, buf)
     for j in range(m):
         for k in range(3):
             S[G0 + k, j] = S[X0 + k, j] - S[G0 + k, j]
@@ -139,12 +204,12 @@ def _origins(S, m, cells, n_lon, n_lat):
 
 
 @helper
-def _bearings(S, m, cells, n_lon, n_lat):
+def _bearings(S, m, cells, n_lon, n_lat, nodal, e, buf):
     """Unprojection's g: the unit g(z) = lam d - t(z) with g + t(z) parallel to the pixel's bearing d
     (lam = d.t + sqrt((d.t)^2 - |t|^2 + 1)), and its slopes, for m pixels. Two loops: the one that writes
     lam, its slopes and CURV, CURV2, then the one that writes g and its slopes (one loop writing all thirteen rows
     ran point by point: the compiler does not vectorise a loop with that many stores into one array)."""
-    _read_cells(S, m, cells, n_lon, n_lat, 0)
+    _read_cells(S, m, cells, n_lon, n_lat, 0, nodal, e, buf)
     for j in range(m):
         t0, t1, t2 = S[G0, j], S[G1, j], S[G2, j]
         tu0, tu1, tu2 = S[GU0, j], S[GU1, j], S[GU2, j]
@@ -291,7 +356,7 @@ def _retire(S, active):
 
 
 @helper
-def _solve(S, m, bearings, cells, n_lon, n_lat, step, tol, max_iterations):
+def _solve(S, m, bearings, cells, n_lon, n_lat, step, tol, max_iterations, nodal, e, buf):
     """F(z) = z for the block's m columns from z = the coordinates of X (the projection's g: _origins,
     the unprojection's: _bearings), answers in OUT_G, OUT_F. Newton's step with the cell's slopes: 2-3
     evaluations where the plain iteration z <- F(z) takes 7-10 (it contracts by |dg/dz| / |g|); the same
@@ -305,9 +370,9 @@ def _solve(S, m, bearings, cells, n_lon, n_lat, step, tol, max_iterations):
     active = m
     for it in range(max(1, max_iterations)):   # one evaluation at least: it sets G and F
         if bearings:
-            _bearings(S, active, cells, n_lon, n_lat)
+            _bearings(S, active, cells, n_lon, n_lat, nodal, e, buf)
         else:
-            _origins(S, active, cells, n_lon, n_lat)
+            _origins(S, active, cells, n_lon, n_lat, nodal, e, buf)
         left = _newton_step(S, active, n_lon, n_lat, step, tol)
         if left < active and bearings:
             _land_bearings(S, active)
@@ -337,7 +402,7 @@ def _mark_valid(S, m):
 
 
 @helper
-def _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iterations):
+def _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iterations, nodal, e, buf):
     """For the points p[lo:hi] (head frame x = R p + T, into S[X0:X2]): the direction v =
     normalize(x - o(v)) to |v_new - v| < tol, as g = x - o(v) (S[OUT_G:OUT_G + 3]: v = g / |g|) and
     the table coordinates of v (S[OUT_F], S[OUT_F + 1]) (_solve)."""
@@ -346,24 +411,27 @@ def _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iteratio
         for k in range(3):
             S[X0 + k, j] = R[k, 0] * pb[j, 0] + R[k, 1] * pb[j, 1] + R[k, 2] * pb[j, 2] + T[k]
     _mark_valid(S, hi - lo)
-    _solve(S, hi - lo, False, cells, n_lon, n_lat, step, tol, max_iterations)
+    _solve(S, hi - lo, False, cells, n_lon, n_lat, step, tol, max_iterations, nodal, e, buf)
 
 
 @kernel(nogil=True)
-def _project_blocks(b0, b1, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations, q):
+def _project_blocks(b0, b1, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal, q):
     """project's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n = p.shape[0]
     S = scratch(SCRATCH_ROWS, BLOCK)
+    e, buf = _node_scratch(cells, nodal, False)
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
         qb = q[lo:hi]
-        _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iterations)
+        _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iterations, nodal, e, buf)
+        _cells_at(S, OUT_F, OUT_F + 1, hi - lo, cells, n_lon, n_lat, nodal, e, buf, False)
+        source = _source(cells, buf)
         for j in range(hi - lo):   # s = v + t(v) (into S[X0:X2])
             c, f, g = _cell(S[OUT_F, j], S[OUT_F + 1, j], n_lon, n_lat)
             g0, g1, g2 = S[OUT_G, j], S[OUT_G + 1, j], S[OUT_G + 2, j]
             r = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
             for k in range(3):
-                S[X0 + k, j] = S[OUT_G + k, j] / r + _value(cells, k, c, f, g)
+                S[X0 + k, j] = S[OUT_G + k, j] / r + _value(source, k, _row(j, c, cells), f, g)
         for j in range(hi - lo):   # the pixels into two rows (a loop that vectorises), then out
             S[FU, j], S[FV, j] = pano.pixel(S[X0, j], S[X1, j], S[X2, j], W, H)
         for j in range(hi - lo):
@@ -371,11 +439,12 @@ def _project_blocks(b0, b1, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_i
             qb[j, 0], qb[j, 1] = (S[FU, j], S[FV, j]) if ok else (np.nan, np.nan)
 
 
-def project(p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations):
-    """(N, 2) pixels of points p (N, 3) whose head-frame points are R p + T, per block of BLOCK points."""
+def project(p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal):
+    """(N, 2) pixels of points p (N, 3) whose head-frame points are R p + T, per block of BLOCK points:
+    through the table's cells, or with cells empty (0 rows) from the nodes (nodal: _cell_from_nodes)."""
     n = p.shape[0]
     q = np.empty((n, 2))
-    run_blocks(_project_blocks, n, BLOCK, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations, q)
+    run_blocks(_project_blocks, n, BLOCK, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal, q)
     return q
 
 
@@ -424,12 +493,14 @@ def _node_weights(u0, u1, u2, nodes, width2, e_bg, e):
 
 
 @helper
-def _intrinsic_columns(S, D, m, Jb, n_lon, n_lat, directions, nodes, width2, e_bg, e, w):
+def _intrinsic_columns(S, D, m, Jb, n_lon, n_lat, nodal, e, w):
     """The intrinsics' columns of m points' jacobians (Jb[:, :, 6:], node j's six at 6 + 6 j: t_j's
     three, o_j's three), from the chain's rows: the table is linear in the nodes' values, t(v) = sum_j
     W_j(v) t_j and o(v) = sum_j W_j(v) o_j with W(v) the nodes' weights at the four corners of v's cell
-    (directions: the table's nodes), bilinearly; so dq/dt_j = J_pano(s) W_j(v) and dq/do_j = -dq/dp
-    W_j(v) (v = normalize(p - o(v)) moves with o as with -p). Per point: its 4 k exponentials."""
+    (nodal: the table's node directions, the nodes, ...: _cell_from_nodes), bilinearly; so dq/dt_j =
+    J_pano(s) W_j(v) and dq/do_j = -dq/dp W_j(v) (v = normalize(p - o(v)) moves with o as with -p). Per
+    point: its 4 k exponentials."""
+    directions, nodes, _, width2, e_bg = nodal
     k = nodes.shape[0]
     for j in range(m):
         c, f, g = _cell(S[OUT_F, j], S[OUT_F + 1, j], n_lon, n_lat)
@@ -457,8 +528,7 @@ def _intrinsic_columns(S, D, m, Jb, n_lon, n_lat, directions, nodes, width2, e_b
 
 
 @kernel(nogil=True)
-def _jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, directions, nodes,
-                     width2, e_bg, q, J):
+def _jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal, q, J):
     """jacobian's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks), stage by stage
     over each block's points: the fixed point, the table at it (gathers), the chain (vectorised), the
     pixels, and with J's intrinsics columns (J.shape[2] > 6) the nodes' weights."""
@@ -466,18 +536,21 @@ def _jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, 
     S = scratch(SCRATCH_ROWS, BLOCK)
     D = scratch(CHAIN_ROWS, BLOCK)
     full = J.shape[2] > 6
-    exps, weights = np.empty(nodes.shape[0] if full else 0), np.empty(nodes.shape[0] if full else 0)
+    exps, buf = _node_scratch(cells, nodal, full)
+    weights = np.empty(exps.shape[0] if full else 0)
     fu, fv = W / (2.0 * math.pi), H / math.pi
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
         m = hi - lo
         pb, qb, Jb = p[lo:hi], q[lo:hi], J[lo:hi]
-        _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iterations)
+        _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iterations, nodal, exps, buf)
+        _cells_at(S, OUT_F, OUT_F + 1, m, cells, n_lon, n_lat, nodal, exps, buf, False)
+        source = _source(cells, buf)
         for j in range(m):
             c, f, g = _cell(S[OUT_F, j], S[OUT_F + 1, j], n_lon, n_lat)
-            for col in range(6):
+            for col in range(COLUMNS):
                 k = TABLE_AT + 3 * col
-                D[k, j], D[k + 1, j], D[k + 2, j], _ = _value_and_slopes(cells, col, c, f, g)
+                D[k, j], D[k + 1, j], D[k + 2, j], _ = _value_and_slopes(source, col, _row(j, c, cells), f, g)
             for e in range(3):
                 D[POINT_AT + e, j], D[GAP_AT + e, j] = pb[j, e], S[OUT_G + e, j]
         # point j's chain, written in the loop (a helper call, not inlined, would keep it point by point):
@@ -557,30 +630,30 @@ def _jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, 
                 Jb[j, 0, c] = D[JAC_AT + c, j] if ok else np.nan
                 Jb[j, 1, c] = D[JAC_AT + 6 + c, j] if ok else np.nan
         if full:
-            _intrinsic_columns(S, D, m, Jb, n_lon, n_lat, directions, nodes, width2, e_bg, exps, weights)
+            _intrinsic_columns(S, D, m, Jb, n_lon, n_lat, nodal, exps, weights)
 
 
-def jacobian(p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, directions, nodes, width2, e_bg, full):
+def jacobian(p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal, full):
     """(q (N, 2), J) of points p (N, 3) (head frame R p + T; dR (3, 3, 3), [i, j, k] = dR_ij / dr_k): J =
     d q / d(rvec, tvec) (N, 2, 6), and with full the intrinsics' columns after them (N, 2, 6 + 6 k: the
     k nodes' t then o, KMeansGridModel.intrinsic_names' order; _intrinsic_columns). KMeansGridModel.
     project_head's analytic chain per point, dq/dp = J_pano(v + t) (I + dt/dv) (I + N do/dv)^-1 N, N =
-    (I - v v^T) / |p - o|, with t, o and their slopes from the table's bilinear cell, then the pose.
-    directions, nodes, width2, e_bg: the table's node directions, the K-Means nodes, the kernel width squared
-    and the background's exponent (KMeansGridModel.node_weights)."""
+    (I - v v^T) / |p - o|, with t, o and their slopes from the table's bilinear cell (or from the nodes:
+    project), then the pose."""
     n = p.shape[0]
     q = np.empty((n, 2))
-    J = np.empty((n, 2, 6 + 6 * nodes.shape[0] if full else 6))
-    run_blocks(_jacobian_blocks, n, BLOCK, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations,
-               directions, nodes, width2, e_bg, q, J)
+    J = np.empty((n, 2, 6 + COLUMNS * nodal[1].shape[0] if full else 6))
+    run_blocks(_jacobian_blocks, n, BLOCK, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal,
+               q, J)
     return q, J
 
 
 @kernel(nogil=True)
-def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, origins, dirs):
+def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal, origins, dirs):
     """unproject's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     n = q.shape[0]
     S = scratch(SCRATCH_ROWS, BLOCK)
+    e, buf = _node_scratch(cells, nodal, False)
     for block in range(b0, b1):
         lo, hi = block * BLOCK, min(n, (block + 1) * BLOCK)
         qb, ob, db = q[lo:hi], origins[lo:hi], dirs[lo:hi]
@@ -589,20 +662,23 @@ def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_itera
         for j in range(hi - lo):
             S[X0, j], S[X1, j], S[X2, j] = pano.direction(S[FU, j], S[FV, j], W, H)
         _mark_valid(S, hi - lo)   # a pixel not finite, or beyond sincos's range: NaN
-        _solve(S, hi - lo, True, cells, n_lon, n_lat, step, tol, max_iterations)
+        _solve(S, hi - lo, True, cells, n_lon, n_lat, step, tol, max_iterations, nodal, e, buf)
+        _cells_at(S, OUT_F, OUT_F + 1, hi - lo, cells, n_lon, n_lat, nodal, e, buf, False)
+        source = _source(cells, buf)
         for j in range(hi - lo):
             c, f, g = _cell(S[OUT_F, j], S[OUT_F + 1, j], n_lon, n_lat)
             ok = S[VALID, j] == 1.0
             for k in range(3):
                 db[j, k] = S[OUT_G + k, j] if ok else np.nan
-                ob[j, k] = _value(cells, 3 + k, c, f, g) if ok else np.nan
+                ob[j, k] = _value(source, 3 + k, _row(j, c, cells), f, g) if ok else np.nan
 
 
-def unproject(q, cells, n_lon, n_lat, step, W, H, tol, max_iterations):
+def unproject(q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal):
     """(origins (N, 3), unit directions (N, 3)) of panorama pixels q (N, 2): the direction v with
     v + t(v) parallel to the pixel's bearing d (v = lam d - t(v), |v| = 1: _bearings, _solve), and o(v)."""
     n = q.shape[0]
     origins = np.empty((n, 3))
     dirs = np.empty((n, 3))
-    run_blocks(_unproject_blocks, n, BLOCK, q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, origins, dirs)
+    run_blocks(_unproject_blocks, n, BLOCK, q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal, origins,
+               dirs)
     return origins, dirs

@@ -14,13 +14,13 @@ The model is a lookup table and its interpolation: the nodes' values spread over
 normalised Gaussian weights,
     W_j(u) = exp(u . n_j / s^2) / (sum_k exp(u . n_k / s^2) + exp(cos(2 s) / s^2)),
 are stored at the nodes u of a table of TABLE_STEP_DEG in longitude and latitude (``table``), and a
-direction's t(v) and o(v) are read bilinearly from its table cell (``table_cells``); the table is linear
-in the nodes' values, so fits read the same weights per point (``weights``) and the compiled kernel
-(kernels/kmeans_grid.py) the table itself (as its cells' polynomials, ``cell_table``). Smooth but at
-the cell edges, continuous everywhere, seam and poles included (the pole rows are single directions).
-A direction v has the ray o(v) + l v and the pixel q = pano(v + t(v)). Projection solves
-v = normalize(p - o(v)) by fixed-point iteration; unprojection solves v + t(v) || sphere_from_pano(q).
-They invert each other.
+direction's t(v) and o(v) are read bilinearly from its table cell. Smooth but at the cell edges,
+continuous everywhere, seam and poles included (the pole rows are single directions). A direction v has
+the ray o(v) + l v and the pixel q = pano(v + t(v)). Projection solves v = normalize(p - o(v)),
+unprojection v + t(v) || sphere_from_pano(q); they invert each other. Every call runs in the compiled
+kernels (kernels/kmeans_grid.py), which read a cell from the table once its values are reused
+(``_kernel_args``: the table costs 0.1 s), else compute it from the nodes (the table is linear in the
+nodes' values: a fit's evaluations, and its jacobian's node columns, W_j at the cell's corners).
 """
 import functools
 
@@ -28,15 +28,13 @@ import numpy as np
 
 from ..errors import InputError
 from ..fitting import refine, free_mask
-from ..geometry import pano, elliptic_from_sphere, lonlat_from_sphere, sphere_from_lonlat
+from ..geometry import elliptic_from_sphere, lonlat_from_sphere, sphere_from_lonlat
 from ..kmeans import kmeans_segmentation, choose_k, DISTANCES
 from ..photogrammetry import principal_frame
-from .base import BUILD_AFTER_POINTS, IDENTITY, ZERO, CameraModel, rows_within
+from .base import IDENTITY, NO_TURN, ZERO, CameraModel
 from .equirect import EquirectModel
 from .registry import register
 from ..kernels import kmeans_grid as grid_kernel
-from ..kernels.elementary import SINCOS_MAX
-from ..kernels.pose import MAX_COORDINATE
 
 PER_NODE = ("tx", "ty", "tz", "ox", "oy", "oz")
 # Weak Gaussian priors about zero: a few px of correction, ray offsets of the size of a head (cm), and the
@@ -52,10 +50,6 @@ BACKGROUND_WIDTHS = 2.0    # the correction fades beyond this many kernel widths
 FIXED_POINT_TOL = 1e-13    # rad: projection and unprojection iterate to this (3e-11 px)
 PROJECTION_ITERATIONS, UNPROJECTION_ITERATIONS = 50, 60   # at most (they take 2-3)
 TABLE_STEP_DEG = 1.0        # the lookup table's spacing in longitude and latitude (poles included)
-# A call on the node path (no table yet) costs about 0.45 ms before its points (the fixed point's numpy
-# steps; then 7-14 us a point): the table's rent-or-buy counts a call as at least this many points, so
-# that one-point calls build the table (0.12 s) after 64 of them, not after 4096 (2 s of calls)
-NODE_PATH_CALL_POINTS = 64
 
 
 def table_shape():
@@ -90,6 +84,7 @@ class KMeansGridModel(CameraModel):
     central = False
     description = "the paper's K-Means non-uniform grid: per-node pixel corrections and ray offsets (depth)"
     smooth_map = False          # the table's bilinear cells: the slopes jump at their edges
+    batch_points = 1 << 20      # projectPoints' blocks: the kernels allocate only their outputs
 
     def __init__(self, image_size, rvec=(0, 0, 0), tvec=(0, 0, 0), params=None, nodes=None, kernel_width=0.3,
                  node_depth=None, default_depth_m=3.0, segmentation=None):
@@ -135,34 +130,6 @@ class KMeansGridModel(CameraModel):
         g = np.exp(e - top)
         return g / (g.sum(axis=1, keepdims=True) + np.exp(e_bg - top))
 
-    def table_cells(self, v, derivative=False):
-        """The lookup table's cell of each direction (N, 3): its four corners' indices (N, 4) into the
-        table (TABLE_STEP_DEG in longitude and latitude, the poles included), their bilinear weights
-        (N, 4) and, with derivative, d weight / d v (N, 4, 3)."""
-        x, y, z = v[:, 0], v[:, 1], v[:, 2]
-        rho2 = x * x + z * z
-        rho = np.sqrt(rho2)
-        r2 = rho2 + y * y
-        h = np.deg2rad(TABLE_STEP_DEG)
-        n_lon, n_lat = table_shape()
-        fu = (np.arctan2(x, z) + np.pi) / h
-        fv = np.clip((np.arctan2(y, rho) + 0.5 * np.pi) / h, 0.0, n_lat - 1 - 1e-9)
-        i0, j0 = np.floor(fu).astype(np.intp), np.floor(fv).astype(np.intp)
-        f, g = fu - i0, fv - j0
-        i0 %= n_lon
-        i1 = (i0 + 1) % n_lon
-        j1 = j0 + 1
-        idx = np.column_stack([j0 * n_lon + i0, j0 * n_lon + i1, j1 * n_lon + i0, j1 * n_lon + i1])
-        w = np.column_stack([(1 - f) * (1 - g), f * (1 - g), (1 - f) * g, f * g])
-        if not derivative:
-            return idx, w
-        safe = np.where(rho > 0, rho, 1.0)
-        dfv = np.column_stack([z, np.zeros_like(z), -x]) / (h * np.where(rho2 > 0, rho2, 1.0))[:, None]
-        dgv = np.column_stack([-x * y / safe, rho, -z * y / safe]) / (h * r2)[:, None]
-        dw = np.stack([-(1 - g)[:, None] * dfv - (1 - f)[:, None] * dgv, (1 - g)[:, None] * dfv - f[:, None] * dgv,
-                       -g[:, None] * dfv + (1 - f)[:, None] * dgv, g[:, None] * dfv + f[:, None] * dgv], axis=1)
-        return idx, w, dw
-
     def table(self):
         """The lookup table (n_lat * n_lon, 6): direction correction and ray origin at each table node,
         the Gaussian field of the K-Means nodes' values sampled there (cached for the current values)."""
@@ -171,162 +138,70 @@ class KMeansGridModel(CameraModel):
         return self._cache["table"]
 
     def _build_table(self):
-        """The table for the current values, its cells and the kernels' arguments after the points (the
-        cells, n_lon, n_lat, step, W, H, tol; the jacobian's node weights': the table's directions, the
-        nodes, s^2 and the background's exponent) into the cache."""
+        """The table for the current values, its cells and the kernels' arguments (_kernel_args) into the
+        cache."""
         A, O = self._values()
         W = self.node_weights(table_directions())
         table = np.ascontiguousarray(np.hstack([W @ A, W @ O]))
         n_lon, n_lat = table_shape()
         cells = grid_kernel.cell_table(table, n_lon, n_lat)
         self._cache["table"], self._cache["cells"] = table, cells
-        self._cache["kernel_args"] = (cells, n_lon, n_lat, np.deg2rad(TABLE_STEP_DEG), float(self.image_size[0]),
-                                      float(self.image_size[1]), FIXED_POINT_TOL)
-        s2 = self.kernel_width ** 2   # the full jacobian's node weights, as node_weights
-        self._cache["weight_args"] = (table_directions(), np.ascontiguousarray(self.nodes), s2,
-                                      np.cos(BACKGROUND_WIDTHS * self.kernel_width) / s2)
+        self._cache["kernel_args"] = (cells,) + self._table_args(), self._nodal()
         self._cache["table_key"] = self.intrinsics.tobytes()
 
     def _table_built(self):
         """The table is built for the current values."""
         return self._cache.get("table_key") == self.intrinsics.tobytes()
 
-    @property
-    def batch_points(self):
-        """Large blocks once the table is built (the kernels allocate only their outputs), the base class's
-        before (the node-weight chain holds arrays of the block's size times the nodes)."""
-        return 1 << 20 if self._table_built() else CameraModel.batch_points
+    def _table_args(self):
+        """The kernels' arguments after the cells: n_lon, n_lat, step, W, H, tol."""
+        n_lon, n_lat = table_shape()
+        return (n_lon, n_lat, np.deg2rad(TABLE_STEP_DEG), float(self.image_size[0]), float(self.image_size[1]),
+                FIXED_POINT_TOL)
+
+    def _nodal(self):
+        """The kernels' node data (kernels.kmeans_grid._cell_from_nodes, _intrinsic_columns): the table's
+        node directions, the nodes, their values (k, 6), s^2 and the background's exponent (node_weights)."""
+        s2 = self.kernel_width ** 2
+        return (table_directions(), np.ascontiguousarray(self.nodes, dtype=np.float64),
+                np.ascontiguousarray(self.intrinsics.reshape(-1, 6)), s2, np.cos(BACKGROUND_WIDTHS * self.kernel_width) / s2)
+
+    def _kernel_args(self, n):
+        """(the kernels' arguments after the points and the pose (the table's cells, n_lon, n_lat, step, W,
+        H, tol), their node data) for a call of n points: through the table when it is built or pays
+        (base._worth_building: calls of 4096 points with the same values), else without cells
+        (kernels.kmeans_grid.NO_CELLS: each cell a point meets computed from the nodes, 4-5 us a point with
+        67 nodes against 0.07 through the table; a fit's evaluations, each with new values)."""
+        if self._table_built() or self._worth_building("table", n):
+            if not self._table_built():
+                self._build_table()
+            return self._cache["kernel_args"]
+        return (grid_kernel.NO_CELLS,) + self._table_args(), self._nodal()
 
     def project_world(self, p_world, rvec=None, tvec=None, jacobian=False):
-        """As the base class; once the table is built (or pays: _kernel_args_if_reused) in the compiled
-        kernels, the pose applied there too (kernels.kmeans_grid.project, jacobian): the pixels, the pose
-        jacobian and the full one. Calls with a jacobian count toward the table like the plain ones (a
-        pose refined through repeated calls has the same intrinsics each time; a fit's evaluations each
-        have new values, so its jacobians stay the nodes' numpy chain, project_head)."""
-        p = np.asarray(p_world, dtype=np.float64)
-        if jacobian or len(p) >= BUILD_AFTER_POINTS:
-            args = self._kernel_args_if_reused(len(p))
-        else:   # a plain call on the node path is counted by project_head
-            args = self._cache["kernel_args"] if self._table_built() else None
-        if args is None:
-            return super().project_world(p_world, rvec, tvec, jacobian)
+        """As the base class, in the compiled kernels with the pose applied there (kernels.kmeans_grid.project,
+        jacobian: the pixels, the pose jacobian or the full one): through the table once it pays, else
+        from the nodes (_kernel_args)."""
+        p = np.ascontiguousarray(p_world, dtype=np.float64).reshape(-1, 3)
+        args, nodal = self._kernel_args(len(p))
         R, dR, t = self._pose(rvec, tvec)
-        p = np.ascontiguousarray(p).reshape(-1, 3)
         if not jacobian:
-            return grid_kernel.project(p, R, t, *args, PROJECTION_ITERATIONS)
-        return grid_kernel.jacobian(p, R, t, np.ascontiguousarray(dR), *args, PROJECTION_ITERATIONS,
-                                    *self._cache["weight_args"], jacobian != "pose")
-
-    def _kernel_args_if_reused(self, n):
-        """The kernels' arguments after the points (the table's cells, n_lon, n_lat, step, W, H, tol) when
-        the table is built or pays (base._worth_building: calls of 4096 points with the same values, a
-        call counted as NODE_PATH_CALL_POINTS at least; a fit's evaluations each have new values: they
-        never build it); else None."""
-        if not self._table_built():
-            if not self._worth_building("table", max(n, NODE_PATH_CALL_POINTS)):
-                return None
-            self._build_table()
-        return self._cache["kernel_args"]
-
-    def _field(self, v, derivative=False, node_weights=True):
-        """(W (N, k) or None, t (N, 3), o (N, 3)[, dt/dv, do/dv (N, 3, 3)]) at directions v: the corners'
-        values from the table when it is built, else from the nodes (and W, the nodes' weights, when
-        node_weights: the fits' jacobian needs it)."""
-        A, O = self._values()  # direction corrections (k, 3), ray origins (k, 3)
-        cells = self.table_cells(v, derivative)
-        idx, w = cells[0], cells[1]
-        W = None
-        table = self._cache["table"] if self._table_built() else None
-        if table is None or node_weights:
-            corner_w = self._corner_weights(idx)                                # (N, 4, k)
-            W = np.einsum("nc,nck->nk", w, corner_w)
-            corners = np.concatenate([corner_w @ A, corner_w @ O], axis=2)     # (N, 4, 6)
-        else:
-            corners = table[idx]
-        a, o = np.einsum("nc,ncd->nd", w, corners[:, :, :3]), np.einsum("nc,ncd->nd", w, corners[:, :, 3:])
-        if not derivative:
-            return W, a, o
-        a_v = np.einsum("ncd,nce->nde", corners[:, :, :3], cells[2])
-        o_v = np.einsum("ncd,nce->nde", corners[:, :, 3:], cells[2])
-        return W, a, o, a_v, o_v
-
-    def _corner_weights(self, idx):
-        """node_weights at the table nodes idx (N, 4) -> (N, 4, k). The last answer is kept: a fixed
-        point's iterations, and a fit's jacobian after them, stay in the same cells."""
-        last = self._cache.get("corner_weights")
-        if last is not None and last[0].shape == idx.shape and np.array_equal(last[0], idx):
-            return last[1]
-        w = self.node_weights(table_directions()[idx.ravel()]).reshape(idx.shape + (-1,))
-        self._cache["corner_weights"] = (idx, w)
-        return w
-
-    def correction(self, v):
-        """Direction correction t(v) (N, 3) and ray origin o(v) (N, 3) at head directions v."""
-        _, a, o = self._field(v, node_weights=False)
-        return a, o
-
-    # ---- core -----------------------------------------------------------------------------------
-    def _direction(self, p):
-        v = p / np.linalg.norm(p, axis=1, keepdims=True)
-        for _ in range(PROJECTION_ITERATIONS):
-            _, _, o = self._field(v, node_weights=False)
-            g = p - o
-            v_new = g / np.linalg.norm(g, axis=1, keepdims=True)
-            step = np.max(np.abs(v_new - v)) if len(v) else 0.0
-            v = v_new
-            if step < FIXED_POINT_TOL:
-                break
-        return v
+            return grid_kernel.project(p, R, t, *args, PROJECTION_ITERATIONS, nodal)
+        return grid_kernel.jacobian(p, R, t, np.ascontiguousarray(dR), *args, PROJECTION_ITERATIONS, nodal,
+                                    jacobian != "pose")
 
     def project_head(self, p_head, jacobian=False):
-        p = np.asarray(p_head, dtype=np.float64)
-        args = None if jacobian else self._kernel_args_if_reused(len(p))
-        if args is not None:   # per point in the compiled kernel, through the table (0.1 s to build)
-            return grid_kernel.project(np.ascontiguousarray(p).reshape(-1, 3), IDENTITY, ZERO, *args,
-                                       PROJECTION_ITERATIONS)
-        # few points, new values (a fit's evaluations): the same model per point, in numpy; the points the
-        # kernels do not project (kernels.pose.projectable) solved as (0, 0, 1) instead, their answers NaN
-        ok = rows_within(p.reshape(-1, 3), MAX_COORDINATE)
-        p = np.where(ok[:, None], p.reshape(-1, 3), [0.0, 0.0, 1.0])
-        v = self._direction(p)
+        p = np.ascontiguousarray(p_head, dtype=np.float64).reshape(-1, 3)
+        args, nodal = self._kernel_args(len(p))
         if not jacobian:
-            _, t, _ = self._field(v, node_weights=False)
-            return _nan_rows(pano.pano_from_head(v + t, self.image_size), ok)
-        W, t, o, t_v, o_v = self._field(v, derivative=True)
-        q, J_P = pano.pano_from_head(v + t, self.image_size, jacobian=True)
-        g = p - o
-        gn = np.linalg.norm(g, axis=1)
-        N = (np.eye(3) - v[:, :, None] * v[:, None, :]) / gn[:, None, None]
-        Minv = np.linalg.inv(np.eye(3) + N @ o_v)
-        MN = Minv @ N
-        Jv = J_P @ (np.eye(3) + t_v)                    # dq/dv (N, 2, 3)
-        J_p = Jv @ MN                                   # dq/dp
-        k = len(self.nodes)
-        J_i = np.zeros((len(p), 2, k, 6))
-        J_i[:, :, :, 0:3] = np.einsum("ncd,nj->ncjd", J_P, W)
-        J_i[:, :, :, 3:6] = -np.einsum("ncd,nde,nj->ncje", Jv, MN, W)
-        return _nan_rows(q, ok), _nan_rows(J_p, ok), _nan_rows(J_i.reshape(len(p), 2, 6 * k), ok)
+            return grid_kernel.project(p, IDENTITY, ZERO, *args, PROJECTION_ITERATIONS, nodal)
+        q, J = grid_kernel.jacobian(p, IDENTITY, ZERO, NO_TURN, *args, PROJECTION_ITERATIONS, nodal, True)
+        return q, J[:, :, 3:6], J[:, :, 6:]      # the head pose's tvec columns: d/dp_head
 
     def unproject_head(self, q):
-        q = np.asarray(q, dtype=np.float64)
-        args = self._kernel_args_if_reused(len(q))
-        if args is not None:   # per pixel in the compiled kernel, through the table
-            return grid_kernel.unproject(np.ascontiguousarray(q).reshape(-1, 2), *args, UNPROJECTION_ITERATIONS)
-        ok = rows_within(pano.lonlat_from_pano(q.reshape(-1, 2), self.image_size), SINCOS_MAX)   # as the kernel
-        d = pano.sphere_from_pano(np.where(ok[:, None], q.reshape(-1, 2), 0.0), self.image_size, radius=1.0)
-        v = d
-        for _ in range(UNPROJECTION_ITERATIONS):
-            _, t, _ = self._field(v, node_weights=False)
-            # v + t must be parallel to d: v = lam d - t with |v| = 1
-            dt = np.einsum("ij,ij->i", d, t)
-            lam = dt + np.sqrt(dt * dt - np.einsum("ij,ij->i", t, t) + 1.0)
-            v_new = lam[:, None] * d - t
-            step = np.max(np.abs(v_new - v)) if len(v) else 0.0
-            v = v_new
-            if step < FIXED_POINT_TOL:
-                break
-        _, _, o = self._field(v, node_weights=False)
-        return _nan_rows(o, ok), _nan_rows(v, ok)
+        q = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 2)
+        args, nodal = self._kernel_args(len(q))
+        return grid_kernel.unproject(q, *args, UNPROJECTION_ITERATIONS, nodal)
 
     # ---- fit --------------------------------------------------------------------------------------
     @classmethod
@@ -394,14 +269,6 @@ class KMeansGridModel(CameraModel):
         level = max(noise_px, fit.rms_px / np.sqrt(2.0))
         return refine(fit.model, p_world, q, free=free, prior_sigma=sigma, prior_mean=np.zeros(6 * n_nodes),
                       robust=robust, noise_px=level, covariance=covariance)
-
-
-def _nan_rows(a, ok):
-    """a with its rows (first axis) where not ok set to NaN."""
-    if not ok.all():
-        a = np.array(a, dtype=np.float64)
-        a[~ok] = np.nan
-    return a
 
 
 def grid_line_nodes(centres, centre_depth):
