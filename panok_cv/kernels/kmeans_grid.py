@@ -125,6 +125,15 @@ def _node_scratch(cells, nodal, weights):
     return np.empty(k if without or weights else 0), np.empty((BLOCK if without else 0, COEFFICIENTS * COLUMNS))
 
 
+@kernel(inline="always")
+def _corner(c, corner, n_lon):
+    """The table node at corner 0-3 of cell c, in cell_table's order (t00, t10, t01, t11: east, then north;
+    the longitude wrapping)."""
+    row, col = c // n_lon, c % n_lon
+    east = col + 1 if col + 1 < n_lon else 0
+    return (row + corner // 2) * n_lon + (east if corner % 2 else col)
+
+
 @helper
 def _cell_from_nodes(c, n_lon, nodal, e, buf, j):
     """buf[j] = cell c's row of cell_table computed from the K-Means nodes (nodal: the table's node
@@ -132,11 +141,9 @@ def _cell_from_nodes(c, n_lon, nodal, e, buf, j):
     the nodes' weights at the cell's four corners (_node_weights), the six columns' values there, their
     bilinear polynomial. The same numbers as the table's row, to rounding, without the table."""
     directions, nodes, values, width2, e_bg = nodal
-    row, col = c // n_lon, c % n_lon
-    east = col + 1 if col + 1 < n_lon else 0
     k = nodes.shape[0]
-    for corner in range(4):     # t00, t10, t01, t11: KMeansGridModel's table order, cell_table's corners
-        node = (row + corner // 2) * n_lon + (east if corner % 2 else col)
+    for corner in range(4):
+        node = _corner(c, corner, n_lon)
         _node_weights(directions[node, 0], directions[node, 1], directions[node, 2], nodes, width2, e_bg, e)
         for column in range(COLUMNS):
             value = 0.0
@@ -182,7 +189,7 @@ def _read_cells(S, m, cells, n_lon, n_lat, first, nodal, e, buf):
     and cross coefficients, into the rows G, GU, GV, CROSS of m points: a loop that reads the table
     (gathers: not vectorised), kept apart from the arithmetic after it (vectorised)."""
     _cells_at(S, ZU, ZV, m, cells, n_lon, n_lat, nodal, e, buf, True)
-    source = cells if cells.shape[0] > 0 else buf
+    source = _source(cells, buf)
     for j in range(m):
         c, f, g = _cell(S[ZU, j], S[ZV, j], n_lon, n_lat)
         r = _row(j, c, cells)
@@ -415,8 +422,9 @@ def _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iteratio
 
 
 @kernel(nogil=True)
-def _project_blocks(b0, b1, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal, q):
+def _project_blocks(b0, b1, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations, directions, nodes, values, width2, e_bg, q):
     """project's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
+    nodal = (directions, nodes, values, width2, e_bg)
     n = p.shape[0]
     S = scratch(SCRATCH_ROWS, BLOCK)
     e, buf = _node_scratch(cells, nodal, False)
@@ -444,7 +452,7 @@ def project(p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal
     through the table's cells, or with cells empty (0 rows) from the nodes (nodal: _cell_from_nodes)."""
     n = p.shape[0]
     q = np.empty((n, 2))
-    run_blocks(_project_blocks, n, BLOCK, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal, q)
+    run_blocks(_project_blocks, n, BLOCK, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations, *nodal, q)
     return q
 
 
@@ -504,12 +512,10 @@ def _intrinsic_columns(S, D, m, Jb, n_lon, n_lat, nodal, e, w):
     k = nodes.shape[0]
     for j in range(m):
         c, f, g = _cell(S[OUT_F, j], S[OUT_F + 1, j], n_lon, n_lat)
-        row, col = c // n_lon, c % n_lon
-        east = col + 1 if col + 1 < n_lon else 0
         for i in range(k):
             w[i] = 0.0
-        for corner in range(4):     # KMeansGridModel.table_cells' order: (i, j), (i + 1, j), (i, j + 1), (i + 1, j + 1)
-            node = (row + corner // 2) * n_lon + (east if corner % 2 else col)
+        for corner in range(4):
+            node = _corner(c, corner, n_lon)
             bilinear = (f if corner % 2 else 1.0 - f) * (g if corner // 2 else 1.0 - g)
             _node_weights(directions[node, 0], directions[node, 1], directions[node, 2], nodes, width2, e_bg, e)
             for i in range(k):
@@ -528,10 +534,12 @@ def _intrinsic_columns(S, D, m, Jb, n_lon, n_lat, nodal, e, w):
 
 
 @kernel(nogil=True)
-def _jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal, q, J):
+def _jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, directions, nodes, values, width2, e_bg, q,
+                     J):
     """jacobian's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks), stage by stage
     over each block's points: the fixed point, the table at it (gathers), the chain (vectorised), the
     pixels, and with J's intrinsics columns (J.shape[2] > 6) the nodes' weights."""
+    nodal = (directions, nodes, values, width2, e_bg)
     n = p.shape[0]
     S = scratch(SCRATCH_ROWS, BLOCK)
     D = scratch(CHAIN_ROWS, BLOCK)
@@ -643,14 +651,17 @@ def jacobian(p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, 
     n = p.shape[0]
     q = np.empty((n, 2))
     J = np.empty((n, 2, 6 + COLUMNS * nodal[1].shape[0] if full else 6))
-    run_blocks(_jacobian_blocks, n, BLOCK, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal,
+    run_blocks(_jacobian_blocks, n, BLOCK, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, *nodal,
                q, J)
     return q, J
 
 
 @kernel(nogil=True)
-def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal, origins, dirs):
-    """unproject's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
+def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, directions, nodes, values, width2, e_bg, origins,
+                      dirs):
+    """unproject's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks; the node data
+    apart, not as the tuple nodal: numba types a tuple argument at each call, 0.8 us)."""
+    nodal = (directions, nodes, values, width2, e_bg)
     n = q.shape[0]
     S = scratch(SCRATCH_ROWS, BLOCK)
     e, buf = _node_scratch(cells, nodal, False)
@@ -679,6 +690,6 @@ def unproject(q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal):
     n = q.shape[0]
     origins = np.empty((n, 3))
     dirs = np.empty((n, 3))
-    run_blocks(_unproject_blocks, n, BLOCK, q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal, origins,
-               dirs)
+    run_blocks(_unproject_blocks, n, BLOCK, q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, *nodal,
+               origins, dirs)
     return origins, dirs
