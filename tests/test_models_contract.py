@@ -239,6 +239,9 @@ def test_kmeans_grid_kernels_from_the_nodes_and_the_table_equal_the_numpy_refere
     assert "table_key" not in m._cache
     q_table, (o_table, d_table) = m.project_head(p), m.unproject_head(q)     # then they pay for the table
     assert "table_key" in m._cache
+    from panok_cv.models.kmeans_grid import table_directions
+    reference_table = kmeans_reference.node_weights(m, table_directions()) @ m.intrinsics.reshape(-1, 6)
+    np.testing.assert_allclose(m.table(), reference_table, rtol=0, atol=1e-15)
     for q_kernel in (q_nodes, q_table):
         assert np.max(wrapped_pixel_error(q_kernel, q_ref, W)) < 1e-9
     for o, d in ((o_nodes, d_nodes), (o_table, d_table)):

@@ -135,21 +135,48 @@ def _corner(c, corner, n_lon):
 
 
 @helper
-def _cell_from_nodes(c, n_lon, nodal, e, buf, j):
-    """buf[j] = cell c's row of cell_table computed from the K-Means nodes (nodal: the table's node
-    directions, the nodes, their values (k, 6), s^2 and the background's exponent; e: k scratch numbers):
-    the nodes' weights at the cell's four corners (_node_weights), the six columns' values there, their
-    bilinear polynomial. The same numbers as the table's row, to rounding, without the table."""
+def _node_value(node, column, nodal, e, weigh):
+    """Column `column` of the table at its node `node`: the K-Means nodes' values weighted by their
+    Gaussian weights there (nodal: the table's node directions, the nodes, their values (k, 6), s^2 and
+    the background's exponent), the weights into e first if weigh (else e holds this node's already)."""
     directions, nodes, values, width2, e_bg = nodal
-    k = nodes.shape[0]
+    if weigh:
+        _node_weights(directions[node, 0], directions[node, 1], directions[node, 2], nodes, width2, e_bg, e)
+    value = 0.0
+    for i in range(nodes.shape[0]):
+        value += e[i] * values[i, column]
+    return value
+
+
+@kernel(nogil=True)
+def _table_blocks(b0, b1, directions, nodes, values, width2, e_bg, table):
+    """table_values' work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
+    nodal = (directions, nodes, values, width2, e_bg)
+    e = np.empty(nodes.shape[0])
+    n = directions.shape[0]
+    for block in range(b0, b1):
+        for node in range(block * BLOCK, min(n, (block + 1) * BLOCK)):
+            for column in range(COLUMNS):
+                table[node, column] = _node_value(node, column, nodal, e, column == 0)
+
+
+def table_values(nodal):
+    """The lookup table (the table's nodes, COLUMNS): at each of its node directions (nodal[0]) the K-Means
+    nodes' values weighted by their Gaussian weights (_node_value; KMeansGridModel's table)."""
+    table = np.empty((nodal[0].shape[0], COLUMNS))
+    run_blocks(_table_blocks, nodal[0].shape[0], BLOCK, *nodal, table)
+    return table
+
+
+@helper
+def _cell_from_nodes(c, n_lon, nodal, e, buf, j):
+    """buf[j] = cell c's row of cell_table computed from the K-Means nodes (nodal, e: _node_value): the
+    table's values at the cell's four corners, their bilinear polynomial. The same numbers as the table's
+    row, without the table."""
     for corner in range(4):
         node = _corner(c, corner, n_lon)
-        _node_weights(directions[node, 0], directions[node, 1], directions[node, 2], nodes, width2, e_bg, e)
         for column in range(COLUMNS):
-            value = 0.0
-            for i in range(k):
-                value += e[i] * values[i, column]
-            buf[j, COEFFICIENTS * column + corner] = value
+            buf[j, COEFFICIENTS * column + corner] = _node_value(node, column, nodal, e, column == 0)
     for column in range(COLUMNS):
         at = COEFFICIENTS * column
         t00, t10, t01, t11 = buf[j, at], buf[j, at + 1], buf[j, at + 2], buf[j, at + 3]
@@ -480,7 +507,7 @@ def _along(a, b, du0, du2, dv0, dv1, dv2):
 @helper
 def _node_weights(u0, u1, u2, nodes, width2, e_bg, e):
     """e[:k] = the k K-Means nodes' normalised Gaussian weights at the unit direction u, as
-    KMeansGridModel.node_weights: exp(u . n_j / s^2) over their sum and the background's exp(e_bg), each
+    KMeansGridModel's W_j: exp(u . n_j / s^2) over their sum and the background's exp(e_bg), each
     exponent less the largest (no overflow). Loops of their own (the exponentials vectorise: elementary.exp)
     and the sum in four parts (one sum waits on each addition in turn)."""
     k = nodes.shape[0]

@@ -19,7 +19,7 @@ continuous everywhere, seam and poles included (the pole rows are single directi
 the ray o(v) + l v and the pixel q = pano(v + t(v)). Projection solves v = normalize(p - o(v)),
 unprojection v + t(v) || sphere_from_pano(q); they invert each other. Every call runs in the compiled
 kernels (kernels/kmeans_grid.py), which read a cell from the table once its values are reused
-(``_kernel_args``: the table costs 0.1 s), else compute it from the nodes (the table is linear in the
+(``_kernel_args``: the table costs 0.03 s), else compute it from the nodes (the table is linear in the
 nodes' values: a fit's evaluations, and its jacobian's node columns, W_j at the cell's corners).
 """
 import functools
@@ -115,21 +115,6 @@ class KMeansGridModel(CameraModel):
         return self.default_depth_m
 
     # ---- interpolation --------------------------------------------------------------------------
-    def _values(self):
-        t = self.intrinsics.reshape(-1, 6)
-        return t[:, 0:3], t[:, 3:6]
-
-    def node_weights(self, v):
-        """(N, 3) directions -> the K-Means nodes' Gaussian weights (N, k), normalised together with a
-        constant background weight, so that far (beyond ~2 s) from every node the correction fades to
-        zero instead of extrapolating the nearest node's. They define the values of the lookup table."""
-        s2 = self.kernel_width ** 2
-        e = (v @ self.nodes.T) / s2
-        e_bg = np.cos(BACKGROUND_WIDTHS * self.kernel_width) / s2
-        top = np.maximum(e.max(axis=1, keepdims=True), e_bg)
-        g = np.exp(e - top)
-        return g / (g.sum(axis=1, keepdims=True) + np.exp(e_bg - top))
-
     def table(self):
         """The lookup table (n_lat * n_lon, 6): direction correction and ray origin at each table node,
         the Gaussian field of the K-Means nodes' values sampled there (cached for the current values)."""
@@ -140,9 +125,7 @@ class KMeansGridModel(CameraModel):
     def _build_table(self):
         """The table for the current values, its cells and the kernels' arguments (_kernel_args) into the
         cache."""
-        A, O = self._values()
-        W = self.node_weights(table_directions())
-        table = np.ascontiguousarray(np.hstack([W @ A, W @ O]))
+        table = grid_kernel.table_values(self._nodal())
         n_lon, n_lat = table_shape()
         cells = grid_kernel.cell_table(table, n_lon, n_lat)
         self._cache["table"], self._cache["cells"] = table, cells
@@ -161,7 +144,8 @@ class KMeansGridModel(CameraModel):
 
     def _nodal(self):
         """The kernels' node data (kernels.kmeans_grid._cell_from_nodes, _intrinsic_columns): the table's
-        node directions, the nodes, their values (k, 6), s^2 and the background's exponent (node_weights)."""
+        node directions, the nodes, their values (k, 6), s^2 and the background's exponent: the module's
+        docstring's W_j)."""
         s2 = self.kernel_width ** 2
         return (table_directions(), np.ascontiguousarray(self.nodes, dtype=np.float64),
                 np.ascontiguousarray(self.intrinsics.reshape(-1, 6)), s2, np.cos(BACKGROUND_WIDTHS * self.kernel_width) / s2)
