@@ -254,8 +254,8 @@ def test_points_and_pixels_a_model_cannot_take_come_back_nan(name, fitted, rng):
     squares of their norm would overflow), and pixels that are not finite (or, on a panorama, beyond the
     angles sincos takes), come back as NaN rows from every model: pixels, pose and full jacobians, ray
     origins and directions; before and after the model's kernel data is built (kmeans-grid's cells from the
-    nodes and from its table); the other rows as without them. (kmeans-grid's kernels read the table cell at such a
-    point's coordinates: outside the table, they crashed the process.)"""
+    nodes and from its table); the other rows as without them. (kmeans-grid's kernels read the table cell
+    at such a point's coordinates: outside the table, they crashed the process.)"""
     m0 = fitted[name]
     W, H = m0.image_size
     good_p = random_directions(rng, 300) * rng.uniform(0.8, 20.0, (300, 1))

@@ -449,7 +449,8 @@ def _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iteratio
 
 
 @kernel(nogil=True)
-def _project_blocks(b0, b1, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations, directions, nodes, values, width2, e_bg, q):
+def _project_blocks(b0, b1, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_iterations, directions, nodes, values,
+                    width2, e_bg, q):
     """project's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks)."""
     nodal = (directions, nodes, values, width2, e_bg)
     n = p.shape[0]
@@ -561,8 +562,8 @@ def _intrinsic_columns(S, D, m, Jb, n_lon, n_lat, nodal, e, w):
 
 
 @kernel(nogil=True)
-def _jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, directions, nodes, values, width2, e_bg, q,
-                     J):
+def _jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, directions, nodes,
+                     values, width2, e_bg, q, J):
     """jacobian's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks), stage by stage
     over each block's points: the fixed point, the table at it (gathers), the chain (vectorised), the
     pixels, and with J's intrinsics columns (J.shape[2] > 6) the nodes' weights."""
@@ -684,8 +685,8 @@ def jacobian(p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, 
 
 
 @kernel(nogil=True)
-def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, directions, nodes, values, width2, e_bg, origins,
-                      dirs):
+def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, directions, nodes, values, width2,
+                      e_bg, origins, dirs):
     """unproject's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks; the node data
     apart, not as the tuple nodal: numba types a tuple argument at each call, 0.8 us)."""
     nodal = (directions, nodes, values, width2, e_bg)

@@ -125,11 +125,12 @@ class KMeansGridModel(CameraModel):
     def _build_table(self):
         """The table for the current values, its cells and the kernels' arguments (_kernel_args) into the
         cache."""
-        table = grid_kernel.table_values(self._nodal())
+        nodal = self._nodal()
+        table = grid_kernel.table_values(nodal)
         n_lon, n_lat = table_shape()
         cells = grid_kernel.cell_table(table, n_lon, n_lat)
         self._cache["table"], self._cache["cells"] = table, cells
-        self._cache["kernel_args"] = (cells,) + self._table_args(), self._nodal()
+        self._cache["kernel_args"] = (cells,) + self._table_args(), nodal
         self._cache["table_key"] = self.intrinsics.tobytes()
 
     def _table_built(self):
@@ -148,7 +149,8 @@ class KMeansGridModel(CameraModel):
         docstring's W_j)."""
         s2 = self.kernel_width ** 2
         return (table_directions(), np.ascontiguousarray(self.nodes, dtype=np.float64),
-                np.ascontiguousarray(self.intrinsics.reshape(-1, 6)), s2, np.cos(BACKGROUND_WIDTHS * self.kernel_width) / s2)
+                np.ascontiguousarray(self.intrinsics.reshape(-1, 6)), s2,
+                np.cos(BACKGROUND_WIDTHS * self.kernel_width) / s2)
 
     def _kernel_args(self, n):
         """(the kernels' arguments after the points and the pose (the table's cells, n_lon, n_lat, step, W,
