@@ -248,6 +248,36 @@ def test_kmeans_grid_kernels_from_the_nodes_and_the_table_equal_the_numpy_refere
         assert np.max(np.abs(d - d_ref)) < 1e-12 and np.max(np.abs(o - o_ref)) < 1e-12
 
 
+def test_kmeans_grid_unprojection_starts_near_its_answers_and_lands_on_the_same_ones(fitted, rng):
+    """Through the table, kmeans-grid's unprojection starts each pixel's fixed point from the start
+    offsets (kernels.kmeans_grid.start_cells): the answers are those from the pixel's own bearing (to the
+    fixed point's tolerance) at random pixels, the poles' rows, the longitude seam and pixels outside the
+    panorama; and the starts are near: after one evaluation most pixels are done, none from the bearing."""
+    from panok_cv.kernels import kmeans_grid as grid_kernel
+    from panok_cv.models.kmeans_grid import UNPROJECTION_ITERATIONS
+    m = fitted["kmeans-grid"].copy_with()
+    W, H = m.image_size
+    m.unproject_head(rng.uniform([-0.5, -0.5], [W - 0.5, H - 0.5], (5000, 2)))   # the table and its starts
+    args, nodal = m._kernel_args(5000)
+    starts = m._cache["starts"]
+    edges = [[u, v] for u in (-0.5, 0.0, W / 2 - 0.5, W - 0.5, W - 0.5 + 1e-9) for v in (-0.5, -0.25, 0.0, 1.0, H - 1.0, H - 0.5)]
+    outside = [[-3.0 * W, 10.0], [2.5 * W, H / 3], [W / 3, -2.0], [W / 4, H + 3.0]]
+    q = np.vstack([rng.uniform([-0.5, -0.5], [W - 0.5, H - 0.5], (4000, 2)), edges, outside])
+    o_from, d_from = grid_kernel.unproject(q, *args, UNPROJECTION_ITERATIONS, nodal)
+    o_near, d_near = grid_kernel.unproject(q, *args, UNPROJECTION_ITERATIONS, nodal, starts)
+    np.testing.assert_allclose(d_near, d_from, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(o_near, o_from, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(m.unproject_head(q)[1], d_near)          # the model's calls take them
+    one_from = grid_kernel.unproject(q, *args, 1, nodal)[1]
+    one_near = grid_kernel.unproject(q, *args, 1, nodal, starts)[1]
+    done = lambda d: np.mean(np.max(np.abs(d - d_near), axis=1) < 1e-12)
+    assert done(one_near) > 0.5 and done(one_from) < 0.05, (done(one_near), done(one_from))
+    changed = m.copy_with(intrinsics=m.intrinsics * 1.5)                 # new values: new table, new starts
+    changed.unproject_head(np.repeat(q, 2, axis=0))
+    assert changed._cache["starts"] is not starts
+    np.testing.assert_allclose(changed.unproject_head(q)[1], kmeans_reference.unproject_head(changed, q)[1], rtol=0, atol=1e-12)
+
+
 @pytest.mark.parametrize("name", ALL)
 def test_points_and_pixels_a_model_cannot_take_come_back_nan(name, fitted, rng):
     """Room points whose head-frame coordinates are NaN, infinite or beyond kernels.pose.MAX_COORDINATE (the

@@ -19,6 +19,7 @@ BLOCK = 512   # points per block: each stage of the fixed point runs over the bl
 COEFFICIENTS = 4   # a cell's column m is a + b f + c g + d f g: cells[cell, 4 m: 4 m + 4] = (a, b, c, d)
 COLUMNS = 6        # the table's columns: t (3), then o (3)
 NO_CELLS = np.empty((0, COEFFICIENTS * COLUMNS))   # the cells of a call without the table: from the nodes
+NO_STARTS = np.empty((0, COEFFICIENTS * 2), dtype=np.float32)   # an unprojection without start offsets (start_cells)
 
 
 def cell_table(table, n_lon, n_lat):
@@ -390,17 +391,37 @@ def _retire(S, active):
 
 
 @helper
-def _solve(S, m, bearings, cells, n_lon, n_lat, step, tol, max_iterations, nodal, e, buf):
+def _start_near(S, m, starts, n_lon, n_lat):
+    """z of the m pixels moved from their bearing's coordinates to near their answer: by the answer's
+    offset at the bearing (start_cells, bilinear in the bearing's cell: one cache line a pixel, all asked
+    for first)."""
+    for j in range(m):
+        prefetch(starts, (_cell(S[ZU, j], S[ZV, j], n_lon, n_lat)[0], 0))
+    for j in range(m):
+        c, f, g = _cell(S[ZU, j], S[ZV, j], n_lon, n_lat)
+        S[DU, j], S[DV, j] = _value(starts, 0, c, f, g), _value(starts, 1, c, f, g)
+    for j in range(m):
+        zu = S[ZU, j] + S[DU, j]
+        S[ZU, j] = zu - n_lon * np.floor(zu * (1.0 / n_lon))
+        S[ZV, j] = min(max(S[ZV, j] + S[DV, j], 0.0), n_lat - 1 - 1e-9)
+
+
+@helper
+def _solve(S, m, bearings, cells, n_lon, n_lat, step, tol, max_iterations, nodal, e, buf, starts):
     """F(z) = z for the block's m columns from z = the coordinates of X (the projection's g: _origins,
     the unprojection's: _bearings), answers in OUT_G, OUT_F. Newton's step with the cell's slopes: 2-3
     evaluations where the plain iteration z <- F(z) takes 7-10 (it contracts by |dg/dz| / |g|); the same
     fixed point. After each step the columns not yet done move to the front and only they are evaluated
-    again (after the second evaluation 99 % of a room's points and 77 % of a panorama's pixels are done).
+    again (after the second evaluation 99 % of a room's points are done; of a panorama's pixels, started
+    near their answers (starts), two thirds after the first and 99 % after the second).
     Each column's steps depend on that column alone: the answer does not depend on the block's other
-    points. After max_iterations evaluations a point's answer is its last evaluation's."""
+    points. After max_iterations evaluations a point's answer is its last evaluation's. starts: the
+    unprojection's start offsets (start_cells; empty: the start is X's own coordinates)."""
     for j in range(m):
         S[ZU, j], S[ZV, j] = _coordinates(S[X0, j], S[X1, j], S[X2, j], n_lat, 1.0 / step)
         S[ORDER, j] = j
+    if starts.shape[0] > 0:
+        _start_near(S, m, starts, n_lon, n_lat)
     active = m
     for it in range(max(1, max_iterations)):   # one evaluation at least: it sets G and F
         if bearings:
@@ -445,7 +466,7 @@ def _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iteratio
         for k in range(3):
             S[X0 + k, j] = R[k, 0] * pb[j, 0] + R[k, 1] * pb[j, 1] + R[k, 2] * pb[j, 2] + T[k]
     _mark_valid(S, hi - lo)
-    _solve(S, hi - lo, False, cells, n_lon, n_lat, step, tol, max_iterations, nodal, e, buf)
+    _solve(S, hi - lo, False, cells, n_lon, n_lat, step, tol, max_iterations, nodal, e, buf, NO_STARTS)
 
 
 @kernel(nogil=True)
@@ -686,7 +707,7 @@ def jacobian(p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, max_iterations, 
 
 @kernel(nogil=True)
 def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, directions, nodes, values, width2,
-                      e_bg, origins, dirs):
+                      e_bg, starts, origins, dirs):
     """unproject's work on its blocks b0 .. b1 - 1 (one thread's run: threads.run_blocks; the node data
     apart, not as the tuple nodal: numba types a tuple argument at each call, 0.8 us)."""
     nodal = (directions, nodes, values, width2, e_bg)
@@ -701,7 +722,7 @@ def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_itera
         for j in range(hi - lo):
             S[X0, j], S[X1, j], S[X2, j] = pano.direction(S[FU, j], S[FV, j], W, H)
         _mark_valid(S, hi - lo)   # a pixel not finite, or beyond sincos's range: NaN
-        _solve(S, hi - lo, True, cells, n_lon, n_lat, step, tol, max_iterations, nodal, e, buf)
+        _solve(S, hi - lo, True, cells, n_lon, n_lat, step, tol, max_iterations, nodal, e, buf, starts)
         _cells_at(S, OUT_F, OUT_F + 1, hi - lo, cells, n_lon, n_lat, nodal, e, buf, False)
         source = _source(cells, buf)
         for j in range(hi - lo):
@@ -712,12 +733,32 @@ def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_itera
                 ob[j, k] = _value(source, 3 + k, _row(j, c, cells), f, g) if ok else np.nan
 
 
-def unproject(q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal):
+def unproject(q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal, starts=NO_STARTS):
     """(origins (N, 3), unit directions (N, 3)) of panorama pixels q (N, 2): the direction v with
-    v + t(v) parallel to the pixel's bearing d (v = lam d - t(v), |v| = 1: _bearings, _solve), and o(v)."""
+    v + t(v) parallel to the pixel's bearing d (v = lam d - t(v), |v| = 1: _bearings, _solve), and o(v).
+    starts: start_cells of these cells (the fixed point then starts near its answer), or NO_STARTS."""
     n = q.shape[0]
     origins = np.empty((n, 3))
     dirs = np.empty((n, 3))
     run_blocks(_unproject_blocks, n, BLOCK, q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, *nodal,
-               origins, dirs)
+               starts, origins, dirs)
     return origins, dirs
+
+
+def start_cells(cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal):
+    """The unprojection's start offsets, in cell_table's form: at each table node, the table coordinates
+    of the answer to the bearing of that node's direction less the node's own (longitude wrapped), so that
+    a pixel's fixed point starts where the offsets, bilinear in its bearing's cell, put it: near its
+    answer (1e-4 table steps at the median, against 0.3 from the bearing itself), where Newton's first
+    step mostly lands (two thirds of a panorama's pixels, against none). Only a start: the answer is
+    still the proven fixed point. The poles' rows have offset 0 (a pole's bearing has every longitude).
+    float32 (32 bytes a cell, 2 MB): their rounding, 1e-7 of an offset, is far below the start's own
+    distance from the answer."""
+    i, j = np.meshgrid(np.arange(n_lon, dtype=np.float64), np.arange(n_lat, dtype=np.float64))
+    nodes_q = np.column_stack([i.ravel() * step / (2.0 * np.pi) * W - 0.5, j.ravel() * step / np.pi * H - 0.5])
+    v = unproject(nodes_q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal)[1]
+    fu = (np.arctan2(v[:, 0], v[:, 2]) + np.pi) / step - i.ravel()
+    fv = (np.arctan2(v[:, 1], np.hypot(v[:, 0], v[:, 2])) + 0.5 * np.pi) / step - j.ravel()
+    offsets = np.column_stack([fu - n_lon * np.round(fu / n_lon), fv]).reshape(n_lat, n_lon, 2)
+    offsets[[0, -1]] = 0.0
+    return line_aligned(cell_table(offsets.reshape(-1, 2), n_lon, n_lat).astype(np.float32))

@@ -132,6 +132,7 @@ class KMeansGridModel(CameraModel):
         self._cache["table"], self._cache["cells"] = table, cells
         self._cache["kernel_args"] = (cells,) + self._table_args(), nodal
         self._cache["table_key"] = self.intrinsics.tobytes()
+        self._cache.pop("starts", None)   # the unprojection's, for these cells: built at its first call
 
     def _table_built(self):
         """The table is built for the current values."""
@@ -185,9 +186,17 @@ class KMeansGridModel(CameraModel):
         return q, J[:, :, 3:6], J[:, :, 6:]      # the head pose's tvec columns: d/dp_head
 
     def unproject_head(self, q):
+        """As the base class, in the compiled kernel (kernels.kmeans_grid.unproject); through the table,
+        each pixel's fixed point starts from the table's start offsets (built with the table's first
+        unprojection: kernels.kmeans_grid.start_cells, 0.01 s)."""
         q = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 2)
         args, nodal = self._kernel_args(len(q))
-        return grid_kernel.unproject(q, *args, UNPROJECTION_ITERATIONS, nodal)
+        starts = grid_kernel.NO_STARTS
+        if args[0].shape[0] > 0:
+            if "starts" not in self._cache:
+                self._cache["starts"] = grid_kernel.start_cells(*args, UNPROJECTION_ITERATIONS, nodal)
+            starts = self._cache["starts"]
+        return grid_kernel.unproject(q, *args, UNPROJECTION_ITERATIONS, nodal, starts)
 
     # ---- fit --------------------------------------------------------------------------------------
     @classmethod
