@@ -88,18 +88,19 @@ def _value_and_slopes(cells, m, c, f, g):
 # coordinates z of a direction, F(z) = the coordinates of a vector g(z) read through the table at z: X the
 # point (or the pixel's bearing), Z = z, G = g(z), GU / GV = dg/dzu, dg/dzv, FU / FV = F(z), DONE (0: not
 # done, 1: done at z, 2: at z + DZ, the Newton step, which needs no evaluation: _newton_step); CROSS: the
-# cross coefficients of the three table columns read (o's for the projection, t's for the unprojection),
+# cross coefficients of the three table columns read, then (_origins, _bearings) g's, E = d^2 g / dzu dzv,
 # CURV / CURV2: a bound of g's second-order remainder in z's cell, |g(z + dz) - g(z) - dg/dz dz| <=
 # CURV |du dv| + CURV2 |dz|^2 (the bilinear columns' cross term, lam's curvature),
-# LAM / LU / LV: the unprojection's lam and its slopes (from them and g, t and its slopes again).
+# LAM / LU / LV / LC: the unprojection's lam, its slopes and its cross term's part grad lam . d_t (from
+# them and g, t and its slopes again; g's own cross coefficient is LC d - d_t, the projection's -d_o).
 # _solve keeps the points not yet done in the first columns (ORDER: a column's point) and writes each
 # point's answer, g and F at its fixed point, into the rows OUT_G, OUT_F at the point's own column. VALID:
 # 1 for a point that can be projected (kernels.pose.projectable; the unprojection: a pixel with a finite
 # bearing), else 0: such a point is solved as the direction (0, 0, 1) instead, and its answers are NaN.
 (X0, X1, X2, ZU, ZV, G0, G1, G2, GU0, GU1, GU2, GV0, GV1, GV2, FU, FV, DONE, ORDER, CROSS, CURV, CURV2, DU,
- DV, LAM, LU, LV, OUT_G, OUT_F, VALID) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 21, 22,
-                                          23, 24, 25, 26, 27, 28, 31, 33)
-SCRATCH_ROWS = 34
+ DV, LAM, LU, LV, OUT_G, OUT_F, VALID, LC) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 21,
+                                              22, 23, 24, 25, 26, 27, 28, 31, 33, 34)
+SCRATCH_ROWS = 35
 CARRIED = (X0, X1, X2, ZU, ZV, ORDER)   # what a point not yet done carries to its next evaluation
 MAX_LANDING_STEP = 1e-3   # table steps: a Newton step longer than this is always followed by an evaluation
 
@@ -241,9 +242,10 @@ def _origins(S, m, cells, n_lon, n_lat, nodal, e, buf):
 @helper
 def _bearings(S, m, cells, n_lon, n_lat, nodal, e, buf):
     """Unprojection's g: the unit g(z) = lam d - t(z) with g + t(z) parallel to the pixel's bearing d
-    (lam = d.t + sqrt((d.t)^2 - |t|^2 + 1)), and its slopes, for m pixels. Two loops: the one that writes
-    lam, its slopes and CURV, CURV2, then the one that writes g and its slopes (one loop writing all thirteen rows
-    ran point by point: the compiler does not vectorise a loop with that many stores into one array)."""
+    (lam = d.t + sqrt((d.t)^2 - |t|^2 + 1)), its slopes and cross coefficient, for m pixels. Three loops: the one that writes
+    lam, its slopes and CURV, CURV2, then the one that writes g and its slopes, then g's cross coefficient
+    into CROSS (one loop writing all sixteen rows would run point by point: the compiler does not
+    vectorise a loop with that many stores into one array)."""
     _read_cells(S, m, cells, n_lon, n_lat, 0, nodal, e, buf)
     for j in range(m):
         t0, t1, t2 = S[G0, j], S[G1, j], S[G2, j]
@@ -258,6 +260,8 @@ def _bearings(S, m, cells, n_lon, n_lat, nodal, e, buf):
         l0, l1, l2 = d0 + (dt * d0 - t0) * inv, d1 + (dt * d1 - t1) * inv, d2 + (dt * d2 - t2) * inv
         S[LAM, j] = dt + root
         S[LU, j], S[LV, j] = l0 * tu0 + l1 * tu1 + l2 * tu2, l0 * tv0 + l1 * tv1 + l2 * tv2
+        c0, c1, c2 = S[CROSS, j], S[CROSS + 1, j], S[CROSS + 2, j]
+        S[LC, j] = l0 * c0 + l1 * c1 + l2 * c2
         # g's remainder over a step dz (|dz| <= MAX_LANDING_STEP), t's cross term d_t du dv through g = lam d - t
         # and lam's curvature: (d grad lam^T - I) d_t du dv + (hess lam [dt, dt] / 2) d, |d grad lam^T - I| <=
         # 1 + |t| / root (grad lam = d - t_perp / root), |hess lam| <= 1 / root + |t|^2 / root^3, |dt| <=
@@ -265,7 +269,6 @@ def _bearings(S, m, cells, n_lon, n_lat, nodal, e, buf):
         # square root, not three)
         tn1 = abs(t0) + abs(t1) + abs(t2)
         slopes2 = tu0 * tu0 + tu1 * tu1 + tu2 * tu2 + tv0 * tv0 + tv1 * tv1 + tv2 * tv2
-        c0, c1, c2 = S[CROSS, j], S[CROSS + 1, j], S[CROSS + 2, j]
         dn2 = c0 * c0 + c1 * c1 + c2 * c2
         dt_bound2 = 2.0 * slopes2 + 0.5 * MAX_LANDING_STEP * MAX_LANDING_STEP * dn2
         S[CURV, j] = (1.0 + tn1 * inv) * math.sqrt(dn2)
@@ -276,16 +279,24 @@ def _bearings(S, m, cells, n_lon, n_lat, nodal, e, buf):
         S[G0, j], S[G1, j], S[G2, j] = lam * d0 - S[G0, j], lam * d1 - S[G1, j], lam * d2 - S[G2, j]
         S[GU0, j], S[GU1, j], S[GU2, j] = lu * d0 - S[GU0, j], lu * d1 - S[GU1, j], lu * d2 - S[GU2, j]
         S[GV0, j], S[GV1, j], S[GV2, j] = lv * d0 - S[GV0, j], lv * d1 - S[GV1, j], lv * d2 - S[GV2, j]
+    for j in range(m):   # CROSS: t's cross coefficient d_t -> g's, E = (grad lam . d_t) d - d_t
+        lc = S[LC, j]
+        for k in range(3):
+            S[CROSS + k, j] = lc * S[X0 + k, j] - S[CROSS + k, j]
 
 
 @helper
 def _newton_step(S, m, n_lon, n_lat, step, tol):
     """Stage: F(z) = the coordinates of g(z); a point with |F(z) - z| < tol (as an angle) is done (at z),
-    the others take Newton's step (I - dF/dz) dz = F(z) - z, dF/dz = dF/dg dg/dz. After the step
-    F(z + dz) - (z + dz) is F's second-order remainder over dz alone: where a bound of it (g's remainder in
-    the cell, CURV and CURV2, and the coordinates' curvature) is below tol / 2 and z + dz is in z's cell, the point
-    is done at z + dz (DONE 2, F = z + dz; g there: _land_*) without the evaluation that would only confirm
-    it. Returns how many are not done."""
+    the others take Newton's step with the cell's cross term: in the cell g(z + dz) = g + dg/dz dz
+    + E du dv + L exactly, E = g's cross coefficient (CROSS: the projection's -d_o, the unprojection's
+    (grad lam . d_t) d - d_t) and |L| <= CURV2 |dz|^2 (lam's curvature), so F(z + dz) - (z + dz) =
+    r + (J - I) dz + C du dv + dF/dg L + the coordinates' curvature, r = F(z) - z, J = dF/dz,
+    C = dF/dg E. The step: Newton's, (I - J) dz1 = r, then (I - J) dz = r + C du1 dv1, which leaves
+    C (du dv - du1 dv1) of the cross term (third order) where Newton's alone left C du dv. Where a bound
+    of what is left (that, CURV2's and the coordinates' curvature) is below tol / 2 and z + dz is in
+    z's cell, the point is done at z + dz (DONE 2, F = z + dz; g there: _land_*) without the evaluation
+    that would only confirm it. Returns how many are not done."""
     left = 0
     per_step, per_lon = 1.0 / step, 1.0 / n_lon
     for j in range(m):
@@ -305,20 +316,26 @@ def _newton_step(S, m, n_lon, n_lat, step, tol):
         j01 = su * (g2 * S[GV0, j] - g0 * S[GV2, j])
         j10 = sv * (-g0 * g1 * S[GU0, j] + rho2 * S[GU1, j] - g2 * g1 * S[GU2, j])
         j11 = sv * (-g0 * g1 * S[GV0, j] + rho2 * S[GV1, j] - g2 * g1 * S[GV2, j])
+        cu = su * (g2 * S[CROSS, j] - g0 * S[CROSS + 2, j])
+        cv = sv * (-g0 * g1 * S[CROSS, j] + rho2 * S[CROSS + 1, j] - g2 * g1 * S[CROSS + 2, j])
         det = (1.0 - j00) * (1.0 - j11) - j01 * j10
         newton = abs(det) > 0.5                             # else (never seen) the plain step z <- F(z)
         idet = 1.0 / det
-        du = ((1.0 - j11) * ru + j01 * rv) * idet if newton else ru
-        dv = (j10 * ru + (1.0 - j00) * rv) * idet if newton else rv
+        du1 = ((1.0 - j11) * ru + j01 * rv) * idet
+        dv1 = (j10 * ru + (1.0 - j00) * rv) * idet
+        ru2, rv2 = ru + cu * (du1 * dv1), rv + cv * (du1 * dv1)
+        du = ((1.0 - j11) * ru2 + j01 * rv2) * idet if newton else ru
+        dv = (j10 * ru2 + (1.0 - j00) * rv2) * idet if newton else rv
         zu_new, zv_new = zu + du, zv + dv
-        # F(z + dz) - (z + dz) <= |dF/dg| |g's remainder| + |d2F/dg2| |g's step|^2 / 2, as an angle
+        # F(z + dz) - (z + dz) <= |dF/dg| |what is left of g's remainder| + |d2F/dg2| |g's step|^2 / 2, as an angle
         e0 = S[GU0, j] * du + S[GV0, j] * dv
         e1 = S[GU1, j] * du + S[GV1, j] * dv
         e2 = S[GU2, j] * du + S[GV2, j] * dv
         dz2 = du * du + dv * dv
-        rem = S[CURV, j] * abs(du * dv) + S[CURV2, j] * dz2
+        rem = S[CURV, j] * abs(du * dv) + S[CURV2, j] * dz2          # g's whole remainder over the step
+        left_over = S[CURV, j] * abs(du * dv - du1 * dv1) + S[CURV2, j] * dz2
         moved2 = 2.0 * (e0 * e0 + e1 * e1 + e2 * e2 + rem * rem)   # >= (|g's linear step| + rem)^2
-        after = rem * ign + 0.5 * moved2 * max(ir * ign, (1.0 + abs(g1) * ir) * ign * ign)
+        after = left_over * ign + 0.5 * moved2 * max(ir * ign, (1.0 + abs(g1) * ir) * ign * ign)
         landed = (newton & (dz2 < MAX_LANDING_STEP * MAX_LANDING_STEP) & (2.0 * after < tol)
                   & (np.floor(zu_new) == np.floor(zu)) & (np.floor(zv_new) == np.floor(zv)) & (not done))
         zu_new -= n_lon * np.floor(zu_new * per_lon)
@@ -359,9 +376,10 @@ def _land_bearings(S, m):
         du, dv = S[DU, j], S[DV, j]
         lam, lu, lv = S[LAM, j], S[LU, j], S[LV, j]
         d0, d1, d2 = S[X0, j], S[X1, j], S[X2, j]
-        t0 = _in_cell(lam * d0 - S[G0, j], lu * d0 - S[GU0, j], lv * d0 - S[GV0, j], S[CROSS, j], du, dv)
-        t1 = _in_cell(lam * d1 - S[G1, j], lu * d1 - S[GU1, j], lv * d1 - S[GV1, j], S[CROSS + 1, j], du, dv)
-        t2 = _in_cell(lam * d2 - S[G2, j], lu * d2 - S[GU2, j], lv * d2 - S[GV2, j], S[CROSS + 2, j], du, dv)
+        lc = S[LC, j]
+        t0 = _in_cell(lam * d0 - S[G0, j], lu * d0 - S[GU0, j], lv * d0 - S[GV0, j], lc * d0 - S[CROSS, j], du, dv)
+        t1 = _in_cell(lam * d1 - S[G1, j], lu * d1 - S[GU1, j], lv * d1 - S[GV1, j], lc * d1 - S[CROSS + 1, j], du, dv)
+        t2 = _in_cell(lam * d2 - S[G2, j], lu * d2 - S[GU2, j], lv * d2 - S[GV2, j], lc * d2 - S[CROSS + 2, j], du, dv)
         dt = d0 * t0 + d1 * t1 + d2 * t2
         lam = dt + math.sqrt(dt * dt - (t0 * t0 + t1 * t1 + t2 * t2) + 1.0)
         here = S[DONE, j] == 2.0
