@@ -260,7 +260,8 @@ def test_kmeans_grid_unprojection_starts_near_its_answers_and_lands_on_the_same_
     m.unproject_head(rng.uniform([-0.5, -0.5], [W - 0.5, H - 0.5], (5000, 2)))   # the table and its starts
     args, nodal = m._kernel_args(5000)
     starts = m._cache["starts"]
-    edges = [[u, v] for u in (-0.5, 0.0, W / 2 - 0.5, W - 0.5, W - 0.5 + 1e-9) for v in (-0.5, -0.25, 0.0, 1.0, H - 1.0, H - 0.5)]
+    edges = [[u, v] for u in (-0.5, 0.0, W / 2 - 0.5, W - 0.5, W - 0.5 + 1e-9)
+             for v in (-0.5, -0.25, 0.0, 1.0, H - 1.0, H - 0.5)]
     outside = [[-3.0 * W, 10.0], [2.5 * W, H / 3], [W / 3, -2.0], [W / 4, H + 3.0]]
     q = np.vstack([rng.uniform([-0.5, -0.5], [W - 0.5, H - 0.5], (4000, 2)), edges, outside])
     o_from, d_from = grid_kernel.unproject(q, *args, UNPROJECTION_ITERATIONS, nodal)
@@ -275,7 +276,8 @@ def test_kmeans_grid_unprojection_starts_near_its_answers_and_lands_on_the_same_
     changed = m.copy_with(intrinsics=m.intrinsics * 1.5)                 # new values: new table, new starts
     changed.unproject_head(np.repeat(q, 2, axis=0))
     assert changed._cache["starts"] is not starts
-    np.testing.assert_allclose(changed.unproject_head(q)[1], kmeans_reference.unproject_head(changed, q)[1], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(changed.unproject_head(q)[1], kmeans_reference.unproject_head(changed, q)[1],
+                               rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("name", ALL)

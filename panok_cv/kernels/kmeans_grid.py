@@ -242,10 +242,10 @@ def _origins(S, m, cells, n_lon, n_lat, nodal, e, buf):
 @helper
 def _bearings(S, m, cells, n_lon, n_lat, nodal, e, buf):
     """Unprojection's g: the unit g(z) = lam d - t(z) with g + t(z) parallel to the pixel's bearing d
-    (lam = d.t + sqrt((d.t)^2 - |t|^2 + 1)), its slopes and cross coefficient, for m pixels. Three loops: the one that writes
-    lam, its slopes and CURV, CURV2, then the one that writes g and its slopes, then g's cross coefficient
-    into CROSS (one loop writing all sixteen rows would run point by point: the compiler does not
-    vectorise a loop with that many stores into one array)."""
+    (lam = d.t + sqrt((d.t)^2 - |t|^2 + 1)), its slopes and cross coefficient, for m pixels. Three
+    loops: the one that writes lam, its slopes and CURV, CURV2, then the one that writes g and its
+    slopes, then g's cross coefficient into CROSS (one loop writing all sixteen rows would run point
+    by point: the compiler does not vectorise a loop with that many stores into one array)."""
     _read_cells(S, m, cells, n_lon, n_lat, 0, nodal, e, buf)
     for j in range(m):
         t0, t1, t2 = S[G0, j], S[G1, j], S[G2, j]
