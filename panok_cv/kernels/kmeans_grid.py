@@ -412,14 +412,15 @@ def _retire(S, active):
 def _start_near(S, m, starts, n_lon, n_lat):
     """z of the m pixels moved from their bearing's coordinates to near their answer: by the answer's
     offset at the bearing (start_cells, bilinear in the bearing's cell: one cache line a pixel, all asked
-    for first)."""
+    for first), its eastward part divided by the cosine of the bearing's latitude (its rho, at least
+    1e-3: at the poles' rows the offsets are 0)."""
     for j in range(m):
         prefetch(starts, (_cell(S[ZU, j], S[ZV, j], n_lon, n_lat)[0], 0))
     for j in range(m):
         c, f, g = _cell(S[ZU, j], S[ZV, j], n_lon, n_lat)
         S[DU, j], S[DV, j] = _value(starts, 0, c, f, g), _value(starts, 1, c, f, g)
     for j in range(m):
-        zu = S[ZU, j] + S[DU, j]
+        zu = S[ZU, j] + S[DU, j] / max(math.sqrt(S[X0, j] * S[X0, j] + S[X2, j] * S[X2, j]), 1e-3)
         S[ZU, j] = zu - n_lon * np.floor(zu * (1.0 / n_lon))
         S[ZV, j] = min(max(S[ZV, j] + S[DV, j], 0.0), n_lat - 1 - 1e-9)
 
@@ -431,7 +432,7 @@ def _solve(S, m, bearings, cells, n_lon, n_lat, step, tol, max_iterations, nodal
     evaluations where the plain iteration z <- F(z) takes 7-10 (it contracts by |dg/dz| / |g|); the same
     fixed point. After each step the columns not yet done move to the front and only they are evaluated
     again (after the second evaluation 99 % of a room's points are done; of a panorama's pixels, started
-    near their answers (starts), two thirds after the first and 99 % after the second).
+    near their answers (starts), nine in ten after the first and 99 % after the second).
     Each column's steps depend on that column alone: the answer does not depend on the block's other
     points. After max_iterations evaluations a point's answer is its last evaluation's. starts: the
     unprojection's start offsets (start_cells; empty: the start is X's own coordinates)."""
@@ -765,11 +766,13 @@ def unproject(q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal, st
 
 def start_cells(cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal):
     """The unprojection's start offsets, in cell_table's form: at each table node, the table coordinates
-    of the answer to the bearing of that node's direction less the node's own (longitude wrapped), so that
-    a pixel's fixed point starts where the offsets, bilinear in its bearing's cell, put it: near its
-    answer (1e-4 table steps at the median, against 0.3 from the bearing itself), where Newton's first
-    step mostly lands (two thirds of a panorama's pixels, against none). Only a start: the answer is
-    still the proven fixed point. The poles' rows have offset 0 (a pole's bearing has every longitude).
+    of the answer to the bearing of that node's direction less the node's own (longitude wrapped, and
+    times the cosine of the node's latitude: an eastward angle in table steps, which near the poles
+    interpolates where a longitude would not), so that a pixel's fixed point starts where the offsets,
+    bilinear in its bearing's cell, put it (_start_near): near its answer (1e-4 table steps at the
+    median, against 0.3 from the bearing itself), where Newton's first step mostly lands (nine in ten of
+    a panorama's pixels, against none). Only a start: the answer is still the proven fixed point. The
+    poles' rows have offset 0 (a pole's bearing has every longitude).
     float32 (32 bytes a cell, 2 MB): their rounding, 1e-7 of an offset, is far below the start's own
     distance from the answer."""
     i, j = np.meshgrid(np.arange(n_lon, dtype=np.float64), np.arange(n_lat, dtype=np.float64))
@@ -777,6 +780,7 @@ def start_cells(cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal):
     v = unproject(nodes_q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal)[1]
     fu = (np.arctan2(v[:, 0], v[:, 2]) + np.pi) / step - i.ravel()
     fv = (np.arctan2(v[:, 1], np.hypot(v[:, 0], v[:, 2])) + 0.5 * np.pi) / step - j.ravel()
-    offsets = np.column_stack([fu - n_lon * np.round(fu / n_lon), fv]).reshape(n_lat, n_lon, 2)
+    east = (fu - n_lon * np.round(fu / n_lon)) * np.cos(j.ravel() * step - 0.5 * np.pi)
+    offsets = np.column_stack([east, fv]).reshape(n_lat, n_lon, 2)
     offsets[[0, -1]] = 0.0
     return line_aligned(cell_table(offsets.reshape(-1, 2), n_lon, n_lat).astype(np.float32))
