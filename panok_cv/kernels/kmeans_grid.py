@@ -389,22 +389,32 @@ def _land_bearings(S, m):
 
 
 @helper
-def _retire(S, active):
+def _retire(S, active, first):
     """The answers (g, F) of the done points among columns 0 .. active - 1 written to their own columns of
-    OUT_G, OUT_F, the others moved to the front (in their order); returns how many are not done. Without
-    a branch (which point is done is random: a branch would often be mispredicted): every
-    column writes its answer so far (a point not done overwrites it later) and is copied to the next free
-    column, which only a point not done keeps. Only what a point carries to its next evaluation moves
-    (CARRIED): an evaluation sets the rest."""
+    OUT_G, OUT_F, the others moved to the front (in their order); returns how many are not done. Every
+    column writes its answer so far (a point not done overwrites it later): while no column has moved
+    (first: each column is its own point) in a loop that vectorises, else into each point's column
+    (ORDER). Then only a point not done is copied to the next free column, with only
+    what it carries to its next evaluation (CARRIED: an evaluation sets the rest): a branch, as most
+    points are done after each evaluation (nine in ten pixels after their first) and it is then
+    predicted (one thread, 1000 pixels: 6 % of an unprojection's time against copying every column)."""
+    if first:
+        for c in range(active):
+            for k in range(3):
+                S[OUT_G + k, c] = S[G0 + k, c]
+            S[OUT_F, c], S[OUT_F + 1, c] = S[FU, c], S[FV, c]
+    else:
+        for c in range(active):
+            home = int(S[ORDER, c])
+            for k in range(3):
+                S[OUT_G + k, home] = S[G0 + k, c]
+            S[OUT_F, home], S[OUT_F + 1, home] = S[FU, c], S[FV, c]
     w = 0
     for c in range(active):
-        home = int(S[ORDER, c])
-        for k in range(3):
-            S[OUT_G + k, home] = S[G0 + k, c]
-        S[OUT_F, home], S[OUT_F + 1, home] = S[FU, c], S[FV, c]
-        for r in CARRIED:
-            S[r, w] = S[r, c]
-        w += 0 if S[DONE, c] > 0.0 else 1
+        if S[DONE, c] <= 0.0:
+            for r in CARRIED:
+                S[r, w] = S[r, c]
+            w += 1
     return w
 
 
@@ -457,7 +467,7 @@ def _solve(S, m, bearings, cells, n_lon, n_lat, step, tol, max_iterations, nodal
                 S[DONE, c] = max(S[DONE, c], 1.0)
             left = 0
         if left < active:
-            active = _retire(S, active)
+            active = _retire(S, active, active == m)
         if active == 0:
             break
 
