@@ -389,33 +389,33 @@ def _land_bearings(S, m):
 
 
 @helper
-def _retire(S, active, first):
+def _retire(S, active):
     """The answers (g, F) of the done points among columns 0 .. active - 1 written to their own columns of
-    OUT_G, OUT_F, the others moved to the front (in their order); returns how many are not done. Every
-    column writes its answer so far (a point not done overwrites it later): while no column has moved
-    (first: each column is its own point) in a loop that vectorises, else into each point's column
-    (ORDER). Then only a point not done is copied to the next free column, with only
-    what it carries to its next evaluation (CARRIED: an evaluation sets the rest): a branch, as most
-    points are done after each evaluation (nine in ten pixels after their first) and it is then
-    predicted (one thread, 1000 pixels: 6 % of an unprojection's time against copying every column)."""
-    if first:
-        for c in range(active):
-            for k in range(3):
-                S[OUT_G + k, c] = S[G0 + k, c]
-            S[OUT_F, c], S[OUT_F + 1, c] = S[FU, c], S[FV, c]
-    else:
-        for c in range(active):
+    OUT_G, OUT_F (ORDER), the others moved to the front (in their order), with only what they carry to
+    their next evaluation (CARRIED: an evaluation sets the rest); returns how many are not done. A
+    branch on each column: most points are done after each evaluation (nine in ten pixels after their
+    first), so it is predicted (one thread, 1000 pixels: 6 % of an unprojection's time against the
+    branch-free copy of every column, which paid when a third to a quarter were left)."""
+    w = 0
+    for c in range(active):
+        if S[DONE, c] > 0.0:
             home = int(S[ORDER, c])
             for k in range(3):
                 S[OUT_G + k, home] = S[G0 + k, c]
             S[OUT_F, home], S[OUT_F + 1, home] = S[FU, c], S[FV, c]
-    w = 0
-    for c in range(active):
-        if S[DONE, c] <= 0.0:
+        else:
             for r in CARRIED:
                 S[r, w] = S[r, c]
             w += 1
     return w
+
+
+@helper
+def _start(S, m, n_lat, step):
+    """Where _solve starts m columns: z = the coordinates of X, each column its own point (ORDER)."""
+    for j in range(m):
+        S[ZU, j], S[ZV, j] = _coordinates(S[X0, j], S[X1, j], S[X2, j], n_lat, 1.0 / step)
+        S[ORDER, j] = j
 
 
 @helper
@@ -436,21 +436,16 @@ def _start_near(S, m, starts, n_lon, n_lat):
 
 
 @helper
-def _solve(S, m, bearings, cells, n_lon, n_lat, step, tol, max_iterations, nodal, e, buf, starts):
-    """F(z) = z for the block's m columns from z = the coordinates of X (the projection's g: _origins,
-    the unprojection's: _bearings), answers in OUT_G, OUT_F. Newton's step with the cell's slopes: 2-3
+def _solve(S, m, bearings, cells, n_lon, n_lat, step, tol, max_iterations, nodal, e, buf):
+    """F(z) = z for the block's m columns from their z (_start: the coordinates of X; the unprojection's
+    then near their answers, _start_near) (the projection's g: _origins, the unprojection's: _bearings),
+    answers in OUT_G, OUT_F. Newton's step with the cell's slopes: 2-3
     evaluations where the plain iteration z <- F(z) takes 7-10 (it contracts by |dg/dz| / |g|); the same
     fixed point. After each step the columns not yet done move to the front and only they are evaluated
     again (after the second evaluation 99 % of a room's points are done; of a panorama's pixels, started
     near their answers (starts), nine in ten after the first and 99 % after the second).
     Each column's steps depend on that column alone: the answer does not depend on the block's other
-    points. After max_iterations evaluations a point's answer is its last evaluation's. starts: the
-    unprojection's start offsets (start_cells; empty: the start is X's own coordinates)."""
-    for j in range(m):
-        S[ZU, j], S[ZV, j] = _coordinates(S[X0, j], S[X1, j], S[X2, j], n_lat, 1.0 / step)
-        S[ORDER, j] = j
-    if starts.shape[0] > 0:
-        _start_near(S, m, starts, n_lon, n_lat)
+    points. After max_iterations evaluations a point's answer is its last evaluation's."""
     active = m
     for it in range(max(1, max_iterations)):   # one evaluation at least: it sets G and F
         if bearings:
@@ -467,7 +462,7 @@ def _solve(S, m, bearings, cells, n_lon, n_lat, step, tol, max_iterations, nodal
                 S[DONE, c] = max(S[DONE, c], 1.0)
             left = 0
         if left < active:
-            active = _retire(S, active, active == m)
+            active = _retire(S, active)
         if active == 0:
             break
 
@@ -495,7 +490,8 @@ def _directions(p, lo, hi, R, T, S, cells, n_lon, n_lat, step, tol, max_iteratio
         for k in range(3):
             S[X0 + k, j] = R[k, 0] * pb[j, 0] + R[k, 1] * pb[j, 1] + R[k, 2] * pb[j, 2] + T[k]
     _mark_valid(S, hi - lo)
-    _solve(S, hi - lo, False, cells, n_lon, n_lat, step, tol, max_iterations, nodal, e, buf, NO_STARTS)
+    _start(S, hi - lo, n_lat, step)
+    _solve(S, hi - lo, False, cells, n_lon, n_lat, step, tol, max_iterations, nodal, e, buf)
 
 
 @kernel(nogil=True)
@@ -751,7 +747,10 @@ def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_itera
         for j in range(hi - lo):
             S[X0, j], S[X1, j], S[X2, j] = pano.direction(S[FU, j], S[FV, j], W, H)
         _mark_valid(S, hi - lo)   # a pixel not finite, or beyond sincos's range: NaN
-        _solve(S, hi - lo, True, cells, n_lon, n_lat, step, tol, max_iterations, nodal, e, buf, starts)
+        _start(S, hi - lo, n_lat, step)
+        if starts.shape[0] > 0:
+            _start_near(S, hi - lo, starts, n_lon, n_lat)
+        _solve(S, hi - lo, True, cells, n_lon, n_lat, step, tol, max_iterations, nodal, e, buf)
         _cells_at(S, OUT_F, OUT_F + 1, hi - lo, cells, n_lon, n_lat, nodal, e, buf, False)
         source = _source(cells, buf)
         for j in range(hi - lo):
@@ -765,7 +764,8 @@ def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_itera
 def unproject(q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal, starts=NO_STARTS):
     """(origins (N, 3), unit directions (N, 3)) of panorama pixels q (N, 2): the direction v with
     v + t(v) parallel to the pixel's bearing d (v = lam d - t(v), |v| = 1: _bearings, _solve), and o(v).
-    starts: start_cells of these cells (the fixed point then starts near its answer), or NO_STARTS."""
+    starts: start_cells for these cells (each pixel's fixed point then starts near its answer:
+    _start_near), or NO_STARTS."""
     n = q.shape[0]
     origins = np.empty((n, 3))
     dirs = np.empty((n, 3))
@@ -774,23 +774,12 @@ def unproject(q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal, st
     return origins, dirs
 
 
-def start_cells(cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal):
-    """The unprojection's start offsets, in cell_table's form: at each table node, the table coordinates
-    of the answer to the bearing of that node's direction less the node's own (longitude wrapped, and
-    times the cosine of the node's latitude: an eastward angle in table steps, which near the poles
-    interpolates where a longitude would not), so that a pixel's fixed point starts where the offsets,
-    bilinear in its bearing's cell, put it (_start_near): near its answer (1e-4 table steps at the
-    median, against 0.3 from the bearing itself), where Newton's first step mostly lands (nine in ten of
-    a panorama's pixels, against none). Only a start: the answer is still the proven fixed point. The
-    poles' rows have offset 0 (a pole's bearing has every longitude).
-    float32 (32 bytes a cell, 2 MB): their rounding, 1e-7 of an offset, is far below the start's own
-    distance from the answer."""
-    i, j = np.meshgrid(np.arange(n_lon, dtype=np.float64), np.arange(n_lat, dtype=np.float64))
-    nodes_q = np.column_stack([i.ravel() * step / (2.0 * np.pi) * W - 0.5, j.ravel() * step / np.pi * H - 0.5])
-    v = unproject(nodes_q, cells, n_lon, n_lat, step, W, H, tol, max_iterations, nodal)[1]
-    fu = (np.arctan2(v[:, 0], v[:, 2]) + np.pi) / step - i.ravel()
-    fv = (np.arctan2(v[:, 1], np.hypot(v[:, 0], v[:, 2])) + 0.5 * np.pi) / step - j.ravel()
-    east = (fu - n_lon * np.round(fu / n_lon)) * np.cos(j.ravel() * step - 0.5 * np.pi)
-    offsets = np.column_stack([east, fv]).reshape(n_lat, n_lon, 2)
-    offsets[[0, -1]] = 0.0
-    return line_aligned(cell_table(offsets.reshape(-1, 2), n_lon, n_lat).astype(np.float32))
+def start_cells(offsets, n_lon, n_lat):
+    """The unprojection's start offsets (table nodes, 2) in cell_table's form, float32 (32 bytes a cell,
+    2 MB; their rounding, 1e-7 of an offset, is far below a start's own distance from its answer), as
+    _start_near reads them. offsets: at each table node, the table coordinates of the answer to that
+    node's bearing less the node's own, eastward as an angle (the longitude's offset times the cosine
+    of the node's latitude: near the poles a longitude's offset grows as 1 / cos and interpolates
+    badly, an angle does not) and northward, in table steps; 0 on the poles' rows (a pole's bearing has
+    every longitude). KMeansGridModel makes them from its table (_start_offsets)."""
+    return line_aligned(cell_table(offsets, n_lon, n_lat).astype(np.float32))

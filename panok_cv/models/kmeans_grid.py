@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..fitting import refine, free_mask
-from ..geometry import elliptic_from_sphere, lonlat_from_sphere, sphere_from_lonlat
+from ..geometry import elliptic_from_sphere, lonlat_from_sphere, pano_from_lonlat, sphere_from_lonlat
 from ..kmeans import kmeans_segmentation, choose_k, DISTANCES
 from ..photogrammetry import principal_frame
 from .base import IDENTITY, NO_TURN, ZERO, CameraModel
@@ -58,12 +58,24 @@ def table_shape():
 
 
 @functools.lru_cache(maxsize=4)
-def _table_directions(step):
+def _table_lonlat(step):
     n_lon, n_lat = table_shape()
     lon, lat = np.meshgrid(-np.pi + np.deg2rad(step) * np.arange(n_lon), -0.5 * np.pi + np.deg2rad(step) * np.arange(n_lat))
-    d = sphere_from_lonlat(np.column_stack([lon.ravel(), lat.ravel()]), radius=1.0)
+    ll = np.column_stack([lon.ravel(), lat.ravel()])
+    ll.flags.writeable = False
+    return ll
+
+
+@functools.lru_cache(maxsize=4)
+def _table_directions(step):
+    d = sphere_from_lonlat(_table_lonlat(step), radius=1.0)
     d.flags.writeable = False
     return d
+
+
+def table_lonlat():
+    """[lon, lat] (n_lat * n_lon, 2) radians of the lookup table's nodes, row-major in latitude (read-only)."""
+    return _table_lonlat(TABLE_STEP_DEG)
 
 
 def table_directions():
@@ -188,15 +200,26 @@ class KMeansGridModel(CameraModel):
     def unproject_head(self, q):
         """As the base class, in the compiled kernel (kernels.kmeans_grid.unproject); through the table,
         each pixel's fixed point starts from the table's start offsets (built with the table's first
-        unprojection: kernels.kmeans_grid.start_cells, 0.01 s)."""
+        unprojection: _start_offsets, 0.01 s)."""
         q = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 2)
         args, nodal = self._kernel_args(len(q))
         starts = grid_kernel.NO_STARTS
         if args[0].shape[0] > 0:
             if "starts" not in self._cache:
-                self._cache["starts"] = grid_kernel.start_cells(*args, UNPROJECTION_ITERATIONS, nodal)
+                self._cache["starts"] = grid_kernel.start_cells(self._start_offsets(args, nodal), *table_shape())
             starts = self._cache["starts"]
         return grid_kernel.unproject(q, *args, UNPROJECTION_ITERATIONS, nodal, starts)
+
+    def _start_offsets(self, args, nodal):
+        """At each table node, where the answer to its bearing lies from it, eastward (as an angle) and
+        northward, in table steps (kernels.kmeans_grid.start_cells); the poles' rows 0."""
+        node = table_lonlat()
+        answer = lonlat_from_sphere(grid_kernel.unproject(pano_from_lonlat(node, self.image_size), *args,
+                                                          UNPROJECTION_ITERATIONS, nodal)[1])
+        east = (answer[:, 0] - node[:, 0] + np.pi) % (2 * np.pi) - np.pi
+        offsets = np.column_stack([east * np.cos(node[:, 1]), answer[:, 1] - node[:, 1]]) / np.deg2rad(TABLE_STEP_DEG)
+        offsets.reshape(table_shape()[1], -1, 2)[[0, -1]] = 0.0
+        return offsets
 
     # ---- fit --------------------------------------------------------------------------------------
     @classmethod
