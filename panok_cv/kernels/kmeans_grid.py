@@ -97,22 +97,40 @@ def _value_and_slopes(cells, m, c, f, g):
 # point's answer, g and F at its fixed point, into the rows OUT_G, OUT_F at the point's own column. VALID:
 # 1 for a point that can be projected (kernels.pose.projectable; the unprojection: a pixel with a finite
 # bearing), else 0: such a point is solved as the direction (0, 0, 1) instead, and its answers are NaN.
+# AT_C, AT_F, AT_G: the cells the last _locate found (their rows, as floats) and the positions in them.
 (X0, X1, X2, ZU, ZV, G0, G1, G2, GU0, GU1, GU2, GV0, GV1, GV2, FU, FV, DONE, ORDER, CROSS, CURV, CURV2, DU,
- DV, LAM, LU, LV, OUT_G, OUT_F, VALID, LC) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 21,
-                                              22, 23, 24, 25, 26, 27, 28, 31, 33, 34)
-SCRATCH_ROWS = 35
+ DV, LAM, LU, LV, OUT_G, OUT_F, VALID, LC, AT_C, AT_F, AT_G) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15,
+                                                              16, 17, 18, 21, 22, 23, 24, 25, 26, 27, 28, 31, 33,
+                                                              34, 35, 36, 37)
+SCRATCH_ROWS = 38
 CARRIED = (X0, X1, X2, ZU, ZV, ORDER)   # what a point not yet done carries to its next evaluation
 MAX_LANDING_STEP = 1e-3   # table steps: a Newton step longer than this is always followed by an evaluation
 
 
 @helper
-def _prefetch_cells(S, row_u, row_v, m, cells, n_lon, n_lat):
-    """The cache lines of the m points' cells at z asked for at once, ahead of the loop that reads them (a
-    cell's row is 192 bytes: three lines, all asked for: the columns read later, at the answer, are mostly
-    in the same cell). Read one point after another, a table that is not in the caches (12.4 MB; at
-    random) costs a miss at a time."""
+def _locate(S, row_u, row_v, m, n_lon, n_lat):
+    """The cells of m points at table coordinates (S[row_u], S[row_v]) and their positions in them (_cell)
+    into the rows AT_C, AT_F, AT_G: once, in a loop that vectorises, for the loops that read the cells
+    (gathers, point by point: _located)."""
     for j in range(m):
-        c = _cell(S[row_u, j], S[row_v, j], n_lon, n_lat)[0]
+        c, f, g = _cell(S[row_u, j], S[row_v, j], n_lon, n_lat)
+        S[AT_C, j], S[AT_F, j], S[AT_G, j] = c, f, g
+
+
+@kernel(inline="always")
+def _located(S, j):
+    """Point j's cell and position in it, as _locate left them (_cell's answer)."""
+    return int(S[AT_C, j]), S[AT_F, j], S[AT_G, j]
+
+
+@helper
+def _prefetch_cells(S, m, cells):
+    """The cache lines of the m points' cells (located) asked for at once, ahead of the loop that reads
+    them (a cell's row is 192 bytes: three lines, all asked for: the columns read later, at the answer,
+    are mostly in the same cell). Read one point after another, a table that is not in the caches
+    (12.4 MB; at random) costs a miss at a time."""
+    for j in range(m):
+        c = int(S[AT_C, j])
         for k in range(0, cells.shape[1], 8):
             prefetch(cells, (c, k))
 
@@ -187,17 +205,18 @@ def _cell_from_nodes(c, n_lon, nodal, e, buf, j):
 
 @helper
 def _cells_at(S, row_u, row_v, m, cells, n_lon, n_lat, nodal, e, buf, ahead):
-    """The cells of m points at table coordinates (S[row_u], S[row_v]) made ready to read: with the table
-    (cells not empty) their cache lines asked for if ahead (_prefetch_cells); without it (a model whose
-    values change each call: a fit's) computed from the nodes into buf[j] (_cell_from_nodes). Point j's
-    cell is then read from _source(cells, buf) at row _row(j, c, cells). (A helper returns no array: it is
-    compiled without reference counts.)"""
+    """The cells of m points at table coordinates (S[row_u], S[row_v]) located (_locate) and made ready to
+    read: with the table (cells not empty) their cache lines asked for if ahead (_prefetch_cells);
+    without it (a model whose values change each call: a fit's) computed from the nodes into buf[j]
+    (_cell_from_nodes). Point j's cell is then read from _source(cells, buf) at row _row(j, c, cells),
+    (c, f, g) = _located(S, j). (A helper returns no array: it is compiled without reference counts.)"""
+    _locate(S, row_u, row_v, m, n_lon, n_lat)
     if cells.shape[0] > 0:
         if ahead:
-            _prefetch_cells(S, row_u, row_v, m, cells, n_lon, n_lat)
+            _prefetch_cells(S, m, cells)
         return
     for j in range(m):
-        _cell_from_nodes(_cell(S[row_u, j], S[row_v, j], n_lon, n_lat)[0], n_lon, nodal, e, buf, j)
+        _cell_from_nodes(int(S[AT_C, j]), n_lon, nodal, e, buf, j)
 
 
 @kernel(inline="always")
@@ -220,7 +239,7 @@ def _read_cells(S, m, cells, n_lon, n_lat, first, nodal, e, buf):
     _cells_at(S, ZU, ZV, m, cells, n_lon, n_lat, nodal, e, buf, True)
     source = _source(cells, buf)
     for j in range(m):
-        c, f, g = _cell(S[ZU, j], S[ZV, j], n_lon, n_lat)
+        c, f, g = _located(S, j)
         r = _row(j, c, cells)
         S[G0, j], S[GU0, j], S[GV0, j], S[CROSS, j] = _value_and_slopes(source, first, r, f, g)
         S[G1, j], S[GU1, j], S[GV1, j], S[CROSS + 1, j] = _value_and_slopes(source, first + 1, r, f, g)
@@ -424,10 +443,11 @@ def _start_near(S, m, starts, n_lon, n_lat):
     offset at the bearing (start_cells, bilinear in the bearing's cell: one cache line a pixel, all asked
     for first), its eastward part divided by the cosine of the bearing's latitude (its rho, at least
     1e-3: at the poles' rows the offsets are 0)."""
+    _locate(S, ZU, ZV, m, n_lon, n_lat)
     for j in range(m):
-        prefetch(starts, (_cell(S[ZU, j], S[ZV, j], n_lon, n_lat)[0], 0))
+        prefetch(starts, (int(S[AT_C, j]), 0))
     for j in range(m):
-        c, f, g = _cell(S[ZU, j], S[ZV, j], n_lon, n_lat)
+        c, f, g = _located(S, j)
         S[DU, j], S[DV, j] = _value(starts, 0, c, f, g), _value(starts, 1, c, f, g)
     for j in range(m):
         zu = S[ZU, j] + S[DU, j] / max(math.sqrt(S[X0, j] * S[X0, j] + S[X2, j] * S[X2, j]), 1e-3)
@@ -509,7 +529,7 @@ def _project_blocks(b0, b1, p, R, T, cells, n_lon, n_lat, step, W, H, tol, max_i
         _cells_at(S, OUT_F, OUT_F + 1, hi - lo, cells, n_lon, n_lat, nodal, e, buf, False)
         source = _source(cells, buf)
         for j in range(hi - lo):   # s = v + t(v) (into S[X0:X2])
-            c, f, g = _cell(S[OUT_F, j], S[OUT_F + 1, j], n_lon, n_lat)
+            c, f, g = _located(S, j)
             g0, g1, g2 = S[OUT_G, j], S[OUT_G + 1, j], S[OUT_G + 2, j]
             r = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
             for k in range(3):
@@ -585,7 +605,7 @@ def _intrinsic_columns(S, D, m, Jb, n_lon, n_lat, nodal, e, w):
     directions, nodes, _, width2, e_bg = nodal
     k = nodes.shape[0]
     for j in range(m):
-        c, f, g = _cell(S[OUT_F, j], S[OUT_F + 1, j], n_lon, n_lat)
+        c, f, g = _located(S, j)
         for i in range(k):
             w[i] = 0.0
         for corner in range(4):
@@ -629,7 +649,7 @@ def _jacobian_blocks(b0, b1, p, R, T, dR, cells, n_lon, n_lat, step, W, H, tol, 
         _cells_at(S, OUT_F, OUT_F + 1, m, cells, n_lon, n_lat, nodal, exps, buf, False)
         source = _source(cells, buf)
         for j in range(m):
-            c, f, g = _cell(S[OUT_F, j], S[OUT_F + 1, j], n_lon, n_lat)
+            c, f, g = _located(S, j)
             for col in range(COLUMNS):
                 k = TABLE_AT + 3 * col
                 D[k, j], D[k + 1, j], D[k + 2, j], _ = _value_and_slopes(source, col, _row(j, c, cells), f, g)
@@ -754,7 +774,7 @@ def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_itera
         _cells_at(S, OUT_F, OUT_F + 1, hi - lo, cells, n_lon, n_lat, nodal, e, buf, False)
         source = _source(cells, buf)
         for j in range(hi - lo):
-            c, f, g = _cell(S[OUT_F, j], S[OUT_F + 1, j], n_lon, n_lat)
+            c, f, g = _located(S, j)
             ok = S[VALID, j] == 1.0
             for k in range(3):
                 db[j, k] = S[OUT_G + k, j] if ok else np.nan
