@@ -438,6 +438,23 @@ def _start(S, m, n_lat, step):
 
 
 @helper
+def _start_at_pixels(S, m, W, H, n_lon, n_lat, step):
+    """As _start for the unprojection's m pixels (FU, FV) and their bearings (X): z = the bearing's
+    coordinates from the pixel's longitude and latitude (pano.lonlat, no arc tangents), where every
+    pixel of the block lies on the panorama (its longitudes and rows); else through the bearings (_start:
+    a row beyond the panorama's is a bearing past a pole; a pixel not finite, (0, 0, 1))."""
+    per_step, on = 1.0 / step, 0
+    for j in range(m):
+        lon, lat = pano.lonlat(S[FU, j], S[FV, j], W, H)
+        fu, fv = (lon + math.pi) * per_step, (lat + 0.5 * math.pi) * per_step
+        on += 1 if (fu >= 0.0) & (fu <= n_lon) & (fv >= 0.0) & (fv <= n_lat - 1) else 0
+        S[ZU, j], S[ZV, j] = fu, min(fv, n_lat - 1 - 1e-9)
+        S[ORDER, j] = j
+    if on < m:
+        _start(S, m, n_lat, step)
+
+
+@helper
 def _start_near(S, m, starts, n_lon, n_lat):
     """z of the m pixels moved from their bearing's coordinates to near their answer: by the answer's
     offset at the bearing (start_cells, bilinear in the bearing's cell: one cache line a pixel, all asked
@@ -767,7 +784,7 @@ def _unproject_blocks(b0, b1, q, cells, n_lon, n_lat, step, W, H, tol, max_itera
         for j in range(hi - lo):
             S[X0, j], S[X1, j], S[X2, j] = pano.direction(S[FU, j], S[FV, j], W, H)
         _mark_valid(S, hi - lo)   # a pixel not finite, or beyond sincos's range: NaN
-        _start(S, hi - lo, n_lat, step)
+        _start_at_pixels(S, hi - lo, W, H, n_lon, n_lat, step)
         if starts.shape[0] > 0:
             _start_near(S, hi - lo, starts, n_lon, n_lat)
         _solve(S, hi - lo, True, cells, n_lon, n_lat, step, tol, max_iterations, nodal, e, buf)
