@@ -26,8 +26,12 @@ from .threads import run_blocks
 NOT_SEEN = -3.0
 HALF_PI_LESS_ONE = 0.5 * math.pi - 1.0
 BLOCK = 256   # points per block: its steps run stage by stage over the block
-SHARE_FROM = 10_000   # points: a smaller projection, jacobian or unprojection runs on one thread (measured:
-                      # kernels/threads.py; the pose jacobian at 5000 1.12x cv2 on one thread, 1.49x on two)
+SHARE_FROM = 15_000   # points: a smaller projection, jacobian or unprojection runs on one thread (measured:
+                      # kernels/threads.py; developer session 23, medians of 31 interleaved repeats, ratios to
+                      # cv2.fisheye.projectPoints, one thread against two: 10 000 points 0.56 against 0.57x,
+                      # the pose jacobian 0.93 against 0.96x, and in earlier runs two threads' repeats bimodal
+                      # there (medians 1.11 and 1.54x: a late second virtual processor); 20 000 points 0.65
+                      # against 0.46x, the pose jacobian 1.02 against 0.73x)
 
 
 # The steps of a point through camera k, each written once; _through composes them for one point, and
