@@ -475,8 +475,9 @@ def _start_near(S, m, starts, n_lon, n_lat):
 @helper
 def _solve(S, m, bearings, cells, n_lon, n_lat, step, tol, max_iterations, nodal, e, buf):
     """F(z) = z for the block's m columns from their z (_start: the coordinates of X; the unprojection's
-    then near their answers, _start_near) (the projection's g: _origins, the unprojection's: _bearings),
-    answers in OUT_G, OUT_F. Newton's step with the cell's slopes: 2-3
+    the same from its pixels, _start_at_pixels, then near their answers, _start_near) (the projection's
+    g: _origins, the unprojection's: _bearings), answers in OUT_G, OUT_F. Newton's step with the cell's
+    slopes: 2-3
     evaluations where the plain iteration z <- F(z) takes 7-10 (it contracts by |dg/dz| / |g|); the same
     fixed point. After each step the columns not yet done move to the front and only they are evaluated
     again (after the second evaluation 99 % of a room's points are done; of a panorama's pixels, started
