@@ -3,9 +3,15 @@
 Run: .venv/bin/python benchmarks/run.py [--quick]   (writes benchmarks/RESULTS.md)
 
 Every timing is the median of repeats, the candidates interleaved (A B C A B C ...) so that load on the
-machine falls on all of them alike. Not part of the test suite.
+machine falls on all of them alike. Each section starts SETTLE_S seconds after the one before (after a
+garbage collection): the projection section allocates and frees gigabytes (the full jacobians at 1e6
+points, 6.5 GB for kmeans-grid's), and on the README's virtual machine the calls right after that ran
+slower while the system took the memory back (kmeans-grid's 1000-pixel unprojection 0.94-1.08x cv2 in
+three runs straight after, 0.88-0.91x in three after a 3 s pause; developer session 23). Not part of
+the test suite.
 """
 import argparse
+import gc
 import json
 import os
 import platform
@@ -23,6 +29,7 @@ from panok_cv.errors import PanokWarning
 
 warnings.simplefilter("ignore", PanokWarning)
 HERE = Path(__file__).resolve().parent
+SETTLE_S = 3.0
 
 
 MINIMA = {}   # name -> the fastest repeat of the last median_times call (cv2.fisheye's times are bimodal)
@@ -342,6 +349,8 @@ def main():
                      ("memory", lambda: bench_memory(100_000 if a.quick else 10_000_000)),
                      ("compile", bench_compile)):
         print(f"benchmarks: {step} ...", file=sys.stderr, flush=True)
+        gc.collect()
+        time.sleep(SETTLE_S)
         rows += fn()
     info = machine()
     text = markdown(info, rows)
