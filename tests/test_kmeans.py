@@ -62,7 +62,7 @@ def test_bad_k():
 @pytest.mark.parametrize("seed", [2024, 7])
 def test_kmeans_grid_earns_its_place(seed):
     """The paper's non-uniform grid (default k = 11) cuts the central model's held-out error by >= 20 %
-    (measured 20.3 % on the bundled room, 24.2 % on seed 7)."""
+    (measured 22.2 % on the bundled room, 26.3 % on seed 7)."""
     room = pk.datasets.simulate_room(seed)
     errs = {}
     with warnings.catch_warnings():

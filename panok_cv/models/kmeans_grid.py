@@ -43,7 +43,8 @@ PER_NODE = ("tx", "ty", "tz", "ox", "oy", "oz")
 # seeds 5, 6, 8, 9, three rooms of the real Ladybug5+ factory file and two nominal Ladybug5+ rooms (gain
 # over equirect 22-42 %; docs/paper-reproduction.md).
 PRIOR_SIGMA = {"tx": 0.012, "ty": 0.012, "tz": 0.012, "ox": 0.015, "oy": 0.015, "oz": 0.015}  # rad (0.01 ~ 3 px), m
-KERNEL_WIDTH_FACTOR = 2.25  # kernel width s = factor x median angle to the nearest node
+KERNEL_WIDTH_FACTOR = 2.75  # kernel width s = factor x median angle to the nearest node (chosen on 60 rooms:
+                            # docs/paper-reproduction.md, "The K-Means grid: what limits it")
 GRIDS = ("lines", "clusters")
 MERGE_ANGLE = 0.05          # rad: grid-line crossings nearer than this to a kept node are dropped
 BACKGROUND_WIDTHS = 2.0    # the correction fades beyond this many kernel widths from every node
