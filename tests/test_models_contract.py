@@ -263,7 +263,8 @@ def test_kmeans_grid_unprojection_starts_near_its_answers_and_lands_on_the_same_
     starts = m._cache["starts"]
     edges = [[u, v] for u in (-0.5, 0.0, W / 2 - 0.5, W - 0.5, W - 0.5 + 1e-9)
              for v in (-0.5, -0.25, 0.0, 1.0, H - 1.0, H - 0.5)]
-    outside = [[-3.0 * W, 10.0], [2.5 * W, H / 3], [W / 3, -2.0], [W / 4, H + 3.0], [W / 4, 1.5 * H], [W / 5, -0.7 * H]]
+    outside = [[-3.0 * W, 10.0], [2.5 * W, H / 3], [W / 3, -2.0], [W / 4, H + 3.0],
+               [W / 4, 1.5 * H], [W / 5, -0.7 * H]]                   # the last two: bearings past a pole
     q = np.vstack([rng.uniform([-0.5, -0.5], [W - 0.5, H - 0.5], (4000, 2)), edges, outside])
     o_from, d_from = grid_kernel.unproject(q, *args, UNPROJECTION_ITERATIONS, nodal)
     o_near, d_near = grid_kernel.unproject(q, *args, UNPROJECTION_ITERATIONS, nodal, starts)
@@ -273,8 +274,9 @@ def test_kmeans_grid_unprojection_starts_near_its_answers_and_lands_on_the_same_
     at = np.arange(0, 4000, 400)        # an outside pixel in every block: its block starts from the bearings
     mixed = np.insert(q[:4000], at, outside[0], axis=0)
     d_mixed = grid_kernel.unproject(mixed, *args, UNPROJECTION_ITERATIONS, nodal, starts)[1]
-    np.testing.assert_allclose(np.delete(d_mixed, at + np.arange(len(at)), axis=0), d_near[:4000], rtol=0, atol=1e-12)
-    d_three = grid_kernel.unproject(np.array(outside), *args, 3, nodal, starts)[1]   # past a pole: from its bearing
+    np.testing.assert_allclose(np.delete(d_mixed, at + np.arange(len(at)), axis=0), d_near[:4000],
+                               rtol=0, atol=1e-12)
+    d_three = grid_kernel.unproject(np.array(outside), *args, 3, nodal, starts)[1]   # done within three
     np.testing.assert_allclose(d_three, d_near[-len(outside):], rtol=0, atol=1e-12)
     one_from = grid_kernel.unproject(q, *args, 1, nodal)[1]
     one_near = grid_kernel.unproject(q, *args, 1, nodal, starts)[1]
