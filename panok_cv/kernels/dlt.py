@@ -66,12 +66,11 @@ def jacobian(p, R, t, dR, K, full):
 
 
 @kernel(nogil=True)
-def _unproject_blocks(b0, b1, q, Kinv, o, d):
+def _unproject_blocks(b0, b1, q, fx, fy, skew, cx, cy, o, d):
     for i in range(b0 * BLOCK, min(q.shape[0], b1 * BLOCK)):
-        u, v = q[i, 0], q[i, 1]
-        d0 = Kinv[0, 0] * u + Kinv[0, 1] * v + Kinv[0, 2]
-        d1 = Kinv[1, 0] * u + Kinv[1, 1] * v + Kinv[1, 2]
-        d2 = Kinv[2, 0] * u + Kinv[2, 1] * v + Kinv[2, 2]
+        # K^-1 (u, v, 1) of the upper triangular K: the projection's two lines solved, y first
+        d1 = (q[i, 1] - cy) / fy
+        d0, d2 = (q[i, 0] - cx - skew * d1) / fx, 1.0
         a = max(abs(d0), abs(d1), abs(d2))
         s = 1.0 / a if a > MAX_COORDINATE else 1.0          # a pixel that far: its squares would overflow
         d0, d1, d2 = d0 * s, d1 * s, d2 * s
@@ -85,6 +84,6 @@ def unproject(q, K):
     """(origins (N, 3): the camera centre, unit head-frame rays (N, 3)) of pixels q (N, 2, float64, C
     order) through the intrinsics K (3, 3); NaN rows for pixels not finite."""
     o, d = np.empty((q.shape[0], 3)), np.empty((q.shape[0], 3))
-    run_blocks(_unproject_blocks, q.shape[0], BLOCK, q, np.ascontiguousarray(np.linalg.inv(K)), o, d,
-               min_items=MIN_PARALLEL_ITEMS_FAST)
+    run_blocks(_unproject_blocks, q.shape[0], BLOCK, q, float(K[0, 0]), float(K[1, 1]), float(K[0, 1]),
+               float(K[0, 2]), float(K[1, 2]), o, d, min_items=MIN_PARALLEL_ITEMS_FAST)
     return o, d
