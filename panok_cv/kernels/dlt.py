@@ -26,12 +26,12 @@ def _project_blocks(b0, b1, p, R, t, fx, fy, skew, cx, cy, q):
         q[i, 1] = fy * y + cy
 
 
-def project_world(p, R, t, K):
+def project_world(p, R, t, intrinsics):
     """(N, 2) pixels of room points p (N, 3, float64, C order) for the pose p_head = R p + t and the
-    intrinsics K (3, 3, upper triangular)."""
+    intrinsics (fx, fy, skew, cx, cy: floats, the model's order; K = [[fx, skew, cx], [0, fy, cy], [0, 0,
+    1]])."""
     q = np.empty((p.shape[0], 2))
-    run_blocks(_project_blocks, p.shape[0], BLOCK, p, R, t, float(K[0, 0]), float(K[1, 1]), float(K[0, 1]),
-               float(K[0, 2]), float(K[1, 2]), q, min_items=MIN_PARALLEL_ITEMS_FAST)
+    run_blocks(_project_blocks, p.shape[0], BLOCK, p, R, t, *intrinsics, q, min_items=MIN_PARALLEL_ITEMS_FAST)
     return q
 
 
@@ -53,14 +53,13 @@ def _jacobian_blocks(b0, b1, p, R, t, dR, fx, fy, skew, cx, cy, full, q, J):
             J[i, 1, 6], J[i, 1, 7], J[i, 1, 8], J[i, 1, 9], J[i, 1, 10] = zero, y, zero, zero, one
 
 
-def jacobian(p, R, t, dR, K, full):
+def jacobian(p, R, t, dR, intrinsics, full):
     """(q (N, 2), J (N, 2, 6) or, full, (N, 2, 11)): the pixels of room points p (N, 3, float64, C order)
-    for the pose p_head = R p + t and the intrinsics K (3, 3, upper triangular), with dq/d[rvec, tvec]
+    for the pose p_head = R p + t and the intrinsics (fx, fy, skew, cx, cy: project_world's), with dq/d[rvec, tvec]
     (dR (3, 3, 3): dR/dr_k in [:, :, k]) and, full, dq/d[fx, fy, skew, cx, cy] after it."""
     q = np.empty((p.shape[0], 2))
     J = np.empty((p.shape[0], 2, 11 if full else 6))
-    run_blocks(_jacobian_blocks, p.shape[0], BLOCK, p, R, t, np.ascontiguousarray(dR), float(K[0, 0]),
-               float(K[1, 1]), float(K[0, 1]), float(K[0, 2]), float(K[1, 2]), bool(full), q, J,
+    run_blocks(_jacobian_blocks, p.shape[0], BLOCK, p, R, t, np.ascontiguousarray(dR), *intrinsics, bool(full), q, J,
                min_items=MIN_PARALLEL_ITEMS_FAST)
     return q, J
 
@@ -80,10 +79,9 @@ def _unproject_blocks(b0, b1, q, fx, fy, skew, cx, cy, o, d):
         o[i, 0], o[i, 1], o[i, 2] = origin, origin, origin
 
 
-def unproject(q, K):
+def unproject(q, intrinsics):
     """(origins (N, 3): the camera centre, unit head-frame rays (N, 3)) of pixels q (N, 2, float64, C
-    order) through the intrinsics K (3, 3); NaN rows for pixels not finite."""
+    order) through the intrinsics (fx, fy, skew, cx, cy: project_world's); NaN rows for pixels not finite."""
     o, d = np.empty((q.shape[0], 3)), np.empty((q.shape[0], 3))
-    run_blocks(_unproject_blocks, q.shape[0], BLOCK, q, float(K[0, 0]), float(K[1, 1]), float(K[0, 1]),
-               float(K[0, 2]), float(K[1, 2]), o, d, min_items=MIN_PARALLEL_ITEMS_FAST)
+    run_blocks(_unproject_blocks, q.shape[0], BLOCK, q, *intrinsics, o, d, min_items=MIN_PARALLEL_ITEMS_FAST)
     return o, d

@@ -32,8 +32,8 @@ class DLTModel(CameraModel):
         """The compiled kernel with the head frame as the pose (I, 0): its tvec columns are d/dp_head."""
         p = np.ascontiguousarray(p_head, dtype=np.float64).reshape(-1, 3)
         if not jacobian:
-            return dlt_kernel.project_world(p, IDENTITY, ZERO, self.K())
-        q, J = dlt_kernel.jacobian(p, IDENTITY, ZERO, NO_TURN, self.K(), True)
+            return dlt_kernel.project_world(p, IDENTITY, ZERO, self.intrinsics.tolist())
+        q, J = dlt_kernel.jacobian(p, IDENTITY, ZERO, NO_TURN, self.intrinsics.tolist(), True)
         return q, J[:, :, 3:6], J[:, :, 6:]
 
     def project_world(self, p_world, rvec=None, tvec=None, jacobian=False):
@@ -41,11 +41,11 @@ class DLTModel(CameraModel):
         R, dR, t = self._pose(rvec, tvec)
         p = np.ascontiguousarray(p_world, dtype=np.float64).reshape(-1, 3)
         if jacobian:
-            return dlt_kernel.jacobian(p, R, t, dR, self.K(), jacobian is True)
-        return dlt_kernel.project_world(p, R, t, self.K())
+            return dlt_kernel.jacobian(p, R, t, dR, self.intrinsics.tolist(), jacobian is True)
+        return dlt_kernel.project_world(p, R, t, self.intrinsics.tolist())
 
     def unproject_head(self, q):
-        return dlt_kernel.unproject(np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 2), self.K())
+        return dlt_kernel.unproject(np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 2), self.intrinsics.tolist())
 
     def in_domain(self, p_head):
         return (p_head[..., 2] > 0) & super().in_domain(p_head)
