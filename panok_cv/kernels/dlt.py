@@ -55,8 +55,8 @@ def _jacobian_blocks(b0, b1, p, R, t, dR, fx, fy, skew, cx, cy, full, q, J):
 
 def jacobian(p, R, t, dR, intrinsics, full):
     """(q (N, 2), J (N, 2, 6) or, full, (N, 2, 11)): the pixels of room points p (N, 3, float64, C order)
-    for the pose p_head = R p + t and the intrinsics (fx, fy, skew, cx, cy: project_world's), with dq/d[rvec, tvec]
-    (dR (3, 3, 3): dR/dr_k in [:, :, k]) and, full, dq/d[fx, fy, skew, cx, cy] after it."""
+    for the pose p_head = R p + t and the intrinsics (fx, fy, skew, cx, cy: project_world's), with
+    dq/d[rvec, tvec] (dR (3, 3, 3): dR/dr_k in [:, :, k]) and, full, dq/d[fx, fy, skew, cx, cy] after it."""
     q = np.empty((p.shape[0], 2))
     J = np.empty((p.shape[0], 2, 11 if full else 6))
     run_blocks(_jacobian_blocks, p.shape[0], BLOCK, p, R, t, np.ascontiguousarray(dR), *intrinsics, bool(full), q, J,

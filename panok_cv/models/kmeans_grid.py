@@ -38,13 +38,12 @@ from ..kernels import kmeans_grid as grid_kernel
 
 PER_NODE = ("tx", "ty", "tz", "ox", "oy", "oz")
 # Weak Gaussian priors about zero: a few px of correction, ray offsets of the size of a head (cm), and the
-# kernel width. Chosen by held-out error on simulated rooms (seeds 2024, 1-4, 7) among 0.012-0.015 rad and
-# kernel widths 1.75-2.5, with the seam rule that ranks only the cameras that see a point; checked on
-# seeds 5, 6, 8, 9, three rooms of the real Ladybug5+ factory file and two nominal Ladybug5+ rooms (gain
-# over equirect 22-42 %; docs/paper-reproduction.md).
+# kernel width, chosen by held-out error on simulated rooms (docs/paper-reproduction.md, "The K-Means grid:
+# what limits it"): the priors among 0.012-0.015 rad on seeds 2024, 1-4 and 7; the kernel width in developer
+# session 23 among 2.25-3.25 node spacings on 20 rooms each of the Ladybug2, the nominal and the factory
+# Ladybug5+ (gain over equirect 27.5, 25.7, 25.0 % at the mean), checked on 20 more each (22.1, 22.9, 25.9 %).
 PRIOR_SIGMA = {"tx": 0.012, "ty": 0.012, "tz": 0.012, "ox": 0.015, "oy": 0.015, "oz": 0.015}  # rad (0.01 ~ 3 px), m
-KERNEL_WIDTH_FACTOR = 2.75  # kernel width s = factor x median angle to the nearest node (chosen on 60 rooms:
-                            # docs/paper-reproduction.md, "The K-Means grid: what limits it")
+KERNEL_WIDTH_FACTOR = 2.75  # kernel width s = factor x median angle to the nearest node
 GRIDS = ("lines", "clusters")
 MERGE_ANGLE = 0.05          # rad: grid-line crossings nearer than this to a kept node are dropped
 BACKGROUND_WIDTHS = 2.0    # the correction fades beyond this many kernel widths from every node
