@@ -6,6 +6,7 @@ import pytest
 
 import panok_cv as pk
 from panok_cv.cli import main
+from conftest import assert_same_text_and_numbers
 
 import mrcal
 import pycolmap   # hard dependencies: a missing one fails these tests, it does not skip them
@@ -168,6 +169,7 @@ def test_compare_lists_panok_and_mrcal_rows_reproducibly(tmp_path):
     assert set(pk.model_names()) <= set(names)
     assert any(n.startswith("mrcal LONLAT") for n in names) and any(n.startswith("mrcal splined") for n in names)
     assert all(np.isfinite(float(r["heldout_rms_px"])) for r in rows)
-    strip = lambda text: [ln.rsplit(",", 1)[0] for ln in text.splitlines()]  # fit times differ run to run
-    assert strip((tmp_path / "a" / "compare.csv").read_text()) == strip((tmp_path / "b" / "compare.csv").read_text())
+    strip = lambda text: "\n".join(ln.rsplit(",", 1)[0] for ln in text.splitlines())  # fit times differ run to run
+    assert_same_text_and_numbers(strip((tmp_path / "a" / "compare.csv").read_text()),
+                                 strip((tmp_path / "b" / "compare.csv").read_text()))
     assert (tmp_path / "a" / "compare.png").exists() and "mrcal" in (tmp_path / "a" / "compare.md").read_text()

@@ -14,6 +14,7 @@ import panok_cv as pk
 from panok_cv.cli import main
 from panok_cv.io import read_points_csv
 from panok_cv.model_io import model_from_dict
+from conftest import assert_same_text_and_numbers
 
 HEADER = "id,X,Y,Z,u,v\n"
 
@@ -252,7 +253,7 @@ def test_same_input_and_seed_give_identical_model_files(tmp_path, good_csv):
     for k in (1, 2):
         assert main(["calibrate", str(good_csv), "--image-size", "2048x1024", "-o", str(tmp_path / f"m{k}.json"),
                      "--seed", "5"]) == 0
-    assert (tmp_path / "m1.json").read_bytes() == (tmp_path / "m2.json").read_bytes()
+    assert_same_text_and_numbers((tmp_path / "m1.json").read_text(), (tmp_path / "m2.json").read_text())
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

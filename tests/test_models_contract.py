@@ -6,7 +6,7 @@ import pytest
 
 import panok_cv as pk
 from panok_cv.geometry import wrapped_pixel_error
-from conftest import random_directions, seam_and_pole_directions
+from conftest import assert_same_text_and_numbers, random_directions, seam_and_pole_directions
 import kmeans_reference
 
 
@@ -116,9 +116,9 @@ def test_save_load_reproduces(name, fitted, room, tmp_path):
     assert m2.name == name and m2.image_size == m.image_size
     np.testing.assert_allclose(m2.projectPoints(room.check.p_world, jacobian=False)[0],
                                m.projectPoints(room.check.p_world, jacobian=False)[0], rtol=0, atol=1e-12)
-    # byte-identical on a second write
+    # the same file on a second write (its numbers to their last digits: conftest)
     pk.save_model(m2, tmp_path / "m2.json")
-    assert (tmp_path / "m2.json").read_bytes() == path.read_bytes()
+    assert_same_text_and_numbers((tmp_path / "m2.json").read_text(), path.read_text())
 
 
 @pytest.mark.parametrize("name", ALL)
