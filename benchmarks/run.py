@@ -301,7 +301,7 @@ def markdown(info, rows):
     lines += targets(rows)
     lines += ["Every panok projection, jacobian and unprojection is exact (compiled kernels, docs/kernels.md); the "
               "rig's owner cells and kmeans-grid's table are built once a model's calls reach 4096 points (about 0.3 s "
-              "and 0.03 s), in the warm-up before these times. "
+              "and 0.04 s), in the warm-up before these times. "
               "Maps interpolate only inside one camera's region and within 1/64 px of the exact map "
               "(docs/kernels.md, \"Maps\"). cv2.fisheye.projectPoints always allocates its 2N x 15 jacobian, so its "
               "own times are bimodal at 1e6 points and above: the ratio of medians and the ratio of the fastest "

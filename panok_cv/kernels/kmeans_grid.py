@@ -102,7 +102,7 @@ def _value_and_slopes(cells, m, c, f, g):
  DV, LAM, LU, LV, OUT_G, OUT_F, VALID, LC, AT_C, AT_F, AT_G) = (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15,
                                                               16, 17, 18, 21, 22, 23, 24, 25, 26, 27, 28, 31, 33,
                                                               34, 35, 36, 37)
-SCRATCH_ROWS = 38
+SCRATCH_ROWS = AT_G + 1
 CARRIED = (X0, X1, X2, ZU, ZV, ORDER)   # what a point not yet done carries to its next evaluation
 MAX_LANDING_STEP = 1e-3   # table steps: a Newton step longer than this is always followed by an evaluation
 

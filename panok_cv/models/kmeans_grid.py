@@ -19,7 +19,7 @@ continuous everywhere, seam and poles included (the pole rows are single directi
 the ray o(v) + l v and the pixel q = pano(v + t(v)). Projection solves v = normalize(p - o(v)),
 unprojection v + t(v) || sphere_from_pano(q); they invert each other. Every call runs in the compiled
 kernels (kernels/kmeans_grid.py), which read a cell from the table once its values are reused
-(``_kernel_args``: the table costs 0.03 s), else compute it from the nodes (the table is linear in the
+(``_kernel_args``: the table and its unprojection starts cost 0.04 s), else compute it from the nodes (the table is linear in the
 nodes' values: a fit's evaluations, and its jacobian's node columns, W_j at the cell's corners).
 """
 import functools
@@ -143,8 +143,9 @@ class KMeansGridModel(CameraModel):
         cells = grid_kernel.cell_table(table, n_lon, n_lat)
         self._cache["table"], self._cache["cells"] = table, cells
         self._cache["kernel_args"] = (cells,) + self._table_args(), nodal
+        self._cache["starts"] = grid_kernel.start_cells(self._start_offsets(self._cache["kernel_args"]),
+                                                        *table_shape())
         self._cache["table_key"] = self.intrinsics.tobytes()
-        self._cache.pop("starts", None)   # the unprojection's, for these cells: built at its first call
 
     def _table_built(self):
         """The table is built for the current values."""
@@ -199,20 +200,18 @@ class KMeansGridModel(CameraModel):
 
     def unproject_head(self, q):
         """As the base class, in the compiled kernel (kernels.kmeans_grid.unproject); through the table,
-        each pixel's fixed point starts from the table's start offsets (built with the table's first
-        unprojection: _start_offsets, 0.01 s)."""
+        each pixel's fixed point starts from the table's start offsets (built with it: _start_offsets,
+        0.01 s)."""
         q = np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 2)
         args, nodal = self._kernel_args(len(q))
-        starts = grid_kernel.NO_STARTS
-        if args[0].shape[0] > 0:
-            if "starts" not in self._cache:
-                self._cache["starts"] = grid_kernel.start_cells(self._start_offsets(args, nodal), *table_shape())
-            starts = self._cache["starts"]
+        starts = self._cache["starts"] if args[0].shape[0] > 0 else grid_kernel.NO_STARTS
         return grid_kernel.unproject(q, *args, UNPROJECTION_ITERATIONS, nodal, starts)
 
-    def _start_offsets(self, args, nodal):
+    def _start_offsets(self, kernel_args):
         """At each table node, where the answer to its bearing lies from it, eastward (as an angle) and
-        northward, in table steps (kernels.kmeans_grid.start_cells); the poles' rows 0."""
+        northward, in table steps (kernels.kmeans_grid.start_cells; through the table's kernel_args, from
+        the bearings); the poles' rows 0."""
+        args, nodal = kernel_args
         node = table_lonlat()
         answer = lonlat_from_sphere(grid_kernel.unproject(pano_from_lonlat(node, self.image_size), *args,
                                                           UNPROJECTION_ITERATIONS, nodal)[1])
