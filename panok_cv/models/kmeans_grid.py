@@ -19,8 +19,9 @@ continuous everywhere, seam and poles included (the pole rows are single directi
 the ray o(v) + l v and the pixel q = pano(v + t(v)). Projection solves v = normalize(p - o(v)),
 unprojection v + t(v) || sphere_from_pano(q); they invert each other. Every call runs in the compiled
 kernels (kernels/kmeans_grid.py), which read a cell from the table once its values are reused
-(``_kernel_args``: the table and its unprojection starts cost 0.04 s), else compute it from the nodes (the table is linear in the
-nodes' values: a fit's evaluations, and its jacobian's node columns, W_j at the cell's corners).
+(``_kernel_args``: the table and its unprojection starts cost 0.04 s), else compute it from the nodes
+(the table is linear in the nodes' values: a fit's evaluations, and its jacobian's node columns, W_j
+at the cell's corners).
 """
 import functools
 
